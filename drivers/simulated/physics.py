@@ -430,7 +430,7 @@ def simulate_recording(
         holds.append((t0, t0 + hold))
         poses.append(sched.gravity_dir_at_end())
     sched.move_to(poses[-1], 0.1)  # trailing: end on a hold
-    n = int(math.ceil(sched.t_end * cfg.rate_hz)) + 1
+    n = math.ceil(sched.t_end * cfg.rate_hz) + 1
     noise = NoiseModel(
         acc_std=cfg.acc_noise, gyro_std=cfg.gyro_noise, gyro_bias_walk=cfg.gyro_bias_walk
     )
