@@ -1,0 +1,193 @@
+"""MAVLink driver figures: decode rate, 1 kHz streaming over TCP, a full ArduPilot write.
+
+Run: .venv/bin/python benchmarks/bench_mavlink.py [--duration 60] [--messages 200000]
+
+1. HIGHRES_IMU decode on one core: a pre-encoded buffer of messages through the
+   driver's own path (bulk FrameParser → per-source arrays → clock tracker →
+   un-applied correction), timed without threads or sockets. Needed ≥ 20 000 msg/s.
+2. 1 kHz over TCP for --duration s: the simulated vehicle in a separate process
+   (`station simulate mavlink --rate 1000`), the driver here. Lost samples are
+   counted from the device timestamps (first..last at 1 ms); CPU share = process
+   CPU time / wall time, for the driver's process and the vehicle's.
+3. A full ArduPilot calibration write (9 params + INS_ACC_ID, each verified by its
+   echo, then saved) against the simulated vehicle while it streams at 200 Hz.
+
+Prints the figures, then one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import all as mav
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from drivers.base import SampleBatch  # noqa: E402
+from drivers.convention import Correction  # noqa: E402
+from drivers.mavlink.stream import HIGHRES, ClockTracker, FrameParser, decode_imu  # noqa: E402
+from drivers.registry import open_driver  # noqa: E402
+from drivers.simulated.mavlink_vehicle import MavlinkVehicle  # noqa: E402
+
+
+def bench_decode(n: int) -> dict[str, float]:
+    tx = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    rng = np.random.default_rng(0)
+    vals = rng.normal(0, 5, (n, 6)).tolist()
+    frames = []
+    for k in range(n):
+        m = mav.MAVLink_highres_imu_message(
+            1000 * k, *vals[k], 0.0, 0.0, 0.0, 1013.0, 0.0, 0.0, 25.0, 0x1E3F, 0
+        )
+        frames.append(m.pack(tx))
+        tx.seq = (tx.seq + 1) % 256
+    data = b"".join(frames)
+    corr = Correction(accel_matrix=np.diag([1.01, 0.99, 1.0]), accel_offset=np.array([0.1, 0, 0]))
+    best = 0.0
+    for _ in range(3):
+        parser, clock, samples = FrameParser(), ClockTracker(1e-6), 0
+        t0 = time.process_time()
+        for i in range(0, len(data), 16384):  # ~370 messages a read, like a busy link
+            msgs = [m for m in parser.feed(data[i : i + 16384]) if m._type == HIGHRES and m.id == 0]
+            if msgs:
+                arr = decode_imu(HIGHRES, msgs)
+                t, _ = clock.convert(arr.ticks)
+                acc, gyr = corr.unapply(arr.accel, arr.gyro)
+                samples += len(SampleBatch(t, acc, gyr, arr.temp))
+        dt = time.process_time() - t0
+        assert samples == n
+        best = max(best, n / dt)
+    return {"decode_msgs_per_s": best, "bytes_per_msg": len(data) / n}
+
+
+def proc_cpu_s(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def bench_stream(duration: float) -> dict[str, float]:
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "station",
+            "simulate",
+            "mavlink",
+            "--port",
+            "0",
+            "--rate",
+            "1000",
+            "--imus",
+            "1",
+            "--seed",
+            "3",
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        line = proc.stdout.readline()
+        url = line.split(" on ", 1)[1].split(" ", 1)[0]
+        driver = open_driver(f"mavlink:{url}?rate=1000")
+        driver.open()
+        driver.start(1000)
+        first = driver.read(timeout=5.0)
+        assert first is not None, "no samples"
+        ts = [first.t]
+        cpu0, sim0, wall0 = time.process_time(), proc_cpu_s(proc.pid), time.monotonic()
+        while time.monotonic() - wall0 < duration:
+            b = driver.read(timeout=0.5)
+            if b is not None:
+                ts.append(b.t)
+        cpu = time.process_time() - cpu0
+        sim_cpu = proc_cpu_s(proc.pid) - sim0
+        wall = time.monotonic() - wall0
+        stats = driver.stats.as_dict()
+        driver.stop()
+        driver.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=5)
+    t = np.concatenate(ts)
+    expected = round((t[-1] - t[0]) * 1000) + 1
+    return {
+        "stream_s": wall,
+        "stream_samples": int(t.size),
+        "stream_expected": expected,
+        "stream_lost": expected - int(t.size),
+        "stream_gaps": stats["gaps"],
+        "stream_dropped": stats["dropped_samples"],
+        "stream_malformed": stats["malformed"],
+        "driver_cpu_share": cpu / wall,
+        "vehicle_cpu_share": sim_cpu / wall,
+    }
+
+
+def bench_write(repeats: int = 5) -> dict[str, float]:
+    times = []
+    with MavlinkVehicle(rate_hz=200, fresh=True, seed=2) as vehicle:
+        driver = open_driver(vehicle.device_string(profile="ardupilot"))
+        driver.open()
+        driver.start(200)
+        conv = driver.convention()
+        current = {conv.acc_id: driver.get_param(conv.acc_id)}
+        rng = np.random.default_rng(1)
+        for _ in range(repeats):
+            target = Correction(
+                accel_matrix=np.diag(1 + rng.normal(0, 0.01, 3)),
+                accel_offset=rng.normal(0, 0.2, 3),
+                gyro_offset=rng.normal(0, 0.01, 3),
+            )
+            writes = {**conv.to_params(target), **conv.extra_writes(current)}
+            t0 = time.perf_counter()
+            for name, value in writes.items():
+                driver.set_param(name, value)  # verified against the echo inside
+            driver.save_params()
+            times.append(time.perf_counter() - t0)
+        driver.stop()
+        driver.close()
+    return {
+        "write_params": len(writes),
+        "write_s_median": float(np.median(times)),
+        "write_s_max": float(np.max(times)),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=60.0, help="1 kHz streaming time, s (60)")
+    ap.add_argument("--messages", type=int, default=200_000, help="messages to decode (200000)")
+    args = ap.parse_args()
+    out: dict[str, float] = {}
+    out.update(bench_decode(args.messages))
+    print(
+        f"HIGHRES_IMU decode, one core: {out['decode_msgs_per_s']:,.0f} msg/s "
+        f"({out['bytes_per_msg']:.0f} B/msg; needed >= 20,000)"
+    )
+    out.update(bench_write())
+    print(
+        f"ArduPilot calibration write ({out['write_params']} params, each verified, saved): "
+        f"median {out['write_s_median'] * 1000:.1f} ms, max {out['write_s_max'] * 1000:.1f} ms"
+    )
+    out.update(bench_stream(args.duration))
+    print(
+        f"1 kHz over TCP for {out['stream_s']:.0f} s: {out['stream_samples']} samples, "
+        f"{out['stream_lost']} lost, {out['stream_gaps']} gaps, {out['stream_dropped']} dropped; "
+        f"CPU share driver {out['driver_cpu_share'] * 100:.1f} %, "
+        f"vehicle {out['vehicle_cpu_share'] * 100:.1f} %"
+    )
+    print(json.dumps({"benchmark": "mavlink", **out}))
+
+
+if __name__ == "__main__":
+    main()

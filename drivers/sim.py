@@ -1,0 +1,375 @@
+"""``sim:``: the embedded simulated IMU running the station's own firmware, in process.
+
+Device string options (all optional)::
+
+    sim:?seed=3&speed=5&rate=400&warmup=35&hold=5&noise=1&scripted=1
+        &unplug_after=120&refuse=ACC_OFF_X,GYR_M11&mismatch=ACC_M22&silent=ACC_M33
+
+* ``seed`` (0): the device's intrinsics, trajectory and noise; ``rate`` (100 Hz);
+  ``speed`` (1): device clock / wall clock; ``batch_ms`` (10): device time per batch.
+* ``warmup`` (35 s) initial still period; ``hold`` (5.5 s) still time per pose;
+  ``move`` (2 s) time per motion; ``scripted`` (1): pose by itself, else hold
+  still until :meth:`SimDriver.follow_prompt` asks for a pose.
+* ``noise`` (1): multiplies the default white noise (0.01 m/s², 0.002 rad/s).
+* fault injection: ``unplug_after`` device seconds; ``refuse`` (writes of these
+  parameters are refused with a reason); ``mismatch`` (the device stores a
+  different value than written); ``silent`` (writes get no answer: DeviceTimeout).
+
+The firmware stores the *full* model (:class:`StationConvention`) and streams
+output corrected with its current parameters; the driver un-applies them
+unless :meth:`SimDriver.set_corrected_output` is on. Parameters live in the
+driver instance: a write is volatile until :meth:`SimDriver.save_params`;
+re-opening (a reboot) restores the saved values.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterable, Iterator
+
+import numpy as np
+
+from drivers.base import DeviceInfo, Driver, SampleBatch
+from drivers.convention import CalibrationConvention, Correction
+from drivers.device_string import BadDeviceString, DeviceSpec
+from drivers.errors import (
+    DeviceDisconnected,
+    DeviceTimeout,
+    UnknownParameter,
+    WriteMismatch,
+    WriteRefused,
+)
+
+FIRMWARE = "station-sim 0.1"
+AXES = "XYZ"
+
+
+# ----------------------------------------------------------------- convention
+class StationConvention(CalibrationConvention):
+    """The station's own firmware: it holds the full model as a matrix and an offset.
+
+    ``a_body = M_a @ (a_raw - o_a)`` and ``w_body = M_g @ (w_raw - o_g)`` (DESIGN
+    section 3's ``matrix`` and ``offset``), in SI units. Parameters:
+    ``ACC_M11``..``ACC_M33`` (row i, column j of M_a, dimensionless),
+    ``ACC_OFF_X/Y/Z`` (o_a, m/s²), ``GYR_M11``..``GYR_M33``, ``GYR_OFF_X/Y/Z``
+    (o_g, rad/s). Defaults: identity and zero. No reboot needed.
+    """
+
+    name = "station"
+    accel_model = "full"
+    gyro_model = "full"
+    reboot_required = False
+
+    DIAG = (0.5, 1.5)
+    OFF_DIAG = (-0.2, 0.2)
+    ACC_OFF = (-5.0, 5.0)  # m/s²
+    GYR_OFF = (-1.0, 1.0)  # rad/s
+
+    @staticmethod
+    def matrix_names(prefix: str) -> list[str]:
+        return [f"{prefix}_M{i}{j}" for i in range(1, 4) for j in range(1, 4)]
+
+    @staticmethod
+    def offset_names(prefix: str) -> list[str]:
+        return [f"{prefix}_OFF_{a}" for a in AXES]
+
+    def param_names(self) -> list[str]:
+        return (
+            self.matrix_names("ACC")
+            + self.offset_names("ACC")
+            + self.matrix_names("GYR")
+            + self.offset_names("GYR")
+        )
+
+    def defaults(self) -> dict[str, float]:
+        return self.to_params(Correction())
+
+    def correction(self, params: dict[str, float]) -> Correction:
+        p = {**self.defaults(), **params}
+
+        def mat(prefix: str) -> np.ndarray:
+            return np.array([p[n] for n in self.matrix_names(prefix)], float).reshape(3, 3)
+
+        def vec(prefix: str) -> np.ndarray:
+            return np.array([p[n] for n in self.offset_names(prefix)], float)
+
+        return Correction(mat("ACC"), vec("ACC"), mat("GYR"), vec("GYR"))
+
+    def to_params(self, correction: Correction) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for prefix, m, o in (
+            ("ACC", correction.accel_matrix, correction.accel_offset),
+            ("GYR", correction.gyro_matrix, correction.gyro_offset),
+        ):
+            out.update(
+                zip(self.matrix_names(prefix), np.asarray(m, float).ravel().tolist(), strict=True)
+            )
+            out.update(zip(self.offset_names(prefix), np.asarray(o, float).tolist(), strict=True))
+        return out
+
+    def limits(self) -> dict[str, tuple[float, float]]:
+        out: dict[str, tuple[float, float]] = {}
+        for prefix, off in (("ACC", self.ACC_OFF), ("GYR", self.GYR_OFF)):
+            for name in self.matrix_names(prefix):
+                out[name] = self.DIAG if name[-1] == name[-2] else self.OFF_DIAG
+            for name in self.offset_names(prefix):
+                out[name] = off
+        return out
+
+
+def same_float32(a: float, b: float) -> bool:
+    """Whether two values are equal as the float32 a device stores."""
+    return bool(np.float32(a) == np.float32(b)) or abs(a - b) <= 1e-7 * max(1.0, abs(a))
+
+
+# ------------------------------------------------------------------- firmware
+class StationFirmware:
+    """Parameter semantics of the station's firmware, shared by the in-process
+    ``sim:`` device and the simulated serial peer.
+
+    Values are stored as float32. ``refuse``/``mismatch``/``silent`` name
+    parameters for fault injection (see the module docstring).
+    """
+
+    def __init__(
+        self,
+        refuse: Iterable[str] = (),
+        mismatch: Iterable[str] = (),
+        silent: Iterable[str] = (),
+    ) -> None:
+        self.convention = StationConvention()
+        self._limits = self.convention.limits()
+        self.saved = {k: float(np.float32(v)) for k, v in self.convention.defaults().items()}
+        self.params = dict(self.saved)
+        self.refuse = set(refuse)
+        self.mismatch = set(mismatch)
+        self.silent = set(silent)
+        self.saves = 0
+        self._correction = self.convention.correction(self.params)
+
+    def get(self, name: str) -> float:
+        try:
+            return self.params[name]
+        except KeyError:
+            raise UnknownParameter(name) from None
+
+    def set(self, name: str, value: float) -> float:
+        """Store ``value`` (as float32) and return the stored value.
+
+        Raises UnknownParameter, WriteRefused (with the device's reason).
+        """
+        if name not in self.params:
+            raise UnknownParameter(name)
+        if name in self.refuse:
+            raise WriteRefused(name, value, "parameter is write-protected")
+        lo, hi = self._limits[name]
+        if not np.isfinite(value) or not lo <= value <= hi:
+            raise WriteRefused(name, value, f"out of range [{lo:g}, {hi:g}]")
+        stored = float(np.float32(value))
+        if name in self.mismatch:
+            stored = float(np.float32(value * 0.5 + 0.25))  # a firmware bug: stores a wrong value
+        self.params[name] = stored
+        self._correction = self.convention.correction(self.params)
+        return stored
+
+    def save(self) -> None:
+        self.saved = dict(self.params)
+        self.saves += 1
+
+    def reboot(self) -> None:
+        """Unsaved values are lost."""
+        self.params = dict(self.saved)
+        self._correction = self.convention.correction(self.params)
+
+    @property
+    def correction(self) -> Correction:
+        return self._correction
+
+    def output(self, accel: np.ndarray, gyro: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """What the firmware streams: raw (n, 3) SI samples corrected with its params."""
+        return self._correction.apply(accel, gyro)
+
+
+def name_list(text: str | None) -> list[str]:
+    return [x.strip() for x in (text or "").split(",") if x.strip()]
+
+
+# --------------------------------------------------------------------- driver
+class SimDriver(Driver):
+    """The embedded simulated IMU (see the module docstring for options)."""
+
+    scheme = "sim"
+
+    def __init__(self, spec: DeviceSpec) -> None:
+        super().__init__(spec)
+        o = spec
+        self.seed = o.opt_int("seed", 0)
+        self.rate_hz = o.opt_float("rate", 100.0)
+        self.speed = o.opt_float("speed", 1.0)
+        self.batch_s = o.opt_float("batch_ms", 10.0) / 1000.0
+        self.unplug_after = o.opt_float("unplug_after", float("inf"))
+        if self.rate_hz <= 0 or self.speed <= 0 or self.batch_s <= 0:
+            raise BadDeviceString(
+                f"rate, speed and batch_ms must be positive in {spec.text!r}",
+                hint="e.g. sim:?rate=200&speed=5",
+            )
+        self.firmware = StationFirmware(
+            name_list(o.opt("refuse")), name_list(o.opt("mismatch")), name_list(o.opt("silent"))
+        )
+        self.param_timeout = o.opt_float("param_timeout", 0.05)
+        self._corrected = False
+        self._lock = threading.RLock()  # params vs. the stream
+        self._device = None
+        self._open = False
+        self._unplugged = False
+        self._known_correction = self.firmware.correction
+
+    # ---------------------------------------------------------------- lifecycle
+    def _build_device(self, rate_hz: float) -> None:
+        from drivers.simulated.device import OperatorConfig, SimulatedDevice
+        from drivers.simulated.physics import NoiseModel
+
+        o = self.spec
+        hold = o.opt_float("hold", 5.5)
+        move = o.opt_float("move", 2.0)
+        noise = o.opt_float("noise", 1.0)
+        operator = OperatorConfig(
+            warmup_s=o.opt_float("warmup", 35.0),
+            hold_s=(hold, hold * 1.1),
+            move_s=(move * 0.8, move * 1.2),
+            scripted=o.opt_int("scripted", 1) != 0,
+        )
+        self._device = SimulatedDevice(
+            seed=self.seed,
+            rate_hz=rate_hz,
+            speed=self.speed,
+            noise=NoiseModel(acc_std=0.01 * noise, gyro_std=0.002 * noise),
+            operator=operator,
+        )
+        self.rate_hz = rate_hz
+
+    def open(self) -> DeviceInfo:
+        with self._lock:
+            if self._device is None:
+                self._build_device(self.rate_hz)
+            elif not self._open:
+                self.firmware.reboot()  # re-plugged: unsaved params are gone
+                self._known_correction = self.firmware.correction
+                self._count(reconnects=1)
+            if self._unplugged:
+                self.unplug_after = float("inf")  # plugged back in: the fault happened once
+            self._open = True
+            self._unplugged = False
+        self.info = DeviceInfo(
+            kind="sim",
+            unique_id=f"SIM-{self.seed}",
+            firmware=FIRMWARE,
+            name="simulated IMU (station firmware)",
+            details={"rate_hz": self.rate_hz, "speed": self.speed, "simulated": True},
+        )
+        return self.info
+
+    def reconnect(self) -> DeviceInfo:
+        """Close and open again (after an unplug); counted in ``stats.reconnects``."""
+        self.stop()
+        self.close()
+        return self.open()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._open = False
+
+    @property
+    def device(self):  # the SimulatedDevice (truth for tests and demos)
+        if self._device is None:
+            raise DeviceDisconnected("sim device is not open", hint="call open() first")
+        return self._device
+
+    # ---------------------------------------------------------------- streaming
+    def start(self, rate_hz: float | None = None) -> None:
+        if self._device is None:
+            raise DeviceDisconnected("sim device is not open", hint="call open() first")
+        if (
+            rate_hz
+            and "rate" not in self.spec.options
+            and self._device.imu.index == 0
+            and rate_hz != self.rate_hz
+        ):
+            self._build_device(float(rate_hz))  # nothing streamed yet: honour the request
+        super().start(rate_hz)
+
+    def _read_batches(self, rate_hz: float | None) -> Iterator[SampleBatch]:
+        dev = self.device
+        dev.reset_clock()
+        wall_step = max(self.batch_s / self.speed, 0.002)
+        next_wall = time.monotonic()
+        while not self._stop.is_set():
+            if not self._open:
+                raise DeviceDisconnected("sim device was closed")
+            next_wall += wall_step
+            delay = next_wall - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_wall = time.monotonic()  # fell behind: do not try to catch up in bursts
+            with self._lock:
+                s = dev.due_samples()
+                t = s["t"]
+                cut = t < self.unplug_after
+                if not cut.all():
+                    self._unplugged = True
+                acc, gyr = self.firmware.output(s["accel"][cut], s["gyro"][cut])
+                if not self._corrected:
+                    acc, gyr = self._known_correction.unapply(acc, gyr)
+            if cut.any():
+                yield SampleBatch(t[cut], acc, gyr, s["temp"][cut])
+            if self._unplugged:
+                raise DeviceDisconnected(
+                    f"sim device unplugged at t={self.unplug_after:.2f} s (device clock)",
+                    hint="plug it back in and reconnect",
+                )
+
+    # --------------------------------------------------------------- parameters
+    def _check_link(self) -> None:
+        if not self._open or self._unplugged:
+            raise DeviceDisconnected("sim device is not connected", hint="reconnect the device")
+
+    def get_param(self, name: str) -> float:
+        self._check_link()
+        return self.firmware.get(name)
+
+    def set_param(self, name: str, value: float) -> float:
+        self._check_link()
+        value = float(value)
+        if name in self.firmware.silent:
+            time.sleep(self.param_timeout * 3)  # three tries, no answer
+            raise DeviceTimeout(
+                f"no answer to the write of {name} after 3 tries",
+                hint="check the connection; the value on the device is unchanged or unknown",
+            )
+        with self._lock:
+            stored = self.firmware.set(name, value)
+            self._known_correction = self.firmware.correction
+        if not same_float32(stored, value):
+            raise WriteMismatch(name, value, stored)
+        return stored
+
+    def save_params(self) -> None:
+        self._check_link()
+        self.firmware.save()
+
+    def list_params(self) -> dict[str, float]:
+        self._check_link()
+        return dict(self.firmware.params)
+
+    # ------------------------------------------------------------------- extras
+    def set_corrected_output(self, corrected: bool) -> None:
+        with self._lock:
+            self._corrected = bool(corrected)
+
+    def convention(self) -> StationConvention:
+        return self.firmware.convention
+
+    def follow_prompt(self, target_gravity: np.ndarray | None) -> None:
+        self.device.request_pose(target_gravity)

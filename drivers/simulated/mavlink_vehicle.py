@@ -1,0 +1,647 @@
+"""A simulated MAVLink vehicle (ArduPilot or PX4 flavour) on TCP loopback.
+
+It is the peer of every MAVLink test and of ``station simulate mavlink``:
+one :class:`~drivers.simulated.device.SimulatedDevice` (raw samples in SI,
+intrinsics near identity, a scripted operator posing it) plus the firmware's
+behaviour on top:
+
+* HEARTBEAT at 1 Hz; AUTOPILOT_VERSION on MAV_CMD_REQUEST_MESSAGE (or
+  REQUEST_AUTOPILOT_CAPABILITIES); COMMAND_ACK for every COMMAND_LONG.
+* HIGHRES_IMU (float, µs) for each IMU, SCALED_IMU/2/3 (int16 mG and mrad/s,
+  ms, filled by a C cast = truncation toward zero), RAW_IMU (ArduPilot: the
+  same mG values, µs); rates set by MAV_CMD_SET_MESSAGE_INTERVAL.
+* Streamed values are *corrected with the current parameters* by the
+  firmware's formula (written out here, independent of the driver's code):
+  ArduPilot ``a = S ⊙ (a_raw − INS_ACCOFFS)``, PX4 ``a = (a_raw − OFF) ⊙ SCALE``,
+  gyro ``w = w_raw − offset``; optionally low-pass filtered (``lowpass_hz``).
+* A parameter table: PARAM_REQUEST_READ / _LIST / PARAM_SET with echo;
+  ArduPilot encodes ints as C-cast floats, PX4 bytewise. ArduPilot-like
+  refusals of out-of-range calibration values (old value echoed + STATUSTEXT).
+* Faults for tests: refuse a given param, clamp one silently, ignore PARAM_SET
+  of a given param (so the driver times out), leave params out of a list
+  reply, unplug after N s, reboot (clock restarts, gyro offsets re-learnt).
+
+One client at a time; after a client leaves (or is unplugged) the next may
+connect. The device clock keeps running without a client.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import select
+import socket
+import struct
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import all as mav
+from scipy.signal import lfilter, lfilter_zi
+
+from drivers.simulated.device import OperatorConfig, SimulatedDevice
+from drivers.simulated.physics import ImuIntrinsics, NoiseModel, SimulatedImu
+
+REAL32, INT8, INT16, INT32 = (
+    mav.MAV_PARAM_TYPE_REAL32,
+    mav.MAV_PARAM_TYPE_INT8,
+    mav.MAV_PARAM_TYPE_INT16,
+    mav.MAV_PARAM_TYPE_INT32,
+)
+MILLI_G = 9.80665 / 1000.0  # m/s² per mG, as ArduPilot's GRAVITY_MSS
+TICK_S = 0.004  # wall seconds between stream ticks
+FLIGHT_SW = {"ardupilot": (4, 5, 7), "px4": (1, 15, 2)}
+PX4_ACC_IDS = (1310988, 1442060, 2621450)  # device ids of the simulated IMUs
+PX4_GYRO_IDS = (2490380, 2621452, 3342346)
+
+
+@dataclass
+class VehicleConfig:
+    """What the simulated vehicle is and which faults it has."""
+
+    flavour: str = "ardupilot"  # ardupilot | px4
+    rate_hz: float = 200.0  # IMU sample rate = the fastest stream rate
+    speed: float = 1.0  # device clock / wall clock
+    seed: int = 1
+    imus: int = 2
+    highres: bool = True  # sends HIGHRES_IMU (else it is "unsupported")
+    fresh: bool = False  # factory params (offsets 0, scale 1) instead of an earlier calibration
+    refuse: dict[str, str] = field(default_factory=dict)  # PARAM_SET name → STATUSTEXT reason
+    drop_param_set: set[str] = field(default_factory=set)  # PARAM_SET ignored: no change, no echo
+    clamp: dict[str, tuple[float, float]] = field(default_factory=dict)  # stored clamped, echoed
+    list_drop: float = 0.0  # share of params left out of a PARAM_REQUEST_LIST reply
+    unplug_after_s: float | None = None  # close each client after this many wall seconds
+    px4_swap_slots: bool = False  # PX4: IMU 0 calibrated in slot 1 and IMU 1 in slot 0
+    record_raw: bool = False  # keep every raw sample sent (tests compare against it)
+    lowpass_hz: float | None = None  # ArduPilot-like low-pass of the streamed output (off)
+    sysid: int = 1
+    compid: int = 1
+    noise: NoiseModel | None = None
+    operator: OperatorConfig | None = None
+
+
+def _f32(x: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+class MavlinkVehicle:
+    """Run with :meth:`start` (returns self; :attr:`port` is then bound), stop with :meth:`stop`."""
+
+    def __init__(
+        self, config: VehicleConfig | None = None, host: str = "127.0.0.1", port: int = 0, **kw: Any
+    ) -> None:
+        cfg = config or VehicleConfig()
+        for key, value in kw.items():
+            if not hasattr(cfg, key):
+                raise TypeError(f"unknown vehicle option {key!r}")
+            setattr(cfg, key, value)
+        if cfg.flavour not in FLIGHT_SW:
+            raise ValueError(f"flavour must be ardupilot or px4, not {cfg.flavour!r}")
+        if not 1 <= cfg.imus <= 3:
+            raise ValueError("imus must be 1, 2 or 3")
+        self.config = cfg
+        self.host, self._want_port = host, port
+        self.rng = np.random.default_rng(cfg.seed)
+        self.device = SimulatedDevice(
+            seed=cfg.seed,
+            rate_hz=cfg.rate_hz,
+            speed=cfg.speed,
+            noise=cfg.noise,
+            operator=cfg.operator,
+        )
+        self.intrinsics: list[ImuIntrinsics] = [self.device.intrinsics]
+        self._extra_imus: list[SimulatedImu] = []
+        for _ in range(1, cfg.imus):
+            intr = ImuIntrinsics.random(self.rng, "si")
+            self.intrinsics.append(intr)
+            self._extra_imus.append(
+                SimulatedImu(
+                    intr,
+                    self.device.schedule,
+                    cfg.rate_hz,
+                    cfg.noise,
+                    self.device.gravity,
+                    seed=int(self.rng.integers(2**31)),
+                )
+            )
+        self.params: dict[str, list[Any]] = {}  # name → [value, type]
+        self._build_params()
+        self._names = list(self.params)
+        self._mav = mav.MAVLink(None, srcSystem=cfg.sysid, srcComponent=cfg.compid)
+        self._rx = mav.MAVLink(None)
+        self._rx.robust_parsing = True
+        self.intervals: dict[int, float | None] = {}  # msg id → interval µs (None: off)
+        default = 1e6 / cfg.rate_hz
+        if cfg.highres:
+            self.intervals[mav.MAVLINK_MSG_ID_HIGHRES_IMU] = default
+        else:
+            for msg_id in self._scaled_ids()[: cfg.imus]:
+                self.intervals[msg_id] = default
+        self._last_k: dict[int, int] = {}
+        self._lp_state: dict[int, np.ndarray] = {}
+        self._boot_t = 0.0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._server: socket.socket | None = None
+        self._client: socket.socket | None = None
+        self._unplug_now = threading.Event()
+        self.raw_log: list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = [
+            [] for _ in range(cfg.imus)
+        ]
+        self.clients = 0
+        self.saves = 0
+        self.param_sets = 0  # PARAM_SETs acted on (applied or refused)
+        self.param_set_requests = 0  # every PARAM_SET received, dropped ones included
+        self.messages_sent = 0
+        self.last_sent_usec: int | None = None  # time_usec of the last IMU sample sent
+
+    # ------------------------------------------------------------ param table
+    def _build_params(self) -> None:
+        cfg, p, rng = self.config, self.params, self.rng
+        if cfg.flavour == "ardupilot":
+            for i, intr in enumerate(self.intrinsics):
+                n = "" if i == 0 else str(i + 1)
+                off, scale, goff = self._previous_calibration(intr)
+                for k, axis in enumerate("XYZ"):
+                    p[f"INS_ACC{n}OFFS_{axis}"] = [_f32(off[k]), REAL32]
+                for k, axis in enumerate("XYZ"):
+                    p[f"INS_ACC{n}SCAL_{axis}"] = [_f32(scale[k]), REAL32]
+                for k, axis in enumerate("XYZ"):
+                    p[f"INS_GYR{n}OFFS_{axis}" if n else f"INS_GYROFFS_{axis}"] = [
+                        _f32(goff[k]),
+                        REAL32,
+                    ]
+                p[f"INS_ACC{n}_ID"] = [float(2753028 + 256 * i), INT32]
+                p[f"INS_GYR{n}_ID"] = [float(2752772 + 256 * i), INT32]
+            extras = {
+                "AHRS_ORIENTATION": (0, INT8),
+                "INS_GYR_CAL": (1, INT8),
+                "INS_ACC_BODYFIX": (2, INT8),
+                "INS_USE": (1, INT8),
+                "INS_GYRO_FILTER": (20, INT16),
+                "INS_ACCEL_FILTER": (20, INT16),
+                "SYSID_THISMAV": (cfg.sysid, INT16),
+                "SR0_RAW_SENS": (10, INT16),
+                "ARMING_CHECK": (1, INT32),
+                "LOG_BITMASK": (176126, INT32),
+                "BATT_CAPACITY": (3300, INT32),
+                "FRAME_CLASS": (1, INT8),
+                "ATC_RAT_RLL_P": (0.135, REAL32),
+                "ATC_RAT_RLL_I": (0.135, REAL32),
+                "ATC_RAT_PIT_P": (0.135, REAL32),
+                "ATC_RAT_YAW_P": (0.18, REAL32),
+                "ATC_ACCEL_R_MAX": (110000.0, REAL32),
+            }
+        else:
+            slot_of = list(range(cfg.imus))
+            if cfg.px4_swap_slots and cfg.imus >= 2:
+                slot_of[0], slot_of[1] = 1, 0
+            for s in range(4):
+                p[f"CAL_ACC{s}_ID"] = [0.0, INT32]
+                p[f"CAL_GYRO{s}_ID"] = [0.0, INT32]
+                for axis in "XYZ":
+                    p[f"CAL_ACC{s}_{axis}OFF"] = [0.0, REAL32]
+                    p[f"CAL_ACC{s}_{axis}SCALE"] = [1.0, REAL32]
+                    p[f"CAL_GYRO{s}_{axis}OFF"] = [0.0, REAL32]
+                p[f"CAL_ACC{s}_PRIO"] = [50.0, INT32]
+                p[f"CAL_ACC{s}_ROT"] = [-1.0, INT32]
+            for i, intr in enumerate(self.intrinsics):
+                s = slot_of[i]
+                off, scale, goff = self._previous_calibration(intr)
+                p[f"CAL_ACC{s}_ID"][0] = float(PX4_ACC_IDS[i])
+                p[f"CAL_GYRO{s}_ID"][0] = float(PX4_GYRO_IDS[i])
+                for k, axis in enumerate("XYZ"):
+                    p[f"CAL_ACC{s}_{axis}OFF"][0] = _f32(off[k])
+                    p[f"CAL_ACC{s}_{axis}SCALE"][0] = _f32(scale[k])
+                    p[f"CAL_GYRO{s}_{axis}OFF"][0] = _f32(goff[k])
+            extras = {
+                "SENS_BOARD_ROT": (0, INT32),
+                "SENS_BOARD_X_OFF": (0.0, REAL32),
+                "SENS_IMU_MODE": (1, INT32),
+                "SYS_AUTOSTART": (4001, INT32),
+                "MAV_SYS_ID": (cfg.sysid, INT32),
+                "IMU_GYRO_CUTOFF": (40.0, REAL32),
+                "MC_ROLLRATE_P": (0.15, REAL32),
+                "COM_ARM_IMU_ACC": (0.7, REAL32),
+            }
+        self.slot_of = list(range(cfg.imus)) if cfg.flavour == "ardupilot" else slot_of
+        for name, (value, ptype) in extras.items():
+            p[name] = [_f32(value) if ptype == REAL32 else float(value), ptype]
+        # a realistic table is long: fillers so PARAM_REQUEST_LIST has work to do
+        for k in range(60):
+            p[f"SIM_FILL_{k:02d}"] = [_f32(float(rng.normal())), REAL32]
+
+    def _previous_calibration(self, intr: ImuIntrinsics) -> tuple[np.ndarray, ...]:
+        """Parameter values of an earlier, slightly imperfect calibration (or factory ones)."""
+        if self.config.fresh:
+            return np.zeros(3), np.ones(3), np.zeros(3)
+        rng = self.rng
+        # truth: a = T K (raw + b) → the firmware's best is offset ≈ −b, scale ≈ diag(K)
+        off = np.clip(-intr.acc_bias + rng.normal(0, 0.03, 3), -3.4, 3.4)
+        scale = np.clip(intr.acc_scale * (1 + rng.normal(0, 0.003, 3)), 0.81, 1.19)
+        goff = -intr.gyro_bias + rng.normal(0, 0.002, 3)
+        return off, scale, goff
+
+    def _cal_names(self, i: int) -> tuple[list[str], list[str], list[str]]:
+        if self.config.flavour == "ardupilot":
+            n = "" if i == 0 else str(i + 1)
+            gyr = [f"INS_GYR{n}OFFS_{a}" if n else f"INS_GYROFFS_{a}" for a in "XYZ"]
+            return (
+                [f"INS_ACC{n}OFFS_{a}" for a in "XYZ"],
+                [f"INS_ACC{n}SCAL_{a}" for a in "XYZ"],
+                gyr,
+            )
+        s = self.slot_of[i]
+        return (
+            [f"CAL_ACC{s}_{a}OFF" for a in "XYZ"],
+            [f"CAL_ACC{s}_{a}SCALE" for a in "XYZ"],
+            [f"CAL_GYRO{s}_{a}OFF" for a in "XYZ"],
+        )
+
+    def current_calibration(self, i: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(accel offset, accel scale, gyro offset) the firmware applies to IMU ``i`` now."""
+        names = self._cal_names(i)
+        with self._lock:
+            return tuple(np.array([self.params[k][0] for k in group]) for group in names)  # type: ignore[return-value]
+
+    def correct(self, i: int, acc: np.ndarray, gyro: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The firmware's correction of raw (n, 3) samples of IMU ``i``."""
+        off, scale, goff = self.current_calibration(i)
+        if self.config.flavour == "ardupilot":
+            return scale * (acc - off), gyro - goff  # a = S ⊙ (a_raw − INS_ACCOFFS)
+        return (acc - off) * scale, gyro - goff  # a = (a_raw − CAL_ACCn_OFF) ⊙ SCALE
+
+    # ---------------------------------------------------------------- control
+    @property
+    def port(self) -> int:
+        assert self._server is not None, "start() the vehicle first"
+        return self._server.getsockname()[1]
+
+    @property
+    def url(self) -> str:
+        return f"tcp:{self.host}:{self.port}"
+
+    def device_string(self, **options: Any) -> str:
+        query = "&".join(f"{k}={v}" for k, v in options.items())
+        return f"mavlink:{self.url}" + (f"?{query}" if query else "")
+
+    def start(self) -> MavlinkVehicle:
+        server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        server.bind((self.host, self._want_port))
+        server.listen(1)
+        server.settimeout(0.1)
+        self._server = server
+        self.device.reset_clock()
+        self._thread = threading.Thread(target=self._run, name="sim-mavlink", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=3.0)
+        for sock in (self._client, self._server):
+            if sock is not None:
+                with contextlib.suppress(OSError):
+                    sock.close()
+
+    def __enter__(self) -> MavlinkVehicle:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def unplug(self) -> None:
+        """Drop the current client now (it sees the connection close)."""
+        self._unplug_now.set()
+
+    def reboot(self) -> None:
+        """Restart the firmware: its clock starts again from 0; ArduPilot with
+        INS_GYR_CAL=1 re-learns its gyro offsets."""
+        with self._lock:
+            self._boot_t = self.device.imu.index / self.config.rate_hz
+            self._last_k.clear()
+            if self.config.flavour == "ardupilot" and self.params["INS_GYR_CAL"][0] == 1:
+                for i, intr in enumerate(self.intrinsics):
+                    for name, b in zip(self._cal_names(i)[2], intr.gyro_bias, strict=True):
+                        self.params[name][0] = _f32(-b + float(self.rng.normal(0, 0.0005)))
+
+    def raw_samples(self, i: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Raw samples of IMU ``i`` sent so far (needs ``record_raw``): time_usec (n,)
+        int64, accel (n, 3) m/s², gyro (n, 3) rad/s."""
+        with self._lock:
+            log = list(self.raw_log[i])
+        if not log:
+            return np.empty(0, np.int64), np.empty((0, 3)), np.empty((0, 3))
+        return (
+            np.concatenate([x[0] for x in log]),
+            np.concatenate([x[1] for x in log]),
+            np.concatenate([x[2] for x in log]),
+        )
+
+    # ------------------------------------------------------------------- loop
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                client, _ = self._server.accept()  # type: ignore[union-attr]
+            except TimeoutError:
+                self._tick(None)  # the device clock runs on without a client
+                continue
+            except OSError:
+                return
+            self.clients += 1
+            self._client = client
+            client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._unplug_now.clear()
+            try:
+                self._serve(client)
+            except OSError:
+                pass  # the client went away
+            finally:
+                with contextlib.suppress(OSError):
+                    client.close()
+                self._client = None
+
+    def _serve(self, client: socket.socket) -> None:
+        cfg = self.config
+        connected = time.monotonic()
+        next_hb = connected
+        self._rx = mav.MAVLink(None)
+        self._rx.robust_parsing = True
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if self._unplug_now.is_set() or (
+                cfg.unplug_after_s is not None and now - connected >= cfg.unplug_after_s
+            ):
+                return
+            out: list[bytes] = []
+            if now >= next_hb:
+                next_hb = now + 1.0
+                out.append(self._pack(self._heartbeat()))
+            ready, _, _ = select.select([client], [], [], TICK_S)
+            if ready:
+                data = client.recv(65536)
+                if not data:
+                    return
+                for msg in self._rx.parse_buffer(data) or []:
+                    out.extend(self._handle(msg))
+            out.extend(self._tick(client))
+            if out:
+                client.sendall(b"".join(out))
+
+    def _pack(self, msg: Any) -> bytes:
+        data = msg.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) % 256
+        self.messages_sent += 1
+        return data
+
+    def _heartbeat(self) -> Any:
+        autopilot = (
+            mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+            if self.config.flavour == "ardupilot"
+            else mav.MAV_AUTOPILOT_PX4
+        )
+        return mav.MAVLink_heartbeat_message(
+            mav.MAV_TYPE_QUADROTOR, autopilot, 0, 0, mav.MAV_STATE_STANDBY, 3
+        )
+
+    # ----------------------------------------------------------------- stream
+    def _scaled_ids(self) -> list[int]:
+        return [
+            mav.MAVLINK_MSG_ID_SCALED_IMU,
+            mav.MAVLINK_MSG_ID_SCALED_IMU2,
+            mav.MAVLINK_MSG_ID_SCALED_IMU3,
+        ]
+
+    def _supported(self, msg_id: int) -> bool:
+        if msg_id == mav.MAVLINK_MSG_ID_HIGHRES_IMU:
+            return self.config.highres
+        if msg_id in self._scaled_ids():
+            return self._scaled_ids().index(msg_id) < self.config.imus
+        return msg_id == mav.MAVLINK_MSG_ID_RAW_IMU and self.config.flavour == "ardupilot"
+
+    def _tick(self, client: socket.socket | None) -> list[bytes]:
+        """Sample what is due; with a client, the IMU messages to send."""
+        s0 = self.device.due_samples()
+        n = len(s0["t"])
+        if n == 0:
+            return []
+        samples = [s0] + [imu.sample(n) for imu in self._extra_imus]
+        with self._lock:
+            t_dev = s0["t"] - self._boot_t
+            usec = np.rint(t_dev * 1e6).astype(np.int64)
+            if self.config.record_raw:
+                for i, s in enumerate(samples):
+                    self.raw_log[i].append((usec, s["accel"], s["gyro"]))
+        if client is None:
+            return []
+        out: list[bytes] = []
+        ms = np.floor(t_dev * 1e3 + 1e-6).astype(np.int64) & 0xFFFFFFFF
+        temp = s0["temp"]
+        corrected = [self.correct(i, s["accel"], s["gyro"]) for i, s in enumerate(samples)]
+        if self.config.lowpass_hz:
+            corrected = [self._lowpass(i, a, g) for i, (a, g) in enumerate(corrected)]
+        for msg_id, interval in list(self.intervals.items()):
+            if interval is None:
+                continue
+            sel = self._due(msg_id, t_dev, interval)
+            if sel.size == 0:
+                continue
+            self.last_sent_usec = int(usec[sel[-1]])
+            if msg_id == mav.MAVLINK_MSG_ID_HIGHRES_IMU:
+                for i, (acc, gyr) in enumerate(corrected):
+                    out.extend(self._highres(i, usec[sel], acc[sel], gyr[sel], temp[sel]))
+            elif msg_id in self._scaled_ids():
+                i = self._scaled_ids().index(msg_id)
+                acc, gyr = corrected[i]
+                out.extend(self._scaled(msg_id, ms[sel], acc[sel], gyr[sel], temp[sel]))
+            elif msg_id == mav.MAVLINK_MSG_ID_RAW_IMU:
+                acc, gyr = corrected[0]
+                out.extend(self._raw(usec[sel], acc[sel], gyr[sel], temp[sel]))
+        return out
+
+    def _lowpass(self, i: int, acc: np.ndarray, gyr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """First-order low-pass at ``lowpass_hz`` (state kept across ticks), like the
+        firmware's filtering of what it streams."""
+        x = np.hstack([acc, gyr])
+        rc = 1.0 / (2 * np.pi * float(self.config.lowpass_hz))
+        alpha = (1.0 / self.config.rate_hz) / (rc + 1.0 / self.config.rate_hz)
+        b, a = [alpha], [1.0, alpha - 1.0]
+        state = self._lp_state.get(i)
+        if state is None:
+            state = lfilter_zi(b, a)[:, None] * x[:1]
+        y, self._lp_state[i] = lfilter(b, a, x, axis=0, zi=state)
+        return y[:, :3], y[:, 3:]
+
+    def _due(self, msg_id: int, t: np.ndarray, interval_us: float) -> np.ndarray:
+        """Indices of the samples to send at ``interval_us`` (decimation of the sample stream)."""
+        k = np.floor(t * 1e6 / interval_us + 1e-6).astype(np.int64)
+        last = self._last_k.get(msg_id, -1)
+        prev = np.concatenate([[last], k[:-1]])
+        sel = np.flatnonzero(k != prev)
+        self._last_k[msg_id] = int(k[-1])
+        return sel
+
+    def _highres(self, i, usec, acc, gyr, temp) -> list[bytes]:
+        rows = np.column_stack([acc, gyr]).tolist()
+        return [
+            self._pack(
+                mav.MAVLink_highres_imu_message(
+                    int(u), *row, 0.0, 0.0, 0.0, 1013.0, 0.0, 0.0, float(tc), 0x1E3F, i
+                )
+            )
+            for u, row, tc in zip(usec.tolist(), rows, temp.tolist(), strict=True)
+        ]
+
+    @staticmethod
+    def _int16(values: np.ndarray, lsb: float) -> np.ndarray:
+        # the firmware's (int16_t) cast: truncation toward zero
+        return np.clip(np.trunc(values / lsb), -32768, 32767).astype(np.int64)
+
+    def _scaled(self, msg_id, ms, acc, gyr, temp) -> list[bytes]:
+        cls = {
+            mav.MAVLINK_MSG_ID_SCALED_IMU: mav.MAVLink_scaled_imu_message,
+            mav.MAVLINK_MSG_ID_SCALED_IMU2: mav.MAVLink_scaled_imu2_message,
+            mav.MAVLINK_MSG_ID_SCALED_IMU3: mav.MAVLink_scaled_imu3_message,
+        }[msg_id]
+        a, g = self._int16(acc, MILLI_G).tolist(), self._int16(gyr, 1e-3).tolist()
+        cdeg = np.maximum(np.rint(temp * 100), 1).astype(np.int64).tolist()
+        return [
+            self._pack(cls(int(t), *ai, *gi, 0, 0, 0, tc))
+            for t, ai, gi, tc in zip(ms.tolist(), a, g, cdeg, strict=True)
+        ]
+
+    def _raw(self, usec, acc, gyr, temp) -> list[bytes]:
+        a, g = self._int16(acc, MILLI_G).tolist(), self._int16(gyr, 1e-3).tolist()
+        cdeg = np.maximum(np.rint(temp * 100), 1).astype(np.int64).tolist()
+        return [
+            self._pack(mav.MAVLink_raw_imu_message(int(u), *ai, *gi, 0, 0, 0, 0, tc))
+            for u, ai, gi, tc in zip(usec.tolist(), a, g, cdeg, strict=True)
+        ]
+
+    # --------------------------------------------------------------- requests
+    def _handle(self, msg: Any) -> list[bytes]:
+        kind = msg.get_type()
+        if kind == "PARAM_REQUEST_READ":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            if msg.param_index >= 0 and not name:
+                if msg.param_index < len(self._names):
+                    return [self._param_value(self._names[msg.param_index])]
+                return []
+            return [self._param_value(name)] if name in self.params else []
+        if kind == "PARAM_REQUEST_LIST":
+            keep = self.rng.random(len(self._names)) >= self.config.list_drop
+            return [self._param_value(n) for n, k in zip(self._names, keep, strict=True) if k]
+        if kind == "PARAM_SET":
+            return self._param_set(msg)
+        if kind == "COMMAND_LONG":
+            return self._command(msg)
+        return []
+
+    def _wire_value(self, value: float, ptype: int) -> float:
+        if ptype != REAL32 and self.config.flavour == "px4":
+            # PX4: the int32's bytes in the float field
+            return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return float(value)  # ArduPilot: (float)int_value
+
+    def _param_value(self, name: str) -> bytes:
+        with self._lock:
+            value, ptype = self.params[name]
+        return self._pack(
+            mav.MAVLink_param_value_message(
+                name.encode(),
+                self._wire_value(value, ptype),
+                ptype,
+                len(self._names),
+                self._names.index(name),
+            )
+        )
+
+    def _param_set(self, msg: Any) -> list[bytes]:
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+        self.param_set_requests += 1
+        if name not in self.params or name in self.config.drop_param_set:
+            return []  # unknown params get no answer; dropped ones vanish
+        self.param_sets += 1
+        _value, ptype = self.params[name]
+        if ptype == REAL32:
+            new = _f32(float(msg.param_value))
+        elif self.config.flavour == "px4":
+            buf = bytes(msg.get_msgbuf())
+            head = 10 if buf[0] == 0xFD else 6
+            new = float(struct.unpack("<i", buf[head : head + 4].ljust(4, b"\0"))[0])
+        else:
+            new = float(round(msg.param_value))
+        reason = self.config.refuse.get(name) or self._range_error(name, new)
+        if reason:
+            text = reason[:50].encode()
+            return [
+                self._pack(mav.MAVLink_statustext_message(mav.MAV_SEVERITY_WARNING, text)),
+                self._param_value(name),  # the old value, unchanged
+            ]
+        if name in self.config.clamp:  # a firmware that silently limits the value
+            lo, hi = self.config.clamp[name]
+            new = _f32(min(max(new, lo), hi))
+        with self._lock:
+            self.params[name][0] = new
+        return [self._param_value(name)]
+
+    def _range_error(self, name: str, value: float) -> str | None:
+        if self.config.flavour != "ardupilot" or not name.startswith("INS_ACC"):
+            return None
+        if "OFFS" in name and not -3.5 <= value <= 3.5:
+            return f"{name} {value:g} out of range -3.5..3.5"
+        if "SCAL" in name and not 0.8 <= value <= 1.2:
+            return f"{name} {value:g} out of range 0.8..1.2"
+        return None
+
+    def _command(self, msg: Any) -> list[bytes]:
+        cmd = int(msg.command)
+        result, out = mav.MAV_RESULT_ACCEPTED, []
+        if cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval = int(msg.param1), float(msg.param2)
+            if not self._supported(msg_id):
+                result = mav.MAV_RESULT_UNSUPPORTED
+            else:
+                if interval < 0:
+                    self.intervals[msg_id] = None
+                else:
+                    fastest = 1e6 / self.config.rate_hz
+                    self.intervals[msg_id] = max(interval or fastest, fastest)
+                self._last_k.pop(msg_id, None)
+        elif cmd in (mav.MAV_CMD_REQUEST_MESSAGE, mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            if cmd == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES or int(msg.param1) == (
+                mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+            ):
+                out.append(self._pack(self._autopilot_version()))
+            else:
+                result = mav.MAV_RESULT_UNSUPPORTED
+        elif cmd == mav.MAV_CMD_PREFLIGHT_STORAGE:
+            self.saves += 1
+        else:
+            result = mav.MAV_RESULT_UNSUPPORTED
+        out.append(self._pack(mav.MAVLink_command_ack_message(cmd, result)))
+        return out
+
+    def _autopilot_version(self) -> Any:
+        major, minor, patch = FLIGHT_SW[self.config.flavour]
+        version = (major << 24) | (minor << 16) | (patch << 8) | 255
+        uid_rng = np.random.default_rng(self.config.seed + 1000)
+        uid2 = [int(b) for b in uid_rng.integers(0, 256, 12)] + [0] * 6
+        uid = int.from_bytes(bytes(uid2[:8]), "little")
+        caps = mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+        caps |= (
+            mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            if self.config.flavour == "ardupilot"
+            else mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+        )
+        return mav.MAVLink_autopilot_version_message(
+            caps, version, 0, 0, 0x0009, [0] * 8, [0] * 8, [0] * 8, 0x1209, 0x5741, uid, uid2
+        )
+
+    def truth(self) -> list[dict[str, Any]]:
+        """Intrinsics of each IMU (DESIGN section 2 convention, raw in SI)."""
+        return [intr.to_json() for intr in self.intrinsics]

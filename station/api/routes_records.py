@@ -1,0 +1,135 @@
+"""Stored calibrations and their exports; devices and plans; health and metrics."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Depends, Path, Query, Request
+from fastapi.responses import JSONResponse, PlainTextResponse, Response
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+
+from station import __version__
+from station.api.catalog import discover_ports, load_device_profiles, load_plans
+from station.api.errors import ApiError, responses
+from station.api.models import CalibrationOut, CalibrationSummary, DevicesOut, Health, PlanOut
+from station.api.services import Services, get_services
+from station.exports import export_calibration
+from station.storage import TERMINAL_STATES
+
+router = APIRouter()
+Svc = Annotated[Services, Depends(get_services)]
+CalId = Annotated[int, Path(ge=1, le=2**31 - 1, description="calibration id")]
+
+
+def _calibration(svc: Services, calibration_id: int) -> dict[str, Any]:
+    row = svc.require_store().get_calibration(calibration_id)
+    if row is None:
+        raise ApiError(
+            404,
+            "calibration_not_found",
+            f"no calibration {calibration_id}",
+            hint="list them with GET /api/calibrations?serial=...",
+        )
+    return row
+
+
+@router.get(
+    "/api/calibrations",
+    response_model=list[CalibrationSummary],
+    tags=["calibrations"],
+    summary="stored calibrations, newest first",
+)
+def list_calibrations(
+    svc: Svc,
+    serial: Annotated[str | None, Query(max_length=200)] = None,
+    session: Annotated[str | None, Query(max_length=64)] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> list[dict[str, Any]]:
+    return svc.require_store().list_calibrations(serial or None, session_id=session, limit=limit)
+
+
+@router.get(
+    "/api/calibrations/{calibration_id}",
+    response_model=CalibrationOut,
+    responses=responses(404),
+    tags=["calibrations"],
+    summary="one stored calibration with its record",
+)
+def get_calibration(calibration_id: CalId, svc: Svc) -> dict[str, Any]:
+    return _calibration(svc, calibration_id)
+
+
+@router.get(
+    "/api/calibrations/{calibration_id}/export",
+    response_class=PlainTextResponse,
+    responses={200: {"content": {"text/plain": {}, "application/json": {}}}} | responses(404, 422),
+    tags=["calibrations"],
+    summary="the calibration as a file for another tool",
+)
+def export(
+    calibration_id: CalId,
+    svc: Svc,
+    format: Annotated[
+        Literal["json", "ardupilot", "ardupilot-mavproxy", "px4", "imutk"], Query()
+    ] = "json",
+    sensor: Annotated[Literal["accelerometer", "gyroscope"], Query()] = "accelerometer",
+    imu: Annotated[int, Query(ge=1, le=3, description="ArduPilot IMU 1..3 / PX4 slot + 1")] = 1,
+) -> Response:
+    """``ardupilot``: Mission Planner ``NAME,VALUE``; ``ardupilot-mavproxy``: ``NAME VALUE``;
+    ``px4``: QGroundControl ``.params``; ``imutk``: ``.calib`` of one ``sensor``."""
+    out = export_calibration(_calibration(svc, calibration_id), format, sensor=sensor, imu=imu)
+    return Response(
+        out.content,
+        media_type=out.media_type,
+        headers={"Content-Disposition": f'attachment; filename="{out.filename}"'},
+    )
+
+
+@router.get("/api/devices", response_model=DevicesOut, tags=["devices"])
+def devices(svc: Svc) -> dict[str, Any]:
+    """Configured device profiles (configs/devices) and discovered ports."""
+    profiles = load_device_profiles(svc.settings.devices_dir)
+    return {"profiles": list(profiles.values()), "ports": discover_ports()}
+
+
+@router.get("/api/plans", response_model=list[PlanOut], tags=["devices"])
+def plans(svc: Svc) -> list[dict[str, Any]]:
+    """Pose plans (configs/plans)."""
+    return load_plans(svc.settings.plans_dir)
+
+
+@router.get(
+    "/healthz",
+    response_model=Health,
+    responses={503: {"model": Health, "description": "database unreachable"}},
+    tags=["service"],
+)
+def healthz(svc: Svc) -> JSONResponse:
+    """Liveness, and whether the database answers."""
+    db = svc.store is not None and svc.store.ping()
+    try:
+        live = sum(1 for s in svc.live_snapshots() if s.get("state") not in TERMINAL_STATES)
+    except Exception:
+        live = 0
+    body = Health(
+        status="ok" if db else "degraded",
+        database=db,
+        sessions_engine=svc.has_manager,
+        version=__version__,
+        station_id=svc.settings.station_id,
+        live_sessions=live,
+    )
+    return JSONResponse(body.model_dump(), status_code=200 if db else 503)
+
+
+@router.get(
+    "/metrics",
+    response_class=PlainTextResponse,
+    responses={200: {"content": {"text/plain": {}}}},
+    tags=["service"],
+)
+def metrics(request: Request) -> Response:
+    """Prometheus text exposition."""
+    metrics = request.app.state.metrics
+    metrics.refresh()
+    return Response(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)

@@ -1,0 +1,271 @@
+"""Pose coverage and next-best-pose guidance for the multi-position method (pure numpy).
+
+The accelerometer cost of DESIGN section 2 only sees the *norm* of the
+calibrated specific force, ``e = |Ta Ka (a + ba)| - g``, so the unknown true
+gravity direction of each pose drops out and the 9 intrinsics
+``[a_yz, a_zy, a_zx, s_x, s_y, s_z, b_x, b_y, b_z]`` are the only parameters.
+For a pose with body-frame gravity direction ``u`` (unit vector, the
+direction the accelerometer reads at rest), ``r = Ta Ka (a + b) = g u`` and
+
+    de/db_j   = (u^T Ta Ka)_j
+    de/ds_j   = (u^T Ta)_j (a + b)_j
+    de/da_yz  = -u_x s_y (a + b)_y
+    de/da_zy  = +u_x s_z (a + b)_z
+    de/da_zx  = -u_y s_z (a + b)_z
+
+With ``n`` samples of white noise ``sigma`` (raw units) averaged per pose the
+pose adds ``n / sigma^2 * J^T J`` to the Fisher information.
+
+* :func:`accel_jacobian` / :func:`fisher_information` — the above, vectorised over poses.
+* :func:`coverage` — D-efficiency of the poses so far against a uniform sphere
+  (1.0 = as informative per pose as poses spread evenly over the sphere; 0 with
+  fewer than 9 poses or all poses in one plane) and the least determined parameter.
+* :func:`next_best_direction` — the candidate gravity direction that most
+  reduces the largest (prior-normalised) parameter uncertainty, with gyro
+  excitation as the tie-breaker.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+#: parameter names in DESIGN section 2 order (covariance rows of the accel fit)
+ACCEL_PARAMETERS: tuple[str, ...] = (
+    "accelerometer.misalignment.a_yz",
+    "accelerometer.misalignment.a_zy",
+    "accelerometer.misalignment.a_zx",
+    "accelerometer.scale.s_x",
+    "accelerometer.scale.s_y",
+    "accelerometer.scale.s_z",
+    "accelerometer.bias.b_x",
+    "accelerometer.bias.b_y",
+    "accelerometer.bias.b_z",
+)
+
+#: prior 1-sigma of each parameter for a MEMS accelerometer with SI raw units
+#: (misalignment rad, relative scale, bias m/s²); only used to compare parameters
+#: of different units with each other and to regularise before 9 poses exist.
+DEFAULT_PRIOR_STD = np.array([0.05, 0.05, 0.05, 0.1, 0.1, 0.1, 1.0, 1.0, 1.0])
+
+
+def fibonacci_sphere(n: int) -> np.ndarray:
+    """(n, 3) unit vectors spread evenly over the sphere (deterministic lattice)."""
+    if n < 1:
+        raise ValueError("fibonacci_sphere needs n >= 1")
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    r = np.sqrt(np.clip(1.0 - z * z, 0.0, None))
+    phi = i * math.pi * (3.0 - math.sqrt(5.0))
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def _unit_rows(v: np.ndarray) -> np.ndarray:
+    v = np.atleast_2d(np.asarray(v, dtype=float))
+    if v.shape[-1] != 3:
+        raise ValueError(f"directions must have shape (m, 3), not {v.shape}")
+    norm = np.linalg.norm(v, axis=1, keepdims=True)
+    if np.any(norm < 1e-12):
+        raise ValueError("a gravity direction has zero length")
+    return v / norm
+
+
+def accel_jacobian(
+    gravity_dirs: np.ndarray,
+    misalignment: np.ndarray | None = None,
+    scale: np.ndarray | None = None,
+    gravity: float = 9.80665,
+) -> np.ndarray:
+    """Jacobian of the norm residual at each pose.
+
+    The bias does not appear: J depends on the raw reading only through
+    ``a + b``, which is fixed by the pose (``Ta Ka (a + b) = g u``).
+
+    Args:
+        gravity_dirs: (m, 3) body-frame gravity directions (normalised here).
+        misalignment, scale: (3,) current estimate (DESIGN section 2
+            convention; default zeros and ones, i.e. raw in SI units).
+        gravity: local g, m/s².
+
+    Returns:
+        (m, 9) d e / d theta in the order of :data:`ACCEL_PARAMETERS`.
+    """
+    u = _unit_rows(gravity_dirs)
+    mis = np.zeros(3) if misalignment is None else np.asarray(misalignment, float)
+    s = np.ones(3) if scale is None else np.asarray(scale, float)
+    a_yz, a_zy, a_zx = mis
+    t = np.array([[1.0, -a_yz, a_zy], [0.0, 1.0, -a_zx], [0.0, 0.0, 1.0]])
+    tk = t * s[None, :]
+    # a + b for the raw reading that the current model maps to g u
+    apb = np.linalg.solve(tk, (gravity * u).T).T  # (m, 3)
+    ut = u @ t  # (m, 3)
+    jac = np.empty((u.shape[0], 9))
+    jac[:, 0] = -u[:, 0] * s[1] * apb[:, 1]
+    jac[:, 1] = u[:, 0] * s[2] * apb[:, 2]
+    jac[:, 2] = -u[:, 1] * s[2] * apb[:, 2]
+    jac[:, 3:6] = ut * apb
+    jac[:, 6:9] = u @ tk
+    return jac
+
+
+def fisher_information(
+    gravity_dirs: np.ndarray,
+    samples_per_pose: np.ndarray | float = 300.0,
+    noise_std: float = 0.01,
+    **model: object,
+) -> np.ndarray:
+    """(9, 9) Fisher information of the accel intrinsics from static poses.
+
+    ``samples_per_pose``: scalar or (m,) samples averaged per pose;
+    ``noise_std``: white noise per sample and axis (raw units); ``model``:
+    keyword arguments of :func:`accel_jacobian`.
+    """
+    dirs = np.atleast_2d(np.asarray(gravity_dirs, float))
+    if dirs.size == 0:
+        return np.zeros((9, 9))
+    jac = accel_jacobian(dirs, **model)  # type: ignore[arg-type]
+    w = np.broadcast_to(np.asarray(samples_per_pose, float), (jac.shape[0],)) / noise_std**2
+    return (jac * w[:, None]).T @ jac
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """How well the poses so far determine the accelerometer model.
+
+    ``score``: D-efficiency against poses spread uniformly over the sphere, in
+    [0, 1]; ``worst_parameter``: name of the parameter with the largest
+    prior-normalised posterior std; ``normalised_std``: (9,) those stds
+    (1.0 = nothing learnt beyond the prior).
+    """
+
+    score: float
+    worst_parameter: str
+    normalised_std: np.ndarray
+
+    def as_dict(self) -> dict[str, object]:
+        return {"score": round(self.score, 4), "worst_parameter": self.worst_parameter}
+
+
+_UNIFORM_CACHE: dict[float, float] = {}
+
+
+def _uniform_logdet(gravity: float) -> float:
+    """log det of the per-pose information of a uniform sphere design (unit weights)."""
+    if gravity not in _UNIFORM_CACHE:
+        jac = accel_jacobian(fibonacci_sphere(2000), gravity=gravity)
+        sign, logdet = np.linalg.slogdet(jac.T @ jac / jac.shape[0])
+        _UNIFORM_CACHE[gravity] = float(logdet) if sign > 0 else -math.inf
+    return _UNIFORM_CACHE[gravity]
+
+
+def _normalised_information(
+    gravity_dirs: np.ndarray,
+    samples_per_pose: np.ndarray | float,
+    noise_std: float,
+    prior_std: np.ndarray,
+    gravity: float,
+) -> np.ndarray:
+    fisher = fisher_information(gravity_dirs, samples_per_pose, noise_std, gravity=gravity)
+    return fisher * np.outer(prior_std, prior_std)
+
+
+def coverage(
+    gravity_dirs: np.ndarray,
+    samples_per_pose: np.ndarray | float = 300.0,
+    noise_std: float = 0.01,
+    prior_std: np.ndarray = DEFAULT_PRIOR_STD,
+    gravity: float = 9.80665,
+) -> Coverage:
+    """Coverage of the poses so far; see :class:`Coverage`. ``gravity_dirs``: (m, 3)."""
+    dirs = np.asarray(gravity_dirs, float).reshape(-1, 3)
+    prior_std = np.asarray(prior_std, float)
+    score = 0.0
+    if dirs.shape[0] >= 9:
+        jac = accel_jacobian(dirs, gravity=gravity)
+        sign, logdet = np.linalg.slogdet(jac.T @ jac / dirs.shape[0])
+        if sign > 0:
+            score = float(min(1.0, math.exp((logdet - _uniform_logdet(gravity)) / 9.0)))
+    info = _normalised_information(dirs, samples_per_pose, noise_std, prior_std, gravity)
+    cov = np.linalg.inv(info + np.eye(9))
+    nstd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    return Coverage(score, ACCEL_PARAMETERS[int(np.argmax(nstd))], nstd)
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angles (degrees) between rows of ``a`` (m, 3) and rows of ``b`` (k, 3): (m, k)."""
+    cos = np.clip(_unit_rows(a) @ _unit_rows(b).T, -1.0, 1.0)
+    return np.degrees(np.arccos(cos))
+
+
+def next_best_direction(
+    gravity_dirs: np.ndarray,
+    *,
+    current: np.ndarray | None = None,
+    min_separation_deg: float = 20.0,
+    candidates: np.ndarray | None = None,
+    samples_per_pose: float = 300.0,
+    noise_std: float = 0.01,
+    prior_std: np.ndarray = DEFAULT_PRIOR_STD,
+    gravity: float = 9.80665,
+    gyro_tie_tolerance: float = 0.05,
+) -> np.ndarray:
+    """The gravity direction (3,) to prompt next.
+
+    Among candidates (default: 1000 directions evenly over the sphere) at least
+    ``min_separation_deg`` + 5° from every earlier pose, take the one that after
+    adding it minimises the largest prior-normalised posterior std of the 9
+    accelerometer parameters (rank-1 Sherman–Morrison update for all
+    candidates at once). Candidates within ``gyro_tie_tolerance`` (relative)
+    of the best are then ranked by gyro excitation: the smallest eigenvalue of
+    the sum of (angle · axis)(angle · axis)^T over the rotations so far plus
+    the rotation from ``current`` (the present gravity direction) to the
+    candidate, so consecutive motions turn about all three gyro axes.
+    """
+    dirs = np.asarray(gravity_dirs, float).reshape(-1, 3)
+    cand = fibonacci_sphere(1000) if candidates is None else _unit_rows(candidates)
+    prior_std = np.asarray(prior_std, float)
+    if dirs.shape[0]:
+        far = angle_deg(cand, dirs).min(axis=1) >= min_separation_deg + 5.0
+        if not far.any():
+            far = angle_deg(cand, dirs).min(axis=1) >= min_separation_deg
+        if far.any():
+            cand = cand[far]
+    info = _normalised_information(dirs, samples_per_pose, noise_std, prior_std, gravity)
+    cov = np.linalg.inv(info + np.eye(9))
+    jac = accel_jacobian(cand, gravity=gravity) * prior_std[None, :]  # normalised columns
+    w = samples_per_pose / noise_std**2
+    cj = jac @ cov  # (k, 9)
+    denom = 1.0 / w + np.einsum("ij,ij->i", jac, cj)
+    new_var = np.diag(cov)[None, :] - cj * cj / denom[:, None]
+    crit = np.sqrt(np.clip(new_var, 0.0, None)).max(axis=1)
+    best = crit.min()
+    near = np.flatnonzero(crit <= best * (1.0 + gyro_tie_tolerance) + 1e-15)
+    if current is None or near.size == 1 or dirs.shape[0] == 0:
+        return cand[near[np.argmin(crit[near])]]
+    return cand[near[_most_gyro_excitation(dirs, np.asarray(current, float), cand[near])]]
+
+
+def rotation_vectors(path: np.ndarray) -> np.ndarray:
+    """Shortest rotation vectors (m-1, 3) between consecutive gravity directions (m, 3), rad."""
+    p = _unit_rows(path)
+    if p.shape[0] < 2:
+        return np.zeros((0, 3))
+    a, b = p[:-1], p[1:]
+    axis = np.cross(a, b)
+    sin = np.linalg.norm(axis, axis=1)
+    ang = np.arctan2(sin, np.einsum("ij,ij->i", a, b))
+    return axis / np.where(sin > 1e-12, sin, 1.0)[:, None] * ang[:, None]
+
+
+def _most_gyro_excitation(dirs: np.ndarray, current: np.ndarray, cand: np.ndarray) -> int:
+    rv = rotation_vectors(dirs)
+    base = rv.T @ rv
+    cur = _unit_rows(current)[0]
+    axis = np.cross(np.broadcast_to(cur, cand.shape), cand)
+    sin = np.linalg.norm(axis, axis=1)
+    ang = np.arctan2(sin, cand @ cur)
+    v = axis / np.where(sin > 1e-12, sin, 1.0)[:, None] * ang[:, None]
+    mats = base[None, :, :] + v[:, :, None] * v[:, None, :]
+    return int(np.argmax(np.linalg.eigvalsh(mats)[:, 0]))

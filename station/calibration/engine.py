@@ -1,0 +1,579 @@
+"""The calibration entry point: a recording's arrays in, a record of DESIGN section 3 out.
+
+Pipeline: validate → static detection with its threshold sweep → robust
+accelerometer fit on interval statistics → gyro bias from the initial still
+period → gyro fit on the motions between static intervals (accelerometer
+uncertainty carried over) → noise (Allan) of the still period → quality flags.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from station.calibration import accel_fit, gyro_fit, noise, quality, units
+from station.calibration.errors import InvalidInputError
+from station.calibration.model import accel_dr_dtheta, accel_matrix, gyro_matrix
+from station.calibration.static_detection import (
+    DetectorConfig,
+    StaticIntervals,
+    detect_static,
+    sample_rate,
+)
+
+Progress = Callable[[str, float], None]
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """What to fit.
+
+    accel_model: ``full`` | ``scale_bias`` (misalignment fixed at 0).
+    gyro_model: ``full`` | ``scale_bias`` | ``bias`` (T = I, K = nominal scale of
+    the detected unit; only the bias from the still period).
+    refine_gyro_bias: fit the gyro bias jointly, with the still-period estimate as a prior.
+    robust: drop (and report) poses and motions whose residual is an outlier.
+    """
+
+    accel_model: str = "full"
+    gyro_model: str = "full"
+    refine_gyro_bias: bool = True
+    robust: bool = True
+    outlier_sigma: float = 5.0
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+
+    def __post_init__(self) -> None:
+        if self.accel_model not in ("full", "scale_bias"):
+            raise InvalidInputError(
+                f"accel_model must be 'full' or 'scale_bias', not {self.accel_model!r}"
+            )
+        if self.gyro_model not in ("full", "scale_bias", "bias"):
+            raise InvalidInputError(
+                f"gyro_model must be 'full', 'scale_bias' or 'bias', not {self.gyro_model!r}"
+            )
+
+
+@dataclass
+class CalibrationResult:
+    """Everything the fit found. Arrays in DESIGN section 2 order; matrices (3, 3)
+    with ``a_body = accel_matrix @ (a_raw − accel_offset)`` (likewise gyro)."""
+
+    accel_theta: np.ndarray
+    accel_std: np.ndarray
+    accel_cov: np.ndarray
+    gyro_theta: np.ndarray
+    gyro_std: np.ndarray
+    gyro_cov: np.ndarray
+    accel_residual_rms: float
+    gyro_residual_rms: float
+    gravity: float
+    samples: int
+    rate_hz: float
+    intervals: StaticIntervals
+    options: FitOptions
+    poses: list[dict]
+    motions: list[dict]
+    flags: list[dict]
+    noise: dict
+    units: dict
+    timings: dict
+    details: dict = field(default_factory=dict)
+
+    @property
+    def accel_matrix(self) -> np.ndarray:
+        return accel_matrix(self.accel_theta)
+
+    @property
+    def accel_offset(self) -> np.ndarray:
+        return -self.accel_theta[6:9].copy()
+
+    @property
+    def gyro_matrix(self) -> np.ndarray:
+        return gyro_matrix(self.gyro_theta)
+
+    @property
+    def gyro_offset(self) -> np.ndarray:
+        return -self.gyro_theta[9:12].copy()
+
+    @property
+    def static_intervals(self) -> int:
+        return len(self.intervals)
+
+    def apply(self, accel: np.ndarray, gyro: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Calibrate raw (n, 3) samples to body-frame m/s² and rad/s."""
+        return (accel - self.accel_offset) @ self.accel_matrix.T, (
+            gyro - self.gyro_offset
+        ) @ self.gyro_matrix.T
+
+    def to_record(self) -> dict[str, Any]:
+        """DESIGN section 3 record plus extras (docs/contracts.md section 1); JSON-serialisable."""
+        a, g = self.accel_theta, self.gyro_theta
+        sa, sg = self.accel_std, self.gyro_std
+        return {
+            "schema": "station.calibration/1",
+            "model": "tedaldi",
+            "gravity": float(self.gravity),
+            "samples": int(self.samples),
+            "rate_hz": float(self.rate_hz),
+            "static_intervals": len(self.intervals),
+            "accelerometer": {
+                "misalignment": a[0:3].tolist(),
+                "scale": a[3:6].tolist(),
+                "bias": a[6:9].tolist(),
+                "matrix": self.accel_matrix.tolist(),
+                "offset": self.accel_offset.tolist(),
+                "std": {
+                    "misalignment": sa[0:3].tolist(),
+                    "scale": sa[3:6].tolist(),
+                    "bias": sa[6:9].tolist(),
+                },
+                "residual_rms": float(self.accel_residual_rms),
+                "model": self.options.accel_model,
+            },
+            "gyroscope": {
+                "misalignment": g[0:6].tolist(),
+                "scale": g[6:9].tolist(),
+                "bias": g[9:12].tolist(),
+                "matrix": self.gyro_matrix.tolist(),
+                "offset": self.gyro_offset.tolist(),
+                "std": {
+                    "misalignment": sg[0:6].tolist(),
+                    "scale": sg[6:9].tolist(),
+                    "bias": sg[9:12].tolist(),
+                },
+                "residual_rms": float(self.gyro_residual_rms),
+                "model": self.options.gyro_model,
+            },
+            "timings_s": {k: float(v) for k, v in self.timings.items()},
+            "quality": {"flags": self.flags, **self.details.get("quality", {})},
+            "detector": self.details.get("detector", {}),
+            "poses": self.poses,
+            "motions": self.motions,
+            "noise": self.noise,
+            "units": self.units,
+        }
+
+
+# ------------------------------------------------------------------- validation
+def _validate(
+    t: Any, accel: Any, gyro: Any, gravity: float, init_s: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    try:
+        t = np.asarray(t, dtype=float)
+        accel = np.asarray(accel, dtype=float)
+        gyro = np.asarray(gyro, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"the recording is not numeric: {exc}") from exc
+    if t.ndim != 1:
+        raise InvalidInputError(f"t must have shape (n,), not {t.shape}")
+    for name, x in (("accel", accel), ("gyro", gyro)):
+        if x.ndim != 2 or x.shape[1] != 3 or x.shape[0] != t.shape[0]:
+            raise InvalidInputError(
+                f"{name} must have shape ({t.shape[0]}, 3) like t, not {x.shape}",
+                hint="accelerometer and gyroscope must have one row per timestamp",
+            )
+    for name, x in (("t", t), ("accel", accel), ("gyro", gyro)):
+        bad = ~np.isfinite(x)
+        if bad.any():
+            rows = np.flatnonzero(bad.reshape(len(t), -1).any(axis=1))
+            raise InvalidInputError(
+                f"{name} has {len(rows)} rows with NaN or inf (first at row {rows[0]})",
+                hint="remove or repair those rows",
+            )
+    if t.shape[0] < 10:
+        raise InvalidInputError(f"the recording has only {t.shape[0]} samples")
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        i = int(np.flatnonzero(dt <= 0)[0])
+        raise InvalidInputError(
+            f"timestamps do not increase at row {i + 1} ({t[i]:.6f} → {t[i + 1]:.6f} s)",
+            hint="time must be monotonic seconds; re-time a quantised clock from the sample index",
+        )
+    med = float(np.median(dt))
+    if np.any(dt > 10 * med):
+        i = int(np.flatnonzero(dt > 10 * med)[0])
+        raise InvalidInputError(
+            f"a gap of {dt[i]:.3f} s at row {i + 1} (the sample period is {med:.4f} s)",
+            hint="the recording lost data there; record again or split it",
+        )
+    if not (gravity > 0 and math.isfinite(gravity)):
+        raise InvalidInputError(f"gravity must be a positive number of m/s², not {gravity}")
+    if not (init_s > 0 and math.isfinite(init_s)):
+        raise InvalidInputError(f"init_s must be a positive number of seconds, not {init_s}")
+    return t, accel, gyro
+
+
+# -------------------------------------------------------------------- helpers
+def _static_samples(
+    accel: np.ndarray, starts: np.ndarray, ends: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The static samples [starts, ends) of accel (n, 3), component-first (3, N),
+    and the offset of each interval in them."""
+    lens = ends - starts
+    offs = np.cumsum(lens) - lens
+    idx = np.arange(int(lens.sum())) + np.repeat(starts - offs, lens)
+    return np.ascontiguousarray(accel.T)[:, idx], offs
+
+
+def _norm_errors(x_t: np.ndarray, theta: np.ndarray, gravity: float) -> np.ndarray:
+    """|Ta Ka (a + b)| − g (N,), m/s², of raw samples x_t (3, N)."""
+    r = accel_matrix(theta) @ (x_t + theta[6:9, None])
+    return np.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) - gravity
+
+
+def _per_pose_rms(err: np.ndarray, offs: np.ndarray, lens: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.add.reduceat(err * err, offs) / lens)
+
+
+def _nominal_accel_theta(theta: np.ndarray, unit_scale: float | None) -> np.ndarray:
+    """The 'before calibration' model: no misalignment, the unit's nominal scale
+    (the mean fitted scale for counts), zero bias (the 32768 offset for counts near it)."""
+    th = np.zeros(9)
+    s = unit_scale if unit_scale is not None else float(np.mean(theta[3:6]))
+    th[3:6] = s
+    if unit_scale is None:
+        th[6:9] = np.where(np.abs(theta[6:9] + 32768.0) < 4096.0, -32768.0, theta[6:9])
+    return th
+
+
+def _noop(stage: str, fraction: float) -> None:
+    return None
+
+
+# ------------------------------------------------------------------ calibrate
+def calibrate(
+    t: np.ndarray,
+    accel: np.ndarray,
+    gyro: np.ndarray,
+    gravity: float = 9.80665,
+    init_s: float = 30.0,
+    options: FitOptions | None = None,
+    progress: Progress | None = None,
+) -> CalibrationResult:
+    """Fit the accelerometer and gyroscope of one recording.
+
+    t: (n,) s, device clock, monotonic; accel, gyro: (n, 3) raw, any units
+    (counts, g, m/s²; counts, deg/s, rad/s); gravity: local g, m/s²; init_s:
+    the initial still period, s. Raises a :class:`CalibrationError` subclass
+    with a plain message and hint on unusable input.
+    """
+    opts = options or FitOptions()
+    report = progress or _noop
+    t_start = time.perf_counter()
+    t, accel, gyro = _validate(t, accel, gyro, gravity, init_s)
+    n = t.shape[0]
+    rate = sample_rate(t)
+    flags: list[dict] = []
+
+    # ---------------------------------------------------------------- detect
+    report("detect", 0.0)
+    sums = accel_fit.CumulativeSums(accel)
+    si = detect_static(
+        t, accel, init_s, opts.detector, gravity=gravity, sums=sums, gyro=gyro,
+        progress=lambda f: report("detect", 0.9 * f),
+    )  # fmt: skip
+    t_detect = time.perf_counter()
+    report("detect", 1.0)
+
+    # ---------------------------------------------------------- accelerometer
+    report("accelerometer", 0.0)
+    st = sums.stats(si.starts, si.ends)  # O(intervals), from the detector's prefix sums
+    theta0 = si.accel_theta.copy() if si.accel_theta is not None else None
+    af = accel_fit.fit_accel(
+        st,
+        gravity,
+        theta0=theta0,
+        model=opts.accel_model,
+        robust=opts.robust,
+        outlier_sigma=opts.outlier_sigma,
+    )
+    th_a = af.theta
+    a_unit, a_nominal = units.accel_units(th_a[3:6])
+    k = len(si)
+    m_a = accel_matrix(th_a)
+    lens = si.ends - si.starts
+    static_t, offs = _static_samples(accel, si.starts, si.ends)
+    err_after = _norm_errors(static_t, th_a, gravity)
+    th_nom = _nominal_accel_theta(th_a, a_nominal)
+    err_before = _norm_errors(static_t, th_nom, gravity)
+    del static_t
+    used = ~af.outlier
+    rms_after = _per_pose_rms(err_after, offs, lens)
+    rms_before = _per_pose_rms(err_before, offs, lens)
+    # over the static samples of the poses the fit used (outlier poses left out)
+    accel_rms = float(np.sqrt(np.sum(rms_after[used] ** 2 * lens[used]) / np.sum(lens[used])))
+    r_means = (st.mean + th_a[6:9]) @ m_a.T
+    r_norm = np.linalg.norm(r_means, axis=1)
+    u = r_means / r_norm[:, None]
+    t_accel = time.perf_counter()
+    report("accelerometer", 1.0)
+
+    # ------------------------------------------------------------- gyroscope
+    report("gyroscope", 0.0)
+    n_init = int(np.searchsorted(t - t[0], init_s, side="left"))
+    g_init = gyro[:n_init]
+    bias0 = -g_init.mean(axis=0)
+    raw_std = g_init.std(axis=0, ddof=1)
+    bias_std = raw_std / math.sqrt(n_init)
+    # direction noise of each static mean, rad; and its dependence on the accel fit
+    sigma_u = af.scale_factor / (gravity * np.sqrt(st.n))
+    v = st.mean + th_a[6:9]
+    dr = accel_dr_dtheta(th_a, v)
+    proj = (np.eye(3)[None, :, :] - u[:, :, None] * u[:, None, :]) / r_norm[:, None, None]
+    du = proj @ dr
+    mo = gyro_fit.build_motions(t, gyro, si.starts, si.ends, used)
+    s0 = units.snap_gyro_scale(gyro_fit.initial_scale(mo, u, bias0))
+    th_g0 = np.concatenate([np.zeros(6), np.full(3, s0), bias0])
+    g_model = opts.gyro_model
+    fit_model = "scale_bias" if g_model == "bias" else g_model
+    gf = gyro_fit.fit_gyro(
+        mo, u, sigma_u, th_g0, bias_std, raw_std, model=fit_model, refine_bias=opts.refine_gyro_bias,
+        robust=opts.robust, outlier_sigma=opts.outlier_sigma, du_dtheta_a=du, accel_cov=af.cov,
+    )  # fmt: skip
+    g_unit, g_nominal = units.gyro_units(gf.theta[6:9])
+    if g_model == "bias":
+        nominal = g_nominal if g_nominal is not None else float(np.mean(gf.theta[6:9]))
+        th_b = np.concatenate([np.zeros(6), np.full(3, nominal), bias0])
+        gf = gyro_fit.fit_gyro(mo, u, sigma_u, th_b, bias_std, raw_std, model="bias", robust=False)
+    th_g = gf.theta
+    gyro_rms = float(np.sqrt(np.mean(gf.angle[~gf.outlier] ** 2)))
+    t_gyro = time.perf_counter()
+    report("gyroscope", 1.0)
+
+    # ----------------------------------------------------------------- noise
+    dt = 1.0 / rate
+    acc_cal = (accel[:n_init] + th_a[6:9]) @ m_a.T
+    gyr_cal = (gyro[:n_init] + th_g[9:12]) @ gyro_matrix(th_g).T
+    noise_block = {
+        "accelerometer": noise.noise_report(acc_cal, dt, "accelerometer"),
+        "gyroscope": noise.noise_report(gyr_cal, dt, "gyroscope"),
+        "init_s": float(init_s),
+    }
+    report("noise", 1.0)
+
+    # --------------------------------------------------------------- quality
+    flags.extend(
+        _quality_flags(
+            af,
+            gf,
+            si,
+            st,
+            th_a,
+            th_g,
+            a_unit,
+            a_nominal,
+            g_unit,
+            g_nominal,
+            gravity,
+            accel,
+            gyro,
+            opts,
+        )
+    )
+    poses = [
+        {
+            "interval": [int(si.starts[i]), int(si.ends[i] - 1)],
+            "t": [float(t[si.starts[i]]), float(t[si.ends[i] - 1])],
+            "samples": int(st.n[i]),
+            "gravity_dir": u[i].tolist(),
+            "accel_residual_rms_before": float(rms_before[i]),
+            "accel_residual_rms_after": float(rms_after[i]),
+            "mean_norm_error": float(r_norm[i] - gravity),
+            "outlier": bool(af.outlier[i]),
+        }
+        for i in range(k)
+    ]
+    durations = gf.motions.durations()
+    motions = [
+        {
+            "from": int(gf.motions.src[j]),
+            "to": int(gf.motions.dst[j]),
+            "gyro_residual_rad": float(gf.angle[j]),
+            "duration_s": float(durations[j]),
+            "outlier": bool(gf.outlier[j]),
+        }
+        for j in range(len(gf.angle))
+    ]
+    t_end = time.perf_counter()
+    timings = {
+        "detect": t_detect - t_start,
+        "accelerometer": t_accel - t_detect,
+        "gyroscope": t_gyro - t_accel,
+        "noise_quality": t_end - t_gyro,
+        "total": t_end - t_start,
+    }
+    return CalibrationResult(
+        accel_theta=th_a,
+        accel_std=af.std,
+        accel_cov=af.cov,
+        gyro_theta=th_g,
+        gyro_std=gf.std,
+        gyro_cov=gf.cov,
+        accel_residual_rms=accel_rms,
+        gyro_residual_rms=gyro_rms,
+        gravity=gravity,
+        samples=n,
+        rate_hz=rate,
+        intervals=si,
+        options=opts,
+        poses=poses,
+        motions=motions,
+        flags=flags,
+        noise=noise_block,
+        units={
+            "accelerometer": a_unit,
+            "gyroscope": g_unit,
+            "accelerometer_scale_per_unit": float(np.mean(th_a[3:6])),
+            "gyroscope_scale_per_unit": float(np.mean(th_g[6:9])),
+        },
+        timings=timings,
+        details={
+            "quality": {
+                "accel_outliers": int(af.outlier.sum()),
+                "gyro_outliers": int(gf.outlier.sum()),
+                "accel_noise_sigma": af.sigma,
+                "accel_fit_sigma": af.scale_factor,
+                "gyro_chi2_red": gf.chi2_red,
+                "gyro_rate_noise": gf.sigma_rate,
+            },
+            "detector": {
+                "k": si.k,
+                "threshold": si.threshold,
+                "init_variance": si.init_variance,
+                "window_samples": si.window,
+                "sweep": si.sweep,
+            },
+        },
+    )
+
+
+def _quality_flags(
+    af: accel_fit.AccelFit,
+    gf: gyro_fit.GyroFit,
+    si: StaticIntervals,
+    st: accel_fit.IntervalStats,
+    th_a: np.ndarray,
+    th_g: np.ndarray,
+    a_unit: str,
+    a_nominal: float | None,
+    g_unit: str,
+    g_nominal: float | None,
+    gravity: float,
+    accel: np.ndarray,
+    gyro: np.ndarray,
+    opts: FitOptions,
+) -> list[dict]:
+    out: list[dict] = []
+    k_used = int((~af.outlier).sum())
+    if k_used < quality.RECOMMENDED_POSES:
+        out.append(
+            quality.flag(
+                "few_poses",
+                "warning",
+                f"only {k_used} still poses were usable; {quality.RECOMMENDED_POSES} or more spread over "
+                "the sphere give a reliable calibration — add "
+                f"{quality.RECOMMENDED_POSES - k_used} more",
+            )
+        )
+    jn = quality.accel_natural_jacobian(
+        af.jacobian, th_a, float(np.sum(st.n[~af.outlier])), gravity
+    )
+    free_a = af.free
+    bad = quality.unobservable(jn[:, free_a], [quality.ACCEL_NAMES[i] for i in free_a])
+    if bad:
+        out.append(
+            quality.flag(
+                "accel_unobservable",
+                "error",
+                "the poses cannot determine the accelerometer's "
+                + ", ".join(bad)
+                + ": the still orientations do not cover enough directions (e.g. all in one plane); "
+                "add poses with each axis pointing up and down",
+            )
+        )
+    if len(gf.free):
+        dur = float(np.median(gf.motions.durations()))
+        jg = quality.gyro_natural_jacobian(gf.jacobian, th_g, dur)
+        free_g = gf.free[gf.free < 9]  # the bias has a prior: always determined
+        bad_g = quality.unobservable(jg[:, free_g], [quality.GYRO_NAMES[i] for i in free_g])
+        if bad_g:
+            out.append(
+                quality.flag(
+                    "gyro_unobservable",
+                    "error",
+                    "the motions cannot determine the gyroscope's "
+                    + ", ".join(bad_g)
+                    + ": turn the device about all three of its axes between poses",
+                )
+            )
+    for name, x in (("accelerometer", accel), ("gyroscope", gyro)):
+        for ax, end, count in quality.saturated_axes(x):
+            out.append(
+                quality.flag(
+                    f"{name[:5]}_saturated",
+                    "warning",
+                    f"the {name} {'xyz'[ax]} axis is stuck at its {end}imum ({count} samples): the sensor "
+                    "saturated; move more gently or select a larger range",
+                )
+            )
+    if af.outlier.any():
+        out.append(
+            quality.flag(
+                "accel_outlier_poses",
+                "warning",
+                f"{int(af.outlier.sum())} still pose(s) did not fit the others (bumped or drifting) and were "
+                "left out: " + ", ".join(str(i) for i in np.flatnonzero(af.outlier)),
+            )
+        )
+    if gf.outlier.any():
+        out.append(
+            quality.flag(
+                "gyro_outlier_motions",
+                "warning",
+                f"{int(gf.outlier.sum())} motion(s) between poses did not fit the others and were left out: "
+                + ", ".join(
+                    f"{gf.motions.src[j]}→{gf.motions.dst[j]}" for j in np.flatnonzero(gf.outlier)
+                ),
+            )
+        )
+    if not 9.7 < gravity < 9.9:
+        out.append(
+            quality.flag(
+                "unusual_gravity",
+                "warning",
+                f"gravity {gravity:g} m/s² is not an Earth surface value (9.78–9.83): scales come out in "
+                "the wrong unit; give the local g in m/s²",
+            )
+        )
+    s_mean = float(np.mean(th_a[3:6]))
+    if a_nominal is not None and abs(s_mean / a_nominal - 1) > 0.05:
+        out.append(
+            quality.flag(
+                "accel_units",
+                "warning",
+                f"the data look like {a_unit} but the fit needs a scale {s_mean / a_nominal:.3f}× the "
+                f"nominal: the gravity value ({gravity:g}) or the unit may be wrong",
+            )
+        )
+    out.append(
+        quality.flag(
+            "units",
+            "info",
+            f"raw units detected: accelerometer {a_unit}, gyroscope {g_unit}",
+        )
+    )
+    if g_nominal is not None and abs(float(np.mean(th_g[6:9])) / g_nominal - 1) > 0.05:
+        out.append(
+            quality.flag(
+                "gyro_units",
+                "warning",
+                f"the gyro data look like {g_unit} but the fit needs a scale "
+                f"{float(np.mean(th_g[6:9])) / g_nominal:.3f}× the nominal",
+            )
+        )
+    return out

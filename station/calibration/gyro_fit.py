@@ -1,0 +1,374 @@
+"""Gyroscope fit: integrate the calibrated rate over each motion between two
+static intervals and compare the predicted gravity direction with the measured one.
+
+Integration (per step between samples i and i+1, dt = t[i+1] − t[i]): the rate
+is taken linear between the samples, and the step's rotation vector is the
+second-order Magnus (coning-corrected) one,
+``φ_i = (ω_i + ω_{i+1})/2 · dt + (ω_i × ω_{i+1}) · dt²/12``, applied exactly
+with the exponential map; exact for a linearly varying rate to O(dt⁴) per
+step. All motions are integrated at once by a segmented parallel prefix
+product of quaternions (see :func:`rotations.segment_prefix`): no per-sample
+Python loop.
+
+Jacobian: perturbing φ_i by δφ_i perturbs the motion's rotation R = Π Exp(φ_i)
+as R Exp(Σ_i C_i J_r(φ_i) δφ_i) with C_i = R_{i+1..m}ᵀ = Rᵀ P_i (P_i the prefix
+product). ω is linear in the raw rate, so Σ_i C_i J_r(φ_i) ∂φ_i/∂θ collapses to
+four per-motion 3×3 sums (one per raw axis and one for the bias) — one pass.
+``C_i J_r(φ_i)`` is taken as ``Rᵀ (P_{i−1} + P_i)/2`` (the rotation at the step's
+midpoint, second order) and the coning term is left out of the Jacobian (it
+is ~dt/12 of the main term): the Jacobian steers the solver, the residuals are exact.
+
+Solver: Gauss–Newton on an exact-to-first-order surrogate. One full
+integration gives each motion's rotation R_k(θ₀) and Jacobian J_k; then
+``R_k(θ₀ + δ) ≈ R_k(θ₀) Exp(J_k δ)`` makes the cost O(motions), and
+``scipy.optimize.least_squares`` (Levenberg–Marquardt) minimises it over δ.
+The integration is redone at θ₀ + δ and the surrogate rebuilt until δ is
+negligible against the parameter uncertainty (typically 3 integrations).
+
+Residual of motion k: ``(R_kᵀ u_k − u_{k+1}) / σ_k`` with u the measured
+gravity directions (unit vectors, body frame) and
+``σ_k² = σ_ω² Σ dt_i² + σ_u,k² + σ_u,k+1²`` (gyro white noise integrated over
+the motion plus the direction noise of both static means), rad.
+The bias enters through a prior from the initial still period,
+``(b − b₀)/σ_b₀``; its uncertainty is thus carried into every parameter's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from station.calibration.errors import FitFailedError, NoMotionError
+from station.calibration.model import gyro_basis, gyro_matrix
+from station.calibration.rotations import (
+    qexp_t,
+    qmatrix_t,
+    segment_prefix,
+    segment_product,
+    skew,
+    so3_exp,
+)
+
+FULL = np.arange(12)
+SCALE_BIAS = np.arange(6, 12)
+FULL_FIXED_BIAS = np.arange(9)
+SCALE_FIXED_BIAS = np.arange(6, 9)
+
+
+@dataclass
+class Motions:
+    """Steps of every motion, flattened, component-first. Motion k goes from
+    the last sample of static interval ``src[k]`` to the first sample of
+    interval ``dst[k]``.
+
+    w0, w1: (3, N) raw rate at both ends of each step; dt: (N,) s;
+    lengths: (M,) steps per motion; src, dst: (M,) interval indices.
+    """
+
+    w0: np.ndarray
+    w1: np.ndarray
+    dt: np.ndarray
+    lengths: np.ndarray
+    src: np.ndarray
+    dst: np.ndarray
+
+    @property
+    def offsets(self) -> np.ndarray:
+        return np.cumsum(self.lengths) - self.lengths
+
+    def durations(self) -> np.ndarray:
+        """(M,) s."""
+        return np.add.reduceat(self.dt, self.offsets)
+
+
+def build_motions(
+    t: np.ndarray, gyro: np.ndarray, starts: np.ndarray, ends: np.ndarray, use: np.ndarray
+) -> Motions:
+    """Motions between consecutive *used* static intervals (``use`` (K,) bool).
+
+    Intervals are samples [starts[k], ends[k]); integration runs from sample
+    ends[a] − 1 to starts[b] (both included as step ends).
+    """
+    idx = np.flatnonzero(use)
+    if len(idx) < 2:
+        raise NoMotionError(
+            "fewer than two usable static poses: no motion to fit the gyroscope on",
+            hint="record several still poses with rotations between them",
+        )
+    src, dst = idx[:-1], idx[1:]
+    first = ends[src] - 1
+    lengths = starts[dst] - first
+    seg_first = np.repeat(first - (np.cumsum(lengths) - lengths), lengths)
+    steps = np.arange(int(lengths.sum())) + seg_first
+    g_t = np.ascontiguousarray(gyro.T)
+    return Motions(
+        w0=g_t[:, steps],
+        w1=g_t[:, steps + 1],
+        dt=t[steps + 1] - t[steps],
+        lengths=lengths,
+        src=src,
+        dst=dst,
+    )
+
+
+@dataclass
+class Preintegration:
+    """rot: (M, 3, 3) rotation of each motion (end body frame to start body
+    frame); jac: (M, 3, 12) ∂(rotation vector of R, right perturbation)/∂θ, or None."""
+
+    rot: np.ndarray
+    jac: np.ndarray | None
+
+
+def preintegrate(theta: np.ndarray, mo: Motions, with_jacobian: bool = True) -> Preintegration:
+    """Integrate every motion at gyro parameters theta (12,). See module docstring."""
+    m = gyro_matrix(theta)
+    b = theta[9:12, None]
+    om0 = m @ (mo.w0 + b)  # (3, N) rad/s
+    om1 = m @ (mo.w1 + b)
+    dt = mo.dt
+    cone = np.cross(om0, om1, axis=0) * (dt * dt / 12.0)
+    phi = 0.5 * (om0 + om1) * dt + cone
+    q = qexp_t(phi)
+    nm = len(mo.lengths)
+    if not with_jacobian:
+        return Preintegration(qmatrix_t(segment_product(q, mo.lengths)).T.reshape(nm, 3, 3), None)
+    p = qmatrix_t(segment_prefix(q, mo.lengths))  # (9, N) prefix rotations P_i, row-major
+    offs = mo.offsets
+    rot = p[:, offs + mo.lengths - 1].T.reshape(nm, 3, 3)
+    # C_i J_r(φ_i) = Rᵀ P_i J_r(φ_i) ≈ Rᵀ P_{i−½} ≈ Rᵀ (P_{i−1} + P_i)/2 (second order)
+    w = p.copy()
+    w[:, 1:] += p[:, :-1]
+    w[:, offs] = p[:, offs] + np.eye(3).reshape(9, 1)
+    w *= 0.5 * dt
+    v = 0.5 * (mo.w0 + mo.w1) + b  # raw; the rate is linear in it
+    rt = np.transpose(rot, (0, 2, 1))
+    basis = gyro_basis(theta)
+    jac = np.zeros((nm, 3, 12))
+    for c_ax in range(3):  # three raw axes, not samples
+        s_c = np.add.reduceat(w * v[c_ax], offs, axis=1).T.reshape(nm, 3, 3)
+        jac += (rt @ s_c) @ basis[c_ax]
+    jac[:, :, 9:12] = (rt @ np.add.reduceat(w, offs, axis=1).T.reshape(nm, 3, 3)) @ m
+    return Preintegration(rot, jac)
+
+
+@dataclass
+class GyroFit:
+    """Result of :func:`fit_gyro`. theta/std (12,) DESIGN order incl. bias; cov (12, 12);
+    angle: (M,) rad angle between predicted and measured gravity per motion;
+    outlier: (M,) bool; chi2_red: reduced χ² of the residuals; jacobian: weighted
+    residual Jacobian (3·kept, 12) at theta."""
+
+    theta: np.ndarray
+    cov: np.ndarray
+    std: np.ndarray
+    angle: np.ndarray
+    outlier: np.ndarray
+    chi2_red: float
+    sigma_rate: float
+    jacobian: np.ndarray
+    free: np.ndarray
+    motions: Motions
+    nfev: int = 0
+    info: dict = field(default_factory=dict)
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1))
+
+
+def initial_scale(mo: Motions, u: np.ndarray, bias: np.ndarray) -> float:
+    """Common raw-to-rad/s scale guess: the gravity direction turns by at most the
+    integrated |rate| during a motion, by about that much for typical motions."""
+    v = 0.5 * (mo.w0 + mo.w1) + bias[:, None]
+    integ = np.add.reduceat(np.sqrt(np.sum(v * v, axis=0)) * mo.dt, mo.offsets)
+    alpha = _angle(u[mo.src], u[mo.dst])
+    ok = (alpha > np.radians(10.0)) & (integ > 0)
+    if not np.any(ok):
+        raise NoMotionError(
+            "no motion between static poses turns the device by more than 10°",
+            hint="turn the device to clearly different orientations between still poses",
+        )
+    return float(np.percentile(alpha[ok] / integ[ok], 90))
+
+
+def _free_params(model: str, refine_bias: bool) -> np.ndarray:
+    if model == "full":
+        return FULL if refine_bias else FULL_FIXED_BIAS
+    if model == "scale_bias":
+        return SCALE_BIAS if refine_bias else SCALE_FIXED_BIAS
+    if model == "bias":
+        return np.empty(0, dtype=int)
+    raise ValueError(f"unknown gyro model {model!r}")
+
+
+def fit_gyro(
+    mo: Motions,
+    u: np.ndarray,
+    sigma_u: np.ndarray,
+    theta0: np.ndarray,
+    bias_std: np.ndarray,
+    rate_std_raw: np.ndarray,
+    model: str = "full",
+    refine_bias: bool = True,
+    robust: bool = True,
+    outlier_sigma: float = 5.0,
+    max_outlier_fraction: float = 0.2,
+    du_dtheta_a: np.ndarray | None = None,
+    accel_cov: np.ndarray | None = None,
+    max_outer: int = 8,
+) -> GyroFit:
+    """Fit the gyroscope intrinsics.
+
+    mo: the motions; u: (K, 3) measured gravity direction per static interval
+    (body frame, unit); sigma_u: (K,) rad 1-sigma of each; theta0: (12,)
+    starting point whose bias is the still-period estimate b₀; bias_std: (3,)
+    raw 1-sigma of b₀; rate_std_raw: (3,) per-sample gyro noise in raw units
+    (still period); model: ``full`` | ``scale_bias`` | ``bias`` (nothing
+    fitted: the matrix of theta0 kept). du_dtheta_a (K, 3, 9) and accel_cov
+    (9, 9), when given, carry the accelerometer's uncertainty (through the
+    measured directions) into the gyro covariance.
+    """
+    free = _free_params(model, refine_bias)
+    b0 = theta0[9:12].copy()
+    nm = len(mo.lengths)
+    prior_w = 1.0 / np.maximum(bias_std, 1e-300)
+    if 2 * nm + (3 if np.any(free >= 9) else 0) < len(free):
+        raise NoMotionError(
+            f"{nm} motions cannot determine {len(free)} gyroscope parameters",
+            hint="record more poses with rotations between them",
+        )
+    sum_dt2 = np.add.reduceat(mo.dt**2, mo.offsets)
+    u_src, u_dst = u[mo.src], u[mo.dst]
+
+    def weights(th: np.ndarray) -> tuple[np.ndarray, float]:
+        sr = float(np.sqrt(np.mean((rate_std_raw * th[6:9]) ** 2)))
+        return np.sqrt(sr**2 * sum_dt2 + sigma_u[mo.src] ** 2 + sigma_u[mo.dst] ** 2), sr
+
+    # prior rows on the free parameters: the still-period bias (a real measurement)
+    # and weak ones (0.1 rad of misalignment, 20 % of scale) that only pin what the
+    # motions cannot observe (e.g. all rotations about one axis)
+    th_prior = theta0.copy()
+    pw_all = np.concatenate([np.full(6, 10.0), 5.0 / np.abs(theta0[6:9]), prior_w])
+    pw = pw_all[free]
+    prior_rows = np.diag(pw)
+    use_prior = len(free) > 0
+
+    def linearise(th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """x (M, 3) predicted directions Rᵀ u_src and J (M, 3, 12) of the rotation vector."""
+        pi = preintegrate(th, mo, True)
+        last_rot[0] = pi.rot
+        return np.einsum("kji,kj->ki", pi.rot, u_src), pi.jac
+
+    last_rot: list[np.ndarray] = [np.empty(0)]
+
+    def solve_surrogate(
+        th: np.ndarray, x: np.ndarray, jr: np.ndarray, sig: np.ndarray
+    ) -> tuple[np.ndarray, int]:
+        """δ minimising the surrogate cost x(δ) = Exp(−J δ) x over the kept motions."""
+        xk, jk, sk, tk = x[keep], jr[keep][:, :, free], sig[keep], u_dst[keep]
+
+        def fun(d: np.ndarray) -> np.ndarray:
+            xd = np.einsum("kij,kj->ki", so3_exp(-(jk @ d)), xk)
+            res = ((xd - tk) / sk[:, None]).ravel()
+            if use_prior:
+                res = np.concatenate([res, pw * (th[free] + d - th_prior[free])])
+            return res
+
+        def jac(d: np.ndarray) -> np.ndarray:
+            xd = np.einsum("kij,kj->ki", so3_exp(-(jk @ d)), xk)
+            jj = (skew(xd) @ jk / sk[:, None, None]).reshape(-1, len(free))
+            return np.vstack([jj, prior_rows]) if use_prior else jj
+
+        sol = least_squares(fun, np.zeros(len(free)), jac=jac, method="lm", xtol=1e-12, ftol=1e-14)
+        return sol.x, int(sol.nfev)
+
+    th = theta0.copy()
+    keep = np.ones(nm, dtype=bool)
+    max_out = int(max_outlier_fraction * nm)
+    n_int = 0
+    sig, sr = weights(th)
+    x, jr = linearise(th)
+    n_int += 1
+    while True:
+        for _ in range(max_outer if len(free) else 0):
+            d, _ = solve_surrogate(th, x, jr, sig)
+            th = th.copy()
+            th[free] += d
+            # the step against the parameter scale: once below 0.1 of a 1-sigma the
+            # surrogate (exact to second order in the step) is as good as a new integration
+            h = (skew(x[keep]) @ jr[keep][:, :, free] / sig[keep][:, None, None]).reshape(
+                -1, len(free)
+            )
+            std_guess = 1.0 / np.maximum(np.linalg.norm(h, axis=0), 1e-300)
+            if np.all(np.abs(d) < 0.1 * std_guess):
+                x = np.einsum("kij,kj->ki", so3_exp(-(jr[:, :, free] @ d)), x)
+                sig, sr = weights(th)
+                break
+            sig, sr = weights(th)
+            x, jr = linearise(th)
+            n_int += 1
+        ang = _angle(x, u_dst)
+        z = np.linalg.norm((x - u_dst) / sig[:, None], axis=1)  # ~ chi with 2 dof per motion
+        if not robust or (~keep).sum() >= max_out or keep.sum() <= 3:
+            break
+        scale = max(1.0, float(np.median(z[keep])) / 1.1774)  # median of a 2-dof chi is 1.1774
+        zz = np.where(keep, z / scale, 0.0)
+        worst = int(np.argmax(zz))
+        if zz[worst] <= outlier_sigma:
+            break
+        keep[worst] = False
+    if not np.all(np.isfinite(th)) or np.any(th[6:9] <= 0):
+        raise FitFailedError(
+            "the gyroscope fit did not converge to a physical solution",
+            hint="check the gyro units and that the motions between poses are recorded in full",
+        )
+    ang = _angle(x, u_dst)
+    rk = ((x - u_dst) / sig[:, None])[keep]
+    jw = skew(x[keep]) @ jr[keep] / sig[keep][:, None, None]  # (kept, 3, 12)
+    jj = jw.reshape(-1, 12)
+    bias_prior = bool(np.any(free >= 9))
+    dof = max(2 * int(keep.sum()) - len(free) + (3 if bias_prior else 0), 1)
+    prior_res = (th[9:12] - b0) * prior_w
+    chi2 = float(np.sum(rk * rk) + (prior_res @ prior_res if bias_prior else 0.0))
+    chi2_red = chi2 / dof
+    s2 = max(1.0, chi2_red)
+    cov = np.zeros((12, 12))
+    if len(free):
+        hh = np.vstack([jj[:, free], prior_rows]) if use_prior else jj[:, free]
+        norm = np.linalg.norm(hh, axis=0)
+        norm = np.where(norm > 0, norm, 1.0)
+        hs = hh / norm
+        inv = np.linalg.inv(hs.T @ hs + 1e-12 * np.eye(len(free))) / np.outer(norm, norm)
+        cov_f = s2 * inv
+        if du_dtheta_a is not None and accel_cov is not None:
+            # the measured directions come from the accel fit: propagate its covariance
+            rot_k = last_rot[0][keep]  # the rotations at theta, from the last integration
+            ha = (
+                np.einsum("kji,kjp->kip", rot_k, du_dtheta_a[mo.src[keep]])
+                - du_dtheta_a[mo.dst[keep]]
+            )
+            ha = (ha / sig[keep][:, None, None]).reshape(-1, du_dtheta_a.shape[2])
+            if use_prior:
+                ha = np.vstack([ha, np.zeros((len(free), ha.shape[1]))])
+            gain = -inv @ (hh.T @ ha)
+            cov_f = cov_f + gain @ accel_cov @ gain.T
+        cov[np.ix_(free, free)] = cov_f
+    if not bias_prior:
+        cov[9:12, 9:12] = np.diag(bias_std**2)
+    return GyroFit(
+        theta=th,
+        cov=cov,
+        std=np.sqrt(np.diag(cov)),
+        angle=ang,
+        outlier=~keep,
+        chi2_red=chi2_red,
+        sigma_rate=sr,
+        jacobian=jj,
+        free=free,
+        motions=mo,
+        nfev=n_int,
+        info={"dof": dof, "sigma_k": sig, "integrations": n_int},
+    )

@@ -1,0 +1,84 @@
+"""``station serve``: the calibration service (DESIGN sections 6, 7).
+
+Settings: ``--config`` TOML / ``STATION_*`` variables / these options (which win).
+Refuses to listen on a non-loopback address without ``STATION_TOKEN``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "serve",
+        help="run the calibration service (HTTP API, bench page, stored records)",
+        description="Run the calibration service. Settings come from --config (TOML), then the "
+        "STATION_* environment variables, then these options. Binding to anything but loopback "
+        "needs STATION_TOKEN.",
+    )
+    parser.add_argument("--host", help="address to listen on (default 127.0.0.1, STATION_HOST)")
+    parser.add_argument(
+        "--port", type=int, help="TCP port (default 8000, STATION_PORT; 0 = any free)"
+    )
+    parser.add_argument("--config", help="settings TOML file (STATION_CONFIG)")
+    parser.add_argument("--data-dir", help="data folder: database, recordings (STATION_DATA_DIR)")
+    parser.add_argument("--database-url", help="SQLAlchemy URL (STATION_DATABASE_URL)")
+    parser.add_argument(
+        "--log-level", choices=("critical", "error", "warning", "info", "debug"), default=None
+    )
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+    import sys
+
+    from station.settings import load_settings
+
+    settings = load_settings(
+        args.config,
+        host=args.host,
+        port=args.port,
+        data_dir=args.data_dir,
+        database_url=args.database_url,
+        log_level=args.log_level,
+    )
+    settings.check_bind()  # SettingsError → "station serve: error: ..." and exit 2
+
+    import uvicorn  # heavy imports only once the settings are known to be usable
+
+    from station.api import create_app
+    from station.storage import Store
+
+    logging.basicConfig(
+        level=settings.log_level.upper() if settings.log_level != "trace" else "DEBUG",
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    # open (and migrate) the database before serving: a bad URL or a server that is
+    # down is a one-line error and exit 2, not a traceback from the app's start-up
+    store = Store(settings.resolved_database_url)
+    app = create_app(settings, store=store)
+    config = uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level=settings.log_level,
+        timeout_graceful_shutdown=10,
+        # the station's own guard checks sizes; keep the server's limits modest too
+        limit_concurrency=200,
+        h11_max_incomplete_event_size=64 * 1024,
+        server_header=False,
+    )
+    server = uvicorn.Server(config)
+    print(
+        f"station: serving on {settings.host} port {settings.port or '(any free)'} "
+        f"(data {settings.data_dir}, token {'set' if settings.token else 'not set'})",
+        file=sys.stderr,
+        flush=True,
+    )
+    try:
+        server.run()
+    finally:
+        store.close()
+    return 0 if server.started else 1

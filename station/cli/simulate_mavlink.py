@@ -1,0 +1,92 @@
+"""``station simulate mavlink``: a simulated ArduPilot/PX4 vehicle on TCP until Ctrl-C."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "mavlink",
+        help="a simulated ArduPilot or PX4 vehicle on TCP loopback",
+        description="Run a simulated MAVLink vehicle (HEARTBEAT, AUTOPILOT_VERSION, "
+        "HIGHRES_IMU/SCALED_IMU/RAW_IMU corrected with its calibration parameters, the "
+        "parameter protocol). Connect with mavlink:tcp:HOST:PORT. Runs until Ctrl-C.",
+    )
+    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
+    parser.add_argument("--port", type=int, default=5760, help="TCP port (5760; 0 = any free)")
+    parser.add_argument("--flavour", choices=("ardupilot", "px4"), default="ardupilot")
+    parser.add_argument("--rate", type=float, default=200.0, help="IMU sample rate, Hz (200)")
+    parser.add_argument("--speed", type=float, default=1.0, help="device clock / wall clock (1)")
+    parser.add_argument("--seed", type=int, default=1, help="random seed of the IMU errors (1)")
+    parser.add_argument("--imus", type=int, default=2, choices=(1, 2, 3), help="IMU count (2)")
+    parser.add_argument(
+        "--no-highres", action="store_true", help="send no HIGHRES_IMU (SCALED_IMU* only)"
+    )
+    parser.add_argument(
+        "--fresh", action="store_true", help="factory parameters instead of an earlier calibration"
+    )
+    parser.add_argument(
+        "--refuse", action="append", default=[], metavar="NAME", help="refuse writes of NAME"
+    )
+    parser.add_argument(
+        "--unplug-after", type=float, default=None, metavar="S", help="drop each client after S s"
+    )
+    parser.add_argument(
+        "--lowpass", type=float, default=None, metavar="HZ", help="low-pass the stream (off)"
+    )
+    parser.add_argument("--truth", metavar="FILE", help="write the IMUs' true intrinsics (JSON)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.simulated.mavlink_vehicle import MavlinkVehicle, VehicleConfig
+    from station.errors import InputError
+
+    if args.rate <= 0 or args.speed <= 0:
+        raise InputError("--rate and --speed must be positive")
+    config = VehicleConfig(
+        flavour=args.flavour,
+        rate_hz=args.rate,
+        speed=args.speed,
+        seed=args.seed,
+        imus=args.imus,
+        highres=not args.no_highres,
+        fresh=args.fresh,
+        refuse={name: f"{name} is locked" for name in args.refuse},
+        unplug_after_s=args.unplug_after,
+        lowpass_hz=args.lowpass,
+    )
+    vehicle = MavlinkVehicle(config, host=args.host, port=args.port)
+    try:
+        vehicle.start()
+    except OSError as exc:
+        raise InputError(
+            f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}",
+            hint="pick another --port (0 = any free port)",
+        ) from None
+    if args.truth:
+        with open(args.truth, "w", encoding="utf-8") as fh:
+            json.dump({"flavour": args.flavour, "imus": vehicle.truth()}, fh, indent=2)
+    print(
+        f"simulated {args.flavour} vehicle on {vehicle.url} ({args.imus} IMU, {args.rate:g} Hz, "
+        f"speed {args.speed:g}); device string: mavlink:{vehicle.url}?profile={args.flavour}",
+        flush=True,
+    )
+
+    def on_term(*_: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)  # `kill` stops it as cleanly as Ctrl-C
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        print("stopped", file=sys.stderr)
+    finally:
+        vehicle.stop()
+    return 0

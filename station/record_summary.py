@@ -1,0 +1,129 @@
+"""A readable text summary of a calibration record (DESIGN section 3).
+
+``format_summary(record)`` works on the record dict alone (what the CLI
+writes, the API returns and the store keeps), so any stored record can be
+printed again. Optional fields (``quality``, ``noise``, ``input``, ...) are
+shown when present.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+ACC_MIS = ("a_yz", "a_zy", "a_zx")
+GYRO_MIS = ("g_yz", "g_zy", "g_xz", "g_zx", "g_xy", "g_yx")
+AXES = ("x", "y", "z")
+
+
+def _num(x: Any, digits: int = 6) -> str:
+    if x is None:
+        return "—"
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return str(x)
+    if not math.isfinite(v):
+        return str(v)
+    return f"{v:.{digits}g}"
+
+
+def _param_lines(sensor: dict[str, Any], group: str, names: tuple[str, ...]) -> list[str]:
+    values = sensor.get(group) or []
+    stds = (sensor.get("std") or {}).get(group) or [None] * len(values)
+    lines = []
+    for i, (name, value) in enumerate(zip(names, values, strict=False)):
+        std = stds[i] if i < len(stds) else None
+        label = f"{group if i == 0 else '':<13}{name:<5}"
+        lines.append(f"    {label}{_num(value, 7):>14} ± {_num(std, 2)}")
+    return lines
+
+
+def _sensor_block(
+    title: str, sensor: dict[str, Any] | None, mis: tuple[str, ...], unit: str, rms_unit: str
+) -> list[str]:
+    if not sensor:
+        return []
+    out = [f"{title} (raw unit: {unit})" if unit else title]
+    out += _param_lines(sensor, "misalignment", mis)
+    scale_names = tuple(f"s_{a}" for a in AXES)
+    out += _param_lines(sensor, "scale", scale_names)
+    out += _param_lines(sensor, "bias", tuple(f"b_{a}" for a in AXES))
+    if unit == "counts" and sensor.get("scale"):
+        si = "m/s²" if title.startswith("Acc") else "rad/s"
+        inv = ", ".join(_num(1 / float(v), 5) if v else "—" for v in sensor["scale"])
+        out.append(f"    1/scale      [{inv}] counts per {si}")
+    rms = sensor.get("residual_rms")
+    if rms is not None:
+        out.append(f"    residual RMS {_num(rms, 4)} {rms_unit}")
+    return out
+
+
+def _vec(v: Any) -> str:
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_num(x, 3) for x in v) + "]"
+    return _num(v, 3)
+
+
+def _noise_lines(noise: dict[str, Any] | None) -> list[str]:
+    if not noise:
+        return []
+    out = ["Noise (initial still period)"]
+    names = {
+        "velocity_random_walk": "velocity random walk",
+        "angle_random_walk": "angle random walk",
+        "bias_instability": "bias instability",
+    }
+    for sensor in ("accelerometer", "gyroscope"):
+        part = noise.get(sensor) or {}
+        items = [f"{names[k]} {_vec(part[k])}" for k in names if k in part]
+        if items:
+            out.append(f"    {sensor}: " + "; ".join(items))
+    return out if len(out) > 1 else []
+
+
+def format_summary(record: dict[str, Any], warnings: list[str] | None = None) -> str:
+    """Multi-line summary: input, intervals, parameters ± std, residuals, flags, noise, timings."""
+    lines: list[str] = []
+    inp = record.get("input") or {}
+    files = " + ".join(inp.get("files", [])) or "recording"
+    fmt = f" ({inp['format']})" if inp.get("format") else ""
+    samples, rate = record.get("samples"), record.get("rate_hz")
+    duration = f", {_num(inp['duration_s'], 5)} s" if inp.get("duration_s") is not None else ""
+    lines.append(f"Recording: {files}{fmt}, {samples} samples at {_num(rate, 5)} Hz{duration}")
+    for w in warnings if warnings is not None else inp.get("warnings", []):
+        lines.append(f"    warning: {w}")
+    lines.append(
+        f"Static intervals: {record.get('static_intervals')}, gravity {_num(record.get('gravity'), 7)} m/s²"
+        + (f", model {record['model']}" if record.get("model") else "")
+    )
+    units = record.get("units") or {}
+    lines += _sensor_block(
+        "Accelerometer",
+        record.get("accelerometer"),
+        ACC_MIS,
+        units.get("accelerometer", ""),
+        "m/s²",
+    )
+    lines += _sensor_block(
+        "Gyroscope", record.get("gyroscope"), GYRO_MIS, units.get("gyroscope", ""), "rad"
+    )
+    poses = record.get("poses") or []
+    outliers = [i for i, p in enumerate(poses) if isinstance(p, dict) and p.get("outlier")]
+    if outliers:
+        lines.append(f"Outlier poses (down-weighted): {', '.join(str(i) for i in outliers)}")
+    flags = (record.get("quality") or {}).get("flags") or []
+    if flags:
+        lines.append("Quality")
+        for f in flags:
+            lines.append(f"    [{f.get('severity', 'info')}] {f.get('message', f.get('code', ''))}")
+    else:
+        lines.append("Quality: no flags")
+    lines += _noise_lines(record.get("noise"))
+    timings = record.get("timings_s") or {}
+    if timings:
+        lines.append(
+            "Time: "
+            + ", ".join(f"{k} {float(v):.3f} s" for k, v in timings.items() if v is not None)
+        )
+    return "\n".join(lines)

@@ -1,0 +1,328 @@
+"""The service's sessions: several at once, one live session per device.
+
+``SessionManager(settings, store, profiles)`` (docs/contracts.md section 6)
+resolves a request into a device string, a profile (limits, plan, rate) and a
+plan, starts a :class:`Session` thread, and routes finish / write / cancel.
+All methods are synchronous and return at once; ``await shutdown()`` cancels
+the live sessions and waits for their threads without blocking the event loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import re
+import secrets
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlencode
+
+from drivers.base import Driver
+from drivers.device_string import BadDeviceString, parse_device_string
+from drivers.registry import open_driver
+from station.sessions.errors import (
+    BadRequest,
+    ConfirmRequired,
+    DeviceBusy,
+    InvalidState,
+    ReviewFailed,
+    SessionNotFound,
+    UnknownProfile,
+)
+from station.sessions.plans import Plan, load_plan
+from station.sessions.session import TERMINAL, Session, SessionConfig
+
+log = logging.getLogger(__name__)
+
+_TEXT = re.compile(r"^[^\x00-\x1f\x7f]{0,200}$")
+
+
+@dataclass
+class CreateSession:
+    """A session request. ``device``: a profile NAME, a device string, or
+    ``{"driver": "mavlink", "url": "tcp:127.0.0.1:5760", "profile": "ardupilot"}``.
+    ``poses``/``warmup_s`` (device s) override the plan's; ``plan`` names
+    configs/plans/NAME.toml (default: the profile's plan, else ``default``)."""
+
+    device: str | Mapping[str, Any]
+    poses: int | None = None
+    warmup_s: float | None = None
+    operator: str = ""
+    serial: str = ""
+    plan: str | None = None
+
+
+def _get(obj: Any, key: str, default: Any = None) -> Any:
+    """A profile field whether profiles are dicts or objects."""
+    if obj is None:
+        return default
+    if isinstance(obj, Mapping):
+        return obj.get(key, default)
+    return getattr(obj, key, default)
+
+
+class SessionManager:
+    """One per service. Thread-safe."""
+
+    def __init__(
+        self,
+        settings: Any = None,
+        store: Any = None,
+        profiles: Mapping[str, Any] | None = None,
+        *,
+        plans_dir: Path | str | None = None,
+        driver_factory: Callable[[str], Driver] = open_driver,
+        recording_factory: Callable[[Path, dict[str, Any]], Any] | None = None,
+        keep_ended: int = 200,
+    ) -> None:
+        self.settings = settings
+        self.store = store
+        if profiles is None:
+            profiles = self._load_profiles()
+        self.profiles: dict[str, Any] = dict(profiles or {})
+        self.plans_dir = Path(plans_dir) if plans_dir else _get(settings, "plans_dir", None)
+        self._driver_factory = driver_factory
+        if recording_factory is None:
+            from station.recordings import RecordingWriter
+
+            recording_factory = RecordingWriter
+        self._recording_factory = recording_factory
+        self.keep_ended = keep_ended
+        self._lock = threading.Lock()
+        self._sessions: dict[str, Session] = {}
+        self._live_by_device: dict[str, str] = {}
+
+    # ----------------------------------------------------------- resolution
+    def _load_profiles(self) -> dict[str, Any]:
+        devices_dir = _get(self.settings, "devices_dir", None)
+        if devices_dir is None:
+            return {}
+        try:
+            from station.profiles import load_profiles
+        except ImportError:
+            return {}
+        try:
+            return dict(load_profiles(devices_dir))
+        except Exception as exc:  # a broken profile folder must not stop the service
+            log.warning("device profiles not loaded from %s: %s", devices_dir, exc)
+            return {}
+
+    @property
+    def gravity(self) -> float:
+        return float(_get(self.settings, "gravity", 9.80665) or 9.80665)
+
+    @property
+    def recordings_dir(self) -> Path | None:
+        rec = _get(self.settings, "recordings_dir", None)
+        if rec is not None:
+            return Path(rec)
+        data = _get(self.settings, "data_dir", None)
+        return None if data is None else Path(data) / "recordings"
+
+    def resolve_device(self, device: str | Mapping[str, Any]) -> tuple[str, str | None, Any]:
+        """(device string, profile name or None, profile or None) for a request's ``device``."""
+        if isinstance(device, Mapping):
+            driver = device.get("driver")
+            url = device.get("url", "")
+            prof_name = device.get("profile")
+            if not isinstance(driver, str) or not driver:
+                raise BadRequest(
+                    "device needs a 'driver' (sim, mavlink, can, serial)",
+                    hint='e.g. {"driver": "mavlink", "url": "tcp:127.0.0.1:5760"}',
+                )
+            if not isinstance(url, str):
+                raise BadRequest("device 'url' must be a string")
+            text = f"{driver}:{url}"
+            profile = None
+            if prof_name is not None:
+                if not isinstance(prof_name, str):
+                    raise BadRequest("device 'profile' must be a string")
+                profile = self.profiles.get(prof_name)
+                flavour = prof_name
+                if profile is not None:
+                    with contextlib.suppress(BadDeviceString):
+                        flavour = (
+                            parse_device_string(str(_get(profile, "device", ""))).opt("profile")
+                            or prof_name
+                        )
+                if driver == "mavlink" and "profile=" not in url:
+                    sep = "&" if "?" in url else "?"
+                    text += sep + urlencode({"profile": flavour})
+            spec = parse_device_string(text)
+            return spec.text, prof_name if profile is not None else None, profile
+        if not isinstance(device, str) or not device.strip():
+            raise BadRequest(
+                "device must be a profile name or a device string",
+                hint=f"profiles: {', '.join(sorted(self.profiles)) or 'none'}; or e.g. 'sim:'",
+            )
+        name = device.strip()
+        if name in self.profiles:
+            profile = self.profiles[name]
+            text = _get(profile, "device")
+            if not isinstance(text, str) or not text:
+                raise UnknownProfile(f"profile {name!r} names no device")
+            return parse_device_string(text).text, name, profile
+        if ":" not in name:
+            raise UnknownProfile(
+                f"no device profile {name!r}",
+                hint=f"profiles: {', '.join(sorted(self.profiles)) or 'none'}; "
+                "or give a device string such as 'sim:'",
+            )
+        return parse_device_string(name).text, None, None
+
+    @staticmethod
+    def device_key(device: str) -> str:
+        """What makes two device strings the same device (for one live session per device).
+
+        For transports, the scheme and target (options such as the rate do not
+        make another device); every ``sim:`` string with its options is a device.
+        """
+        spec = parse_device_string(device)
+        if spec.scheme == "sim":
+            return "sim:?" + urlencode(sorted(spec.options.items()))
+        return f"{spec.scheme}:{spec.target}"
+
+    def _plan_for(self, req: CreateSession, profile: Any) -> Plan:
+        name = req.plan or _get(profile, "plan", None) or "default"
+        plan = load_plan(str(name), self.plans_dir)
+        poses, warmup = req.poses, req.warmup_s
+        if poses is not None and (
+            isinstance(poses, bool) or not isinstance(poses, int) or not 1 <= poses <= 200
+        ):
+            raise BadRequest(f"poses must be an integer 1..200, not {poses!r}")
+        if warmup is not None and (
+            isinstance(warmup, bool)
+            or not isinstance(warmup, int | float)
+            or not 2 <= warmup <= 600
+        ):
+            raise BadRequest(f"warmup_s must be 2..600 s (device clock), not {warmup!r}")
+        if not plan.guided and poses is not None:
+            poses = None  # a fixed plan's pose count is its target list
+        return plan.with_overrides(poses, warmup)
+
+    # ----------------------------------------------------------------- API
+    def create(self, req: CreateSession) -> Session:
+        """Start a session; raises BadRequest, UnknownProfile, UnknownPlan, DeviceBusy."""
+        for field_name in ("operator", "serial"):
+            value = getattr(req, field_name)
+            if not isinstance(value, str) or not _TEXT.match(value):
+                raise BadRequest(f"{field_name} must be text of at most 200 characters")
+        device, prof_name, profile = self.resolve_device(req.device)
+        plan = self._plan_for(req, profile)
+        key = self.device_key(device)
+        session_id = f"s-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}-{secrets.token_hex(3)}"
+        rec_dir = self.recordings_dir
+        limits = _get(profile, "limits", None) or {}
+        rate = _get(profile, "rate_hz", None)
+        cfg = SessionConfig(
+            session_id=session_id,
+            device=device,
+            plan=plan,
+            profile=prof_name,
+            limits=dict(limits) if isinstance(limits, Mapping) else dict(vars(limits)),
+            rate_hz=float(rate) if rate else None,
+            operator=req.operator,
+            serial=req.serial,
+            gravity=self.gravity,
+            station_id=str(_get(self.settings, "station_id", "") or ""),
+            recording_path=None if rec_dir is None else rec_dir / f"{session_id}.imurec",
+        )
+        with self._lock:
+            other = self._live_by_device.get(key)
+            if other is not None and self._sessions[other].live:
+                raise DeviceBusy(device, other)
+            session = Session(
+                cfg,
+                store=self.store,
+                driver_factory=self._driver_factory,
+                recording_factory=self._recording_factory if rec_dir is not None else None,
+                on_end=self._ended,
+            )
+            self._sessions[session_id] = session
+            self._live_by_device[key] = session_id
+            self._prune()
+        session.start()
+        return session
+
+    def _ended(self, session: Session) -> None:
+        with self._lock:
+            for key, sid in list(self._live_by_device.items()):
+                if sid == session.id:
+                    del self._live_by_device[key]
+
+    def _prune(self) -> None:
+        ended = [s for s in self._sessions.values() if not s.live]
+        for s in ended[: max(0, len(ended) - self.keep_ended)]:
+            del self._sessions[s.id]
+
+    def get(self, session_id: str) -> Session:
+        with self._lock:
+            session = self._sessions.get(session_id)
+        if session is None:
+            raise SessionNotFound(session_id)
+        return session
+
+    def list(self) -> list[Session]:
+        """All known sessions, oldest first."""
+        with self._lock:
+            return list(self._sessions.values())
+
+    def finish(self, session_id: str) -> Session:
+        """Stop collecting now and fit (state ``collecting`` only)."""
+        session = self.get(session_id)
+        if session.state != "collecting":
+            raise InvalidState("finish", session.state, ("collecting",))
+        session.request_finish()
+        return session
+
+    def write(self, session_id: str, confirm: bool = False, *, force: bool = False) -> Session:
+        """Confirm the write (state ``review``). Returns at once; the session goes on to
+        ``writing``, ``verifying`` and ends ``done`` or ``failed``
+        (:meth:`Session.wait_for` / the events tell when). ``force`` writes even
+        when the review failed the profile's limits."""
+        if confirm is not True:
+            raise ConfirmRequired()
+        session = self.get(session_id)
+        if session.state != "review":
+            raise InvalidState("write", session.state, ("review",))
+        review = session.review or {}
+        if not review.get("writable", False):
+            raise InvalidState("write", "review (this device stores no parameters)", ("review",))
+        if not review.get("pass", False) and not force:
+            failed = [c["name"] for c in review.get("checks", []) if not c.get("pass")]
+            raise ReviewFailed(failed)
+        session.request_write(force=force)
+        return session
+
+    def cancel(self, session_id: str) -> Session:
+        session = self.get(session_id)
+        if session.state in TERMINAL:
+            raise InvalidState("cancel", session.state, ("any live state",))
+        session.request_cancel()
+        return session
+
+    def result(self, session_id: str) -> dict[str, Any] | None:
+        """The calibration record plus ``params`` once fitted, else None."""
+        return self.get(session_id).result()
+
+    def live_count(self) -> int:
+        with self._lock:
+            return sum(1 for s in self._sessions.values() if s.live)
+
+    def close(self, timeout: float = 10.0) -> None:
+        """Cancel every live session and wait for the threads (blocking)."""
+        sessions = self.list()
+        for s in sessions:
+            if s.live:
+                s.request_cancel()
+        deadline = time.monotonic() + timeout
+        for s in sessions:
+            s.join(max(0.0, deadline - time.monotonic()))
+
+    async def shutdown(self, timeout: float = 10.0) -> None:
+        await asyncio.get_running_loop().run_in_executor(None, self.close, timeout)

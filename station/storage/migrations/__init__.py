@@ -1,0 +1,1 @@
+"""Alembic migrations of the station database; run by ``Store`` on open."""

@@ -1,0 +1,232 @@
+"""The real service: `station serve` as a process, the real session engine, `sim:` at a
+fast device clock. A whole calibration over HTTP with its event stream and exports;
+bind refusal; a hard kill and a restart."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from station.exports import parse_imutk
+
+REPO = Path(__file__).resolve().parents[2]
+STATION = [sys.executable, "-m", "station"]
+
+
+class Served:
+    def __init__(self, proc: subprocess.Popen, base: str, log: Path) -> None:
+        self.proc, self.base, self.log = proc, base, log
+
+    def stop(self, sig: int = signal.SIGTERM) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            return self.proc.wait(20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            return self.proc.wait(5)
+
+
+def serve(data_dir: Path, *extra: str, env: dict[str, str] | None = None) -> Served:
+    log = data_dir.parent / f"serve-{time.monotonic_ns()}.log"
+    base_env = {k: v for k, v in os.environ.items() if not k.startswith("STATION_")}
+    full_env = {**base_env, "STATION_DATA_DIR": str(data_dir), "STATION_ID": "e2e", **(env or {})}
+    fh = log.open("w")
+    proc = subprocess.Popen(
+        [*STATION, "serve", "--port", "0", *extra],
+        cwd=REPO,
+        env=full_env,
+        stdout=fh,
+        stderr=subprocess.STDOUT,
+    )
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        match = re.search(r"Uvicorn running on (http://[0-9.:]+)", log.read_text())
+        if match:
+            return Served(proc, match.group(1), log)
+        if proc.poll() is not None:
+            break
+        time.sleep(0.1)
+    proc.kill()
+    raise AssertionError(f"station serve did not start:\n{log.read_text()}")
+
+
+@pytest.fixture
+def server(tmp_path: Path) -> Iterator[Served]:
+    s = serve(tmp_path / "data")
+    yield s
+    s.stop()
+
+
+def _wait_state(http: httpx.Client, sid: str, states: set[str], timeout: float) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        snap = http.get(f"/api/sessions/{sid}").json()
+        if snap["state"] in states:
+            return snap
+        assert snap["state"] not in {"failed", "cancelled"} - states, snap["error"]
+        time.sleep(0.1)
+    raise AssertionError(f"session {sid} stayed {snap['state']}")
+
+
+@pytest.mark.slow
+def test_whole_calibration_over_http(server: Served) -> None:
+    events: list[dict] = []
+    with httpx.Client(base_url=server.base, timeout=30) as http:
+        r = http.post(
+            "/api/sessions",
+            json={
+                "device": "sim:?speed=50&seed=4",
+                "poses": 12,
+                "warmup_s": 10,
+                "operator": "e2e",
+                "serial": "DUT-E2E",
+            },
+        )
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+        with http.stream("GET", f"/api/sessions/{sid}/events") as stream:
+            kind = None
+            for line in stream.iter_lines():
+                if line.startswith("event: "):
+                    kind = line[7:]
+                elif line.startswith("data: "):
+                    data = json.loads(line[6:])
+                    events.append(data)
+                    if kind == "review":
+                        w = http.post(f"/api/sessions/{sid}/write", json={"confirm": True})
+                        assert w.status_code == 202, w.text
+                    if kind == "end":
+                        break
+        snap = http.get(f"/api/sessions/{sid}").json()
+        assert snap["state"] == "done", snap["error"]
+        assert snap["write"]["ok"] and not snap["write"]["rolled_back"]
+        assert snap["verify"]["ok"]
+        assert snap["stats"]["lost_samples"] == 0 and snap["stats"]["dropped_samples"] == 0
+
+        result = http.get(f"/api/sessions/{sid}/result").json()
+        assert result["schema"] == "station.calibration/1" and result["params"]
+        cals = http.get("/api/calibrations", params={"serial": "DUT-E2E"}).json()
+        assert [c["session"] for c in cals] == [sid] and cals[0]["pass"] is True
+        cid = cals[0]["id"]
+        stored = http.get(f"/api/calibrations/{cid}").json()["record"]
+        assert np.allclose(stored["accelerometer"]["matrix"], result["accelerometer"]["matrix"])
+
+        # the exports read back as their tools read them
+        t, k, b = parse_imutk(http.get(f"/api/calibrations/{cid}/export?format=imutk").text)
+        assert np.allclose(t @ k, result["accelerometer"]["matrix"], rtol=1e-8)
+        assert np.allclose(b, result["accelerometer"]["offset"], rtol=1e-8, atol=1e-12)
+        parm = http.get(f"/api/calibrations/{cid}/export?format=ardupilot").text
+        values = dict(
+            line.split(",") for line in parm.splitlines() if line and not line.startswith("#")
+        )
+        assert float(values["INS_ACCSCAL_Y"]) == pytest.approx(
+            result["accelerometer"]["scale"][1], rel=1e-8
+        )
+        qgc = http.get(f"/api/calibrations/{cid}/export?format=px4").text
+        rows = [line.split("\t") for line in qgc.splitlines() if not line.startswith("#")]
+        assert {r[2] for r in rows} >= {"CAL_ACC0_XOFF", "CAL_GYRO0_ZOFF"} and {
+            r[4] for r in rows
+        } == {"9"}
+        assert json.loads(http.get(f"/api/calibrations/{cid}/export?format=json").text)["schema"]
+
+        rec = http.get(f"/api/sessions/{sid}/recording")
+        assert rec.status_code == 200 and len(rec.content) > 10_000
+        metrics = http.get("/metrics").text
+        assert re.search(r"station_samples_received_total [1-9]", metrics)
+        assert 'station_sessions{state="done"} 1.0' in metrics
+        assert 'station_fits_total{outcome="pass"} 1.0' in metrics
+
+    types = [e["type"] for e in events]
+    assert types[0] == "snapshot"
+    states = [e["to"] for e in events if e["type"] == "state"]
+    for state in ("warmup", "collecting", "fitting", "review", "writing", "verifying", "done"):
+        assert state in states
+    assert states.index("collecting") < states.index("review") < states.index("done")
+    assert "pose_accepted" in types and "prompt" in types and "write" in types
+    assert types[-1] == "end"
+
+
+def test_refuses_public_bind_without_token(tmp_path: Path) -> None:
+    env = {**os.environ, "STATION_DATA_DIR": str(tmp_path)}
+    env.pop("STATION_TOKEN", None)
+    r = subprocess.run(
+        [*STATION, "serve", "--host", "0.0.0.0", "--port", "0"],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode != 0
+    assert "refusing to listen on '0.0.0.0' without an API token" in r.stderr
+    assert "STATION_TOKEN" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.slow
+def test_token_server_accepts_bearer(tmp_path: Path) -> None:
+    s = serve(tmp_path / "data", env={"STATION_TOKEN": "e2e-token-xyz"})
+    try:
+        with httpx.Client(base_url=s.base, timeout=10) as http:
+            assert http.post("/api/sessions", json={"device": "sim:"}).status_code == 401
+            ok = http.post(
+                "/api/sessions",
+                json={"device": "sim:?speed=5"},
+                headers={"Authorization": "Bearer e2e-token-xyz"},
+            )
+            assert ok.status_code == 201
+            sid = ok.json()["id"]
+            assert (
+                http.post(
+                    f"/api/sessions/{sid}/cancel", headers={"Authorization": "Bearer e2e-token-xyz"}
+                ).status_code
+                == 200
+            )
+    finally:
+        code = s.stop()
+        # uvicorn shuts down gracefully, then re-raises the signal it caught
+        assert code in (0, -signal.SIGTERM), code
+        assert "Application shutdown complete" in s.log.read_text()
+
+
+@pytest.mark.slow
+def test_kill_and_restart_marks_interrupted(tmp_path: Path) -> None:
+    from station.recordings import load_recording
+
+    data = tmp_path / "data"
+    first = serve(data)
+    with httpx.Client(base_url=first.base, timeout=10) as http:
+        sid = http.post(
+            "/api/sessions", json={"device": "sim:?speed=20&seed=6", "warmup_s": 5}
+        ).json()["id"]
+        _wait_state(http, sid, {"collecting"}, 60)
+        time.sleep(1.0)  # some poses' worth of samples on the recording
+        path = Path(http.get(f"/api/sessions/{sid}").json()["recording"]["path"])
+    first.stop(signal.SIGKILL)  # a hard kill: no shutdown code runs
+
+    assert path.is_file() and path.stat().st_size > 0
+    second = serve(data)
+    try:
+        with httpx.Client(base_url=second.base, timeout=10) as http:
+            snap = http.get(f"/api/sessions/{sid}").json()
+            assert snap["state"] == "failed" and snap["error"]["code"] == "interrupted"
+            assert snap["stored"] is True
+            assert sid in [s["id"] for s in http.get("/api/sessions").json()]
+            assert http.get(f"/api/sessions/{sid}/recording").status_code == 200
+            assert http.post(f"/api/sessions/{sid}/finish").status_code == 409
+        assert "interrupted by the last shutdown" in second.log.read_text()
+    finally:
+        second.stop()
+    rec = load_recording(path)  # intact: readable back for an offline fit
+    assert len(rec.t) > 1000 and np.all(np.diff(rec.t) > 0)

@@ -1,0 +1,573 @@
+// The bench operator's page: one calibration session at a time, driven by the
+// station's HTTP API and its events. The session id lives in the URL
+// (#session=…) so a reload, or a second screen, picks the session up again.
+
+import { ApiError, get, getOptional, post, setTokenPrompt } from "./api.js";
+import { $, fill, h } from "./dom.js";
+import { LiveSession } from "./live.js";
+import { deviceChip, renderCollect, renderWarmup } from "./views/collect.js";
+import { loadHistory } from "./views/history.js";
+import { planTable, renderReview } from "./views/review.js";
+import { loadSessions } from "./views/sessions.js";
+import { loadStartForm, readStartForm, rememberChoices } from "./views/start.js";
+import { renderWrite } from "./views/write.js";
+
+const STEP_OF = {
+  connecting: "start",
+  warmup: "warmup",
+  collecting: "collect",
+  fitting: "review",
+  review: "review",
+  writing: "write",
+  verifying: "write",
+  done: "done",
+};
+const VIEW_OF = {
+  connecting: "connecting",
+  warmup: "warmup",
+  collecting: "collect",
+  fitting: "review",
+  review: "review",
+  writing: "write",
+  verifying: "write",
+  done: "write",
+};
+const STEPS = ["start", "warmup", "collect", "review", "write", "done"];
+const ERROR_TITLES = {
+  device_disconnected: "Device disconnected",
+  device_timeout: "The device stopped answering",
+  device_not_found: "Device not found",
+  write_refused: "The device refused a write",
+  write_mismatch: "The device did not keep a written value",
+  calibration_error: "The fit failed",
+  fit_failed: "The fit failed",
+  not_enough_poses: "Not enough poses for a fit",
+  too_few_poses: "The fit failed: not enough poses",
+  not_still: "The fit failed: the device was not still",
+  no_motion: "The fit failed: no motion between poses",
+  invalid_input: "The fit failed: unusable samples",
+  internal_error: "The station hit an internal error",
+  interrupted: "The session was interrupted",
+};
+const NEXT_STEP = {
+  device_disconnected: "Check the cable and power, then start a new calibration. The recording so far is kept by the station.",
+  device_timeout: "Check the connection and that the device is powered, then start again.",
+  device_not_found: "Check the device string or the port, then start again.",
+  write_refused: "The old values were put back. Check that the device accepts parameter writes (armed? write-protected?) and try writing again with a new calibration.",
+  write_mismatch: "The old values were put back. The device may clamp this parameter: check its valid range.",
+};
+const FIT_CODES = /fit|calibration|pose|static|still|motion|converge|degenerate|interval/;
+
+const state = {
+  sessionId: null,
+  snap: null,
+  result: null,
+  resultFor: null,
+  messages: [],
+  warmupRestarts: 0,
+  warmupRestartText: "",
+  writeEvents: [],
+  rollbackEvents: [],
+  lastActiveView: null,
+  reviewDrawn: null,
+  showResults: false,
+  live: null,
+  request: null, // last failed button request: {title, message, hint}
+};
+
+// ------------------------------------------------------------------ helpers
+function message(text, kind = "") {
+  if (!text) return;
+  const last = state.messages[state.messages.length - 1];
+  if (last && last.text === text) return;
+  state.messages.push({ text, kind, at: Date.now() });
+  if (state.messages.length > 100) state.messages.shift();
+}
+
+let frame = 0;
+function invalidate() {
+  if (!frame) frame = requestAnimationFrame(() => {
+    frame = 0;
+    render();
+  });
+}
+
+function dialog(id) {
+  const d = $(id);
+  return new Promise((resolve) => {
+    d.returnValue = "";
+    d.addEventListener("close", () => resolve(d.returnValue === "ok"), { once: true });
+    d.showModal();
+  });
+}
+
+// Enter in the token field means "use it" (a form's implicit submit would pick Cancel)
+$("token-input").addEventListener("keydown", (ev) => {
+  if (ev.key === "Enter") {
+    ev.preventDefault();
+    $("token-dialog").close("ok");
+  }
+});
+
+setTokenPrompt(async () => {
+  $("token-input").value = "";
+  const ok = await dialog("token-dialog");
+  const value = $("token-input").value.trim();
+  return ok && value ? value : null;
+});
+
+function requestFailed(title, exc) {
+  state.request = { title, message: exc.message, hint: exc.hint || "" };
+  invalidate();
+}
+
+// ------------------------------------------------------------ session wiring
+function attach(id) {
+  if (state.live) state.live.stop();
+  Object.assign(state, {
+    sessionId: id,
+    snap: null,
+    result: null,
+    resultFor: null,
+    messages: [],
+    warmupRestarts: 0,
+    warmupRestartText: "",
+    writeEvents: [],
+    rollbackEvents: [],
+    lastActiveView: null,
+    reviewDrawn: null,
+    showResults: false,
+    request: null,
+  });
+  if (location.hash !== `#session=${id}`) history.replaceState(null, "", `#session=${encodeURIComponent(id)}`);
+  state.live = new LiveSession(id, {
+    onEvent,
+    onSnapshot: (snap) => setSnapshot(snap),
+    onLink: (mode) => {
+      const el = $("link-state");
+      el.textContent = { live: "live", polling: "polling", ended: "ended" }[mode] || "offline";
+      el.className = `link-state ${mode}`;
+    },
+    onPollError: (exc) => {
+      if (exc instanceof ApiError && exc.status === 404) {
+        state.request = { title: "This session is not known to the station", message: "it may have been started before the station restarted", hint: "start a new calibration" };
+        state.live.stop();
+        invalidate();
+      }
+    },
+  });
+  state.live.start();
+  invalidate();
+}
+
+function detach() {
+  if (state.live) state.live.stop();
+  loadSessions($("sessions-list"));
+  state.live = null;
+  state.sessionId = null;
+  state.snap = null;
+  state.request = null;
+  history.replaceState(null, "", location.pathname);
+  $("link-state").textContent = "";
+  invalidate();
+}
+
+function setSnapshot(snap) {
+  if (!snap || (state.sessionId && snap.id && snap.id !== state.sessionId)) return;
+  const before = state.snap;
+  const had = before ? (before.poses || []).length : 0;
+  if (before && (snap.poses || []).length > had && state.live && state.live.mode !== "live") {
+    message(`Pose ${(snap.poses || []).length} accepted.`, "ok"); // polling: no events to say it
+  }
+  for (const w of snap.warnings || []) {
+    if (!state.messages.some((m) => m.text === w)) message(w, "warn");
+  }
+  state.snap = snap;
+  if (snap.write && Array.isArray(snap.write.writes)) state.writeEvents = [];
+  noteState(snap.state);
+  maybeFetchResult();
+  invalidate();
+}
+
+function noteState(s) {
+  const v = VIEW_OF[s];
+  if (v && v !== "connecting") state.lastActiveView = v;
+}
+
+// Events are handled one after the other: a handler may wait for the station
+// (leaving "connecting" fetches who the device is before the next step shows).
+let eventChain = Promise.resolve();
+function onEvent(type, data) {
+  const sid = state.sessionId;
+  eventChain = eventChain
+    .then(() => (sid === state.sessionId ? handleEvent(type, data) : null))
+    .catch((exc) => console.warn("event", type, exc));
+}
+
+async function identify() {
+  const snap = state.snap;
+  if (snap && snap.device && snap.device.unique_id) return;
+  try {
+    const fresh = await get(`/api/sessions/${encodeURIComponent(state.sessionId)}`);
+    if (fresh && fresh.device && state.snap) state.snap.device = fresh.device;
+  } catch {
+    /* the poll will bring it */
+  }
+}
+
+async function handleEvent(type, data) {
+  if (type === "state" && data.from === "connecting") await identify();
+  const snap = state.snap || (state.snap = { id: state.sessionId });
+  switch (type) {
+    case "snapshot":
+      setSnapshot(data);
+      return;
+    case "state":
+      snap.state = data.to;
+      noteState(data.to);
+      if (data.reason) message(data.reason, data.to === "failed" ? "bad" : "");
+      state.live.refresh(); // the full picture of the new state
+      render(); // every step is shown, even one that a burst of events ends at once
+      return;
+    case "prompt":
+      snap.prompt = { text: data.text, target: data.target };
+      break;
+    case "progress":
+      snap.progress = { ...(snap.progress || {}), ...strip(data) };
+      break;
+    case "live":
+      snap.live = strip(data);
+      break;
+    case "warmup_restart":
+      state.warmupRestarts += 1;
+      state.warmupRestartText = data.text || "The device moved: warm-up started again.";
+      message(state.warmupRestartText, "warn");
+      $("warmup-restart").classList.remove("flash");
+      void $("warmup-restart").offsetWidth; // restart the CSS animation
+      $("warmup-restart").classList.add("flash");
+      break;
+    case "pose_accepted": {
+      const poses = snap.poses || (snap.poses = []);
+      if (!poses.some((p) => p.index === data.index)) poses.push({ index: data.index, gravity: data.gravity, t: data.t });
+      message(data.text || `Pose ${(data.index ?? poses.length - 1) + 1} accepted.`, "ok");
+      break;
+    }
+    case "pose_rejected":
+      message(data.text || (data.reason === "too_close" ? "Too close to an earlier pose: turn the device further." : "The device moved before the pose was held long enough: hold it still."), "warn");
+      break;
+    case "review":
+      snap.review = strip(data);
+      maybeFetchResult();
+      break;
+    case "write":
+      state.writeEvents = state.writeEvents.filter((w) => w.name !== data.name).concat([strip(data)]);
+      if (data.ok === false) message(`Write of ${data.name} failed.`, "bad");
+      break;
+    case "rollback":
+      state.rollbackEvents.push(strip(data));
+      message(`Rolled back ${data.name} to ${data.value}${data.ok === false ? " — FAILED" : ""}.`, data.ok === false ? "bad" : "warn");
+      break;
+    case "verify":
+      snap.verify = strip(data);
+      break;
+    case "error":
+      snap.error = strip(data);
+      message(data.message, "bad");
+      break;
+    default:
+      return;
+  }
+  invalidate();
+}
+
+/** An event's data without its envelope fields. */
+function strip(data) {
+  const { type, session, seq, time, ...rest } = data || {};
+  return rest;
+}
+
+async function maybeFetchResult() {
+  const snap = state.snap;
+  if (!snap || state.resultFor === `${snap.id}|${snap.state}`) return;
+  const wanted = ["review", "writing", "verifying", "done", "failed"].includes(snap.state);
+  if (!wanted || state.result) return;
+  state.resultFor = `${snap.id}|${snap.state}`;
+  try {
+    const result = await getOptional(`/api/sessions/${encodeURIComponent(snap.id)}/result`);
+    if (result && state.sessionId === snap.id) {
+      state.result = result;
+      state.reviewDrawn = null;
+      invalidate();
+    }
+  } catch (exc) {
+    state.resultFor = null;
+    requestFailed("Could not load the result", exc);
+  }
+}
+
+// ------------------------------------------------------------------- render
+function currentView() {
+  const snap = state.snap;
+  if (!state.sessionId) return "start";
+  if (!snap || !snap.state) return "connecting";
+  if (state.showResults && (state.result || snap.review)) return "review";
+  if (snap.state === "failed") {
+    if (snap.write || state.writeEvents.length) return "write";
+    if (state.result || snap.review) return "review";
+    return state.lastActiveView || ((snap.poses || []).length ? "collect" : "start");
+  }
+  if (snap.state === "cancelled") return "start";
+  return VIEW_OF[snap.state] || "connecting";
+}
+
+function renderSteps(view) {
+  const snap = state.snap;
+  const s = snap && snap.state;
+  let step = s ? STEP_OF[s] || view : "start";
+  if (s === "failed" || s === "cancelled") step = view === "collect" ? "collect" : view === "write" ? "write" : view;
+  const at = STEPS.indexOf(step);
+  document.querySelectorAll("#steps li").forEach((li, i) => {
+    li.className = i < at ? "done" : i === at ? (s === "failed" ? "failed" : "current") : "";
+  });
+}
+
+function renderBanner() {
+  const snap = state.snap || {};
+  const banner = $("banner");
+  let title = "";
+  let msg = "";
+  let hint = "";
+  let warn = false;
+  const actions = [];
+  if (snap.state === "failed" || snap.error) {
+    const err = snap.error || {};
+    const code = err.code || "";
+    title = ERROR_TITLES[code] || (FIT_CODES.test(code) ? "The fit failed" : "The calibration stopped");
+    msg = err.message || "the station gave no reason";
+    hint = err.hint || NEXT_STEP[code] || (FIT_CODES.test(code) ? "Collect more, better spread poses and keep the device still in each; start a new calibration." : "Start a new calibration.");
+    actions.push(h("button", { type: "button", class: "primary", id: "banner-restart" }, "Start again"));
+    if (state.result || snap.review) actions.push(h("button", { type: "button", class: "secondary", id: "banner-results" }, "Show results"));
+  } else if (snap.state === "cancelled") {
+    title = "Calibration cancelled.";
+    msg = "Nothing was written to the device.";
+    warn = true;
+    actions.push(h("button", { type: "button", class: "primary", id: "banner-restart" }, "Start again"));
+  } else if (state.request) {
+    title = state.request.title;
+    msg = state.request.message;
+    hint = state.request.hint;
+    warn = true;
+    actions.push(h("button", { type: "button", class: "secondary", id: "banner-dismiss" }, "Dismiss"));
+  }
+  banner.hidden = !title;
+  document.body.classList.toggle("has-banner", Boolean(title));
+  banner.classList.toggle("warn", warn);
+  $("banner-title").textContent = title;
+  $("banner-message").textContent = msg;
+  $("banner-hint").textContent = hint;
+  fill($("banner-actions"), actions);
+}
+
+function render() {
+  const view = currentView();
+  for (const el of document.querySelectorAll(".view")) el.hidden = el.dataset.view !== view;
+  if (view !== state.shownView) {
+    // keyboard users land in the new step (a hidden element cannot keep focus)
+    state.shownView = view;
+    if (!document.querySelector("dialog[open]")) {
+      if (view === "start") $("serial").focus();
+      else $(`view-${view}`).focus({ preventScroll: true });
+    }
+  }
+  renderSteps(view);
+  renderBanner();
+  const snap = state.snap;
+  const chip = $("device-chip");
+  chip.hidden = !(snap && snap.device);
+  if (snap && snap.device) {
+    chip.textContent = deviceChip(snap);
+    chip.title = `${snap.device.name || ""} ${snap.device.firmware || ""} ${snap.device.string || ""}`.trim();
+  }
+  if (view === "connecting") $("connecting-device").textContent = (snap && snap.device && snap.device.string) || state.pendingDevice || "";
+  if (view === "warmup") renderWarmup(state);
+  if (view === "collect") renderCollect(state);
+  if (view === "review") {
+    renderReview(state);
+    $("back-button").hidden = !state.showResults || ["fitting", "review"].includes(snap && snap.state);
+  }
+  const ended = ["done", "failed", "cancelled"].includes(snap && snap.state);
+  $("finish-button").hidden = ended;
+  $("cancel-button").hidden = ended;
+  $("view-collect").classList.toggle("ended", ended);
+  if (view === "write") {
+    renderWrite(state);
+    const serial = snap && snap.serial;
+    const key = `${serial}|${snap && snap.state}`;
+    $("view-results-button").hidden = !(state.result || (snap && snap.review)) || snap.state === "failed";
+    $("history-serial-done").textContent = serial || "this device";
+    if (state.historyKey !== key && ["done", "failed"].includes(snap && snap.state)) {
+      state.historyKey = key;
+      loadHistory($("history-done"), serial || (snap.device && snap.device.unique_id) || "");
+    }
+  }
+}
+
+// ------------------------------------------------------------------ actions
+async function startSession(ev) {
+  ev.preventDefault();
+  const { body, error } = readStartForm();
+  const out = $("start-error");
+  if (error) {
+    out.textContent = error;
+    return;
+  }
+  out.textContent = "";
+  const button = $("start-button");
+  button.disabled = true;
+  state.pendingDevice = body.device;
+  try {
+    const snap = await post("/api/sessions", body);
+    rememberChoices({ device: body.device, plan: body.plan || "", operator: body.operator });
+    attach(snap.id);
+    setSnapshot(snap);
+  } catch (exc) {
+    fill(out, `Could not start: ${exc.message}`, exc.hint ? h("span", { class: "hint" }, exc.hint) : null);
+  } finally {
+    button.disabled = false;
+  }
+}
+
+async function act(path, body, title) {
+  try {
+    const snap = await post(`/api/sessions/${encodeURIComponent(state.sessionId)}/${path}`, body);
+    if (snap && snap.id === state.sessionId && snap.state) setSnapshot(snap);
+    state.request = null;
+    state.live.refresh();
+  } catch (exc) {
+    requestFailed(title, exc);
+  }
+}
+
+async function finishNow() {
+  if (!state.snap || state.snap.state !== "collecting") return;
+  message("Finishing: fitting with the poses so far.", "");
+  await act("finish", {}, "Could not finish now");
+}
+
+async function cancelSession() {
+  const s = state.snap && state.snap.state;
+  if (!state.sessionId || ["done", "failed", "cancelled"].includes(s)) return;
+  if (await dialog("cancel-dialog")) await act("cancel", {}, "Could not cancel");
+}
+
+async function writeToDevice() {
+  const snap = state.snap;
+  if (!snap || snap.state !== "review") return;
+  const review = snap.review || {};
+  const n = Array.isArray(review.params) ? review.params.length : Object.keys((state.result && state.result.params) || {}).length;
+  const d = snap.device || {};
+  $("confirm-text").textContent = `Write ${n} parameter${n === 1 ? "" : "s"} to ${d.name || d.unique_id || d.string || "the device"}${snap.serial ? ` (serial ${snap.serial})` : ""}? Each value is read back; on any mismatch the old values are put back.${review.pass === false ? " WARNING: some checks failed." : ""}`;
+  fill($("confirm-list"), planTable(review, state.result));
+  if (await dialog("confirm-dialog")) {
+    state.showResults = false;
+    await act("write", { confirm: true }, "Could not write");
+  }
+}
+
+function newCalibration() {
+  const serial = $("serial");
+  detach();
+  serial.value = "";
+  loadStartForm().catch(() => {});
+  setTimeout(() => serial.focus(), 0);
+}
+
+function startAgain() {
+  const snap = state.snap || {};
+  const dev = snap.device && (snap.device.profile || snap.device.string);
+  detach();
+  if (dev) {
+    const sel = $("device-select");
+    if ([...sel.options].some((o) => o.value === dev)) {
+      sel.value = dev;
+      $("device-text").value = "";
+    } else $("device-text").value = snap.device.string || dev;
+  }
+  $("serial").value = snap.serial || "";
+  setTimeout(() => $("serial").focus(), 0);
+}
+
+// ------------------------------------------------------------------ startup
+function onKey(ev) {
+  const tag = (ev.target && ev.target.tagName) || "";
+  if (document.querySelector("dialog[open]") || ["INPUT", "SELECT", "TEXTAREA"].includes(tag)) return;
+  if (ev.ctrlKey || ev.altKey || ev.metaKey) return;
+  const view = currentView();
+  const k = ev.key.toLowerCase();
+  if (k === "f" && view === "collect") finishNow();
+  else if (ev.key === "Escape" && ["collect", "warmup", "connecting"].includes(view)) cancelSession();
+  else if (k === "w" && view === "review") writeToDevice();
+  else if (k === "n" && state.snap && ["done", "failed", "cancelled"].includes(state.snap.state)) newCalibration();
+  else return;
+  ev.preventDefault();
+}
+
+let historyTimer = 0;
+function init() {
+  $("start-form").addEventListener("submit", startSession);
+  $("finish-button").addEventListener("click", finishNow);
+  $("cancel-button").addEventListener("click", cancelSession);
+  $("write-button").addEventListener("click", writeToDevice);
+  $("discard-button").addEventListener("click", cancelSession);
+  $("new-button").addEventListener("click", newCalibration);
+  $("back-button").addEventListener("click", () => {
+    state.showResults = false;
+    invalidate();
+  });
+  $("view-results-button").addEventListener("click", () => {
+    state.showResults = true;
+    state.reviewDrawn = null;
+    invalidate();
+  });
+  $("banner").addEventListener("click", (ev) => {
+    const id = ev.target && ev.target.id;
+    if (id === "banner-restart") startAgain();
+    if (id === "banner-results") {
+      state.showResults = true;
+      state.reviewDrawn = null;
+    }
+    if (id === "banner-dismiss") state.request = null;
+    invalidate();
+  });
+  $("serial").addEventListener("input", () => {
+    clearTimeout(historyTimer);
+    const serial = $("serial").value.trim();
+    historyTimer = setTimeout(() => {
+      $("history-serial-start").textContent = serial;
+      loadHistory($("history-start"), serial);
+    }, 400);
+  });
+  document.addEventListener("keydown", onKey);
+  window.addEventListener("resize", () => {
+    state.reviewDrawn = null;
+    invalidate();
+  });
+  window.addEventListener("hashchange", resumeFromHash);
+  loadStartForm().catch((exc) => {
+    $("start-error").textContent = `The station does not answer: ${exc.message}`;
+  });
+  resumeFromHash();
+  if (!state.sessionId) loadSessions($("sessions-list"));
+  invalidate();
+}
+
+function resumeFromHash() {
+  const m = /#session=([^&]+)/.exec(location.hash);
+  const id = m ? decodeURIComponent(m[1]) : null;
+  if (id && id !== state.sessionId) attach(id);
+}
+
+// for the browser tests and for debugging at the bench
+window.stationPage = { state, get };
+
+init();

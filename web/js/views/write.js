@@ -1,0 +1,80 @@
+// Write and verify: each parameter written and read back, the rollback made
+// on failure, the verification on the device, then this serial's history.
+
+import { $, fill, h, num, table } from "../dom.js";
+
+/** Writes of the session: the snapshot's list, completed by live `write` events. */
+function writesOf(state) {
+  const snap = state.snap || {};
+  const list = (snap.write && snap.write.writes) || [];
+  const seen = new Set(list.map((w) => w.name));
+  return [...list, ...state.writeEvents.filter((w) => !seen.has(w.name))];
+}
+
+export function renderWrite(state) {
+  const snap = state.snap || {};
+  const verdict = $("write-verdict");
+  const verify = snap.verify;
+  const write = snap.write;
+  const texts = {
+    writing: ["Writing the parameters…", ""],
+    verifying: ["Checking the device with its new calibration…", ""],
+    done:
+      verify && verify.ok === false
+        ? ["Written, but the check on the device failed", "fail"]
+        : ["Done: calibration written and verified", "pass"],
+    failed: ["Writing failed: see what happened above", "fail"],
+  };
+  const [text, cls] = texts[snap.state] || [snap.state || "", ""];
+  verdict.textContent = text;
+  verdict.className = `verdict ${cls}`;
+  $("new-button").hidden = !["done", "failed", "cancelled"].includes(snap.state);
+
+  const writes = writesOf(state);
+  const okCount = writes.filter((w) => w.ok).length;
+  fill(
+    $("writes-table"),
+    writes.length ? h("p", { class: okCount === writes.length ? "pass-line" : "fail-line" }, `${okCount} of ${writes.length} written and read back OK`) : null,
+    writes.length
+      ? table(
+          ["parameter", "old", "new", "read back", ""],
+          writes.map((w) => ({
+            cells: [w.name, num(w.old, 6), num(w.new, 6), num(w.read_back, 6), { text: w.ok ? "OK" : "FAILED", class: w.ok ? "pass" : "fail" }],
+            attrs: { "data-write": w.name },
+          })),
+        )
+      : h("p", { class: "muted" }, snap.state === "writing" ? "Waiting for the first write…" : "No parameter was written."),
+  );
+
+  const rb = $("rollback-note");
+  const rollbacks = state.rollbackEvents;
+  if ((write && write.rolled_back) || rollbacks.length) {
+    rb.hidden = false;
+    const okCount = rollbacks.filter((r) => r.ok !== false).length;
+    const failed = rollbacks.filter((r) => r.ok === false).map((r) => r.name);
+    const parts = [
+      "Rollback: the station put the old values back",
+      rollbacks.length ? ` on ${okCount} parameter${okCount === 1 ? "" : "s"}` : "",
+      write && write.reason ? ` because ${write.reason}` : "",
+      ". The device is as it was before this write.",
+    ];
+    if (failed.length) parts.push(` Could NOT restore: ${failed.join(", ")} — set them by hand or run the calibration again.`);
+    rb.textContent = parts.join("");
+    rb.className = `rollback${failed.length ? " bad" : ""}`;
+  } else rb.hidden = true;
+
+  const box = $("verify-box");
+  if (verify) {
+    fill(
+      box,
+      h("p", { class: `big ${verify.ok ? "ok" : "bad"}` }, verify.ok ? "Verified on the device" : "Verification failed"),
+      verify.message ? h("p", {}, verify.message) : null,
+      table(["measured", "value"], [
+        ["|a| − g (m/s²)", num(verify.accel_norm_error, 3)],
+        ["|ω| at rest (rad/s)", num(verify.gyro_norm, 3)],
+      ]),
+    );
+  } else {
+    fill(box, h("p", { class: "muted" }, snap.state === "failed" ? "Not verified: nothing new is on the device." : "Waiting for the write to finish…"));
+  }
+}
