@@ -12,7 +12,9 @@ Run: .venv/bin/python benchmarks/bench_can.py [--duration 60] [--messages 20000]
    Lost samples from the device timestamps (first..last at 1 ms) and the
    driver's own counters; CPU share = CPU time of the driver's two threads
    (router + reader) / wall time, and of the node thread.
-3. For comparison, the same transfers decoded by the ``dronecan`` package's
+3. A full calibration write: 24 params, each verified from the GetSet
+   answer, then ExecuteOpcode SAVE, while the node streams at 200 Hz.
+4. For comparison, the same transfers decoded by the ``dronecan`` package's
    own DSDL code (why the lean path exists), and the DBC IMU's path (3 frames
    a sample, vectorised signal extraction) like item 1.
 
@@ -217,6 +219,34 @@ def bench_stream(duration: float) -> dict[str, float]:
     }
 
 
+def bench_write() -> dict[str, float]:
+    """A full calibration write (24 params, each verified from the GetSet answer, then SAVE)
+    against the simulated DroneCAN node while it streams at 200 Hz."""
+    from drivers.can.convention import CanImuConvention
+    from drivers.convention import Correction as Corr
+
+    channel = "bench-write"
+    node = SimulatedCanNode(SimulatedDevice(seed=2, rate_hz=200.0), channel=channel, node_id=42)
+    node.start()
+    d = open_driver(f"can:virtual:{channel}?protocol=dronecan&node=42")
+    d.open()
+    d.start()
+    conv = CanImuConvention()
+    params = conv.to_params(
+        Corr(np.eye(3) * 1.01, np.array([0.1, -0.2, 0.05]), np.eye(3) * 0.99, np.full(3, 0.01))
+    )
+    t0 = time.monotonic()
+    for name, value in params.items():
+        d.set_param(name, value)
+    d.save_params()
+    elapsed = time.monotonic() - t0
+    ok = all(abs(node.params[k].value - v) < 1e-6 for k, v in params.items()) and node.saves == 1
+    d.stop()
+    d.close()
+    node.stop()
+    return {"write_24_params_and_save_s": elapsed, "write_ok": float(ok)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0)
@@ -233,6 +263,10 @@ def main() -> None:
     out["dronecan_dsdl_msgs_per_s"] = bench_dronecan_reference(min(args.messages, 2000))
     print(
         f"  for comparison, dronecan's own DSDL decode: {out['dronecan_dsdl_msgs_per_s']:,.0f} msg/s"
+    )
+    out.update(bench_write())
+    print(
+        f"full calibration write (24 params verified + SAVE): {out['write_24_params_and_save_s']:.2f} s"
     )
     if args.duration > 0:
         out.update(bench_stream(args.duration))

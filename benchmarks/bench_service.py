@@ -96,6 +96,27 @@ def whole_calibration(http: httpx.Client, speed: float) -> dict:
     }
 
 
+def server_fraction_under(metrics: str, limit_s: float) -> float | None:
+    """From /metrics: the share of GET session reads the server answered within ``limit_s``
+    (its own histogram, without the client's scheduling delays)."""
+    total = under = None
+    for line in metrics.splitlines():
+        if (
+            not line.startswith("station_http_request_duration_seconds_bucket{")
+            or 'method="GET"' not in line
+        ):
+            continue
+        if 'route="/api/sessions/{session_id}"' not in line or 'status="200"' not in line:
+            continue
+        le = re.search(r'le="([^"]+)"', line).group(1)
+        value = float(line.rsplit(" ", 1)[1])
+        if le == "+Inf":
+            total = (total or 0) + value
+        elif float(le) == limit_s:
+            under = (under or 0) + value
+    return None if not total or under is None else round(under / total, 4)
+
+
 def sse_reader(base: str, sid: str, stop: threading.Event, counts: dict) -> None:
     with (
         httpx.Client(base_url=base, timeout=None) as http,
@@ -151,6 +172,7 @@ def concurrent(base: str, pid: int, devices: int, rate: int, duration: float) ->
             time.sleep(0.02)
         wall = time.perf_counter() - t0
         cpu = cpu_seconds(pid) - cpu0
+        server_share = server_fraction_under(http.get("/metrics").text, 0.1)
         snaps = {s: http.get(f"/api/sessions/{s}").json() for s in sids}
         stop.set()
         for s in sids:
@@ -186,6 +208,7 @@ def concurrent(base: str, pid: int, devices: int, rate: int, duration: float) ->
         "api_p50_ms": round(float(np.percentile(lat, 50)), 2),
         "api_p99_ms": round(float(np.percentile(lat, 99)), 2),
         "api_max_ms": round(float(lat.max()), 2),
+        "server_side_share_under_100ms": server_share,
         "server_cpu_share_of_one_core": round(cpu / wall, 3),
         "server_cpu_share_of_machine": round(cpu / wall / (os.cpu_count() or 1), 3),
     }
@@ -219,7 +242,8 @@ def main() -> int:
     )
     print(
         f"  API latency over {conc['api_requests']} requests: p50 {conc['api_p50_ms']} ms, "
-        f"p99 {conc['api_p99_ms']} ms, max {conc['api_max_ms']} ms"
+        f"p99 {conc['api_p99_ms']} ms, max {conc['api_max_ms']} ms; server side: "
+        f"{conc['server_side_share_under_100ms']} of session reads under 100 ms"
     )
     print(
         f"  server CPU: {100 * conc['server_cpu_share_of_one_core']:.1f}% of one core "

@@ -17,9 +17,10 @@ Formats (``FORMATS``):
 The ArduPilot and PX4 files hold what those firmwares can store: accelerometer
 offsets and per-axis scale, gyroscope offsets (DESIGN section 5). When the
 record carries the parameters the session wrote for that firmware, those are
-exported unchanged; otherwise they are derived from the record's full model by
-dropping what the firmware cannot hold (misalignment, gyro scale), and the file
-says so in a comment. The device's raw units must be SI for those two formats.
+exported unchanged; else the session's fit of that restricted model
+(``target.stored_model``) when present; else values derived from the full
+model by dropping what the firmware cannot hold (misalignment, gyro scale).
+The file says which in a comment. The device's raw units must be SI for those two formats.
 """
 
 from __future__ import annotations
@@ -161,6 +162,27 @@ def _stored_params(record: Mapping[str, Any], prefix: str) -> dict[str, float] |
     return picked or None
 
 
+def _flight_controller_model(
+    record: Mapping[str, Any], firmware: str
+) -> tuple[Mapping[str, Any], str]:
+    """The model to export for a firmware holding offsets + per-axis accel scale + gyro
+    offsets: the session's restricted ("stored model") fit when the record has one,
+    else the full model with what the firmware cannot hold dropped."""
+    target = record.get("target") if isinstance(record.get("target"), Mapping) else {}
+    stored = target.get("stored_model") if isinstance(target.get("stored_model"), Mapping) else None
+    if (
+        stored
+        and target.get("accel_model") in ("scale_bias", "bias")
+        and all(isinstance(stored.get(k), Mapping) for k in SENSORS)
+    ):
+        model = {**stored, "units": record.get("units")}
+        return model, "from the fit of the model the firmware stores (offsets and accel scale)"
+    return record, (
+        f"derived from the full model: {firmware} stores no misalignment and no gyro scale "
+        "(those parts are dropped)"
+    )
+
+
 # -------------------------------------------------------------- ArduPilot
 def ardupilot_params(record: Mapping[str, Any], imu: int = 1) -> tuple[dict[str, float], list[str]]:
     """ArduPilot's calibration parameters for IMU ``imu`` (1..3) and notes for the file."""
@@ -172,8 +194,9 @@ def ardupilot_params(record: Mapping[str, Any], imu: int = 1) -> tuple[dict[str,
     if stored is not None and imu == 1:
         return stored, ["parameters as fitted for this ArduPilot device (stored model)"]
     _units_si(record)
-    _, ka, oa = sensor_model(record, "accelerometer")
-    _, _, og = sensor_model(record, "gyroscope")
+    model, note = _flight_controller_model(record, "ArduPilot")
+    _, ka, oa = sensor_model(model, "accelerometer")
+    _, _, og = sensor_model(model, "gyroscope")
     params: dict[str, float] = {}
     for i, axis in enumerate(AXES):
         params[f"INS_{acc}OFFS_{axis}"] = float(oa[i])
@@ -181,10 +204,7 @@ def ardupilot_params(record: Mapping[str, Any], imu: int = 1) -> tuple[dict[str,
         params[f"INS_{acc}SCAL_{axis}"] = float(ka[i, i])
     for i, axis in enumerate(AXES):
         params[f"INS_{gyr}OFFS_{axis}"] = float(og[i])
-    notes = [
-        "derived from the full model: ArduPilot stores no misalignment and no gyro scale "
-        "(those parts are dropped)"
-    ]
+    notes = [note]
     for name, value in params.items():
         for key, (lo, hi) in ARDUPILOT_LIMITS.items():
             if key in name and not lo <= value <= hi:
@@ -227,8 +247,9 @@ def px4_params(record: Mapping[str, Any], slot: int = 0) -> tuple[dict[str, floa
     ):
         return stored, ["parameters as fitted for this PX4 device (stored model)"]
     _units_si(record)
-    _, ka, oa = sensor_model(record, "accelerometer")
-    _, _, og = sensor_model(record, "gyroscope")
+    model, note = _flight_controller_model(record, "PX4")
+    _, ka, oa = sensor_model(model, "accelerometer")
+    _, _, og = sensor_model(model, "gyroscope")
     params: dict[str, float] = {}
     for i, axis in enumerate(AXES):
         params[f"CAL_ACC{slot}_{axis}OFF"] = float(oa[i])
@@ -236,11 +257,7 @@ def px4_params(record: Mapping[str, Any], slot: int = 0) -> tuple[dict[str, floa
         params[f"CAL_ACC{slot}_{axis}SCALE"] = float(ka[i, i])
     for i, axis in enumerate(AXES):
         params[f"CAL_GYRO{slot}_{axis}OFF"] = float(og[i])
-    notes = [
-        "derived from the full model: PX4 stores no misalignment and no gyro scale "
-        "(those parts are dropped)"
-    ]
-    return params, notes
+    return params, [note]
 
 
 def render_px4(

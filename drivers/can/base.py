@@ -199,7 +199,7 @@ class CanDriver(Driver):
         """Read the calibration params so streamed (corrected) data can be un-applied."""
         conv = CanImuConvention()
         try:
-            values = {name: self.get_param(name) for name in conv.param_names()}
+            values = self._read_params(conv.param_names())
         except UnknownParameter:
             self._convention = None  # a node without the station's calibration params
             self._correction = None
@@ -207,6 +207,10 @@ class CanDriver(Driver):
         self._convention = conv
         self._params = values
         self._correction = conv.correction(values)
+
+    def _read_params(self, names: list[str]) -> dict[str, float]:
+        """Read several params (protocols that can, pipeline the requests)."""
+        return {name: self.get_param(name) for name in names}
 
     def _remember(self, name: str, value: float) -> None:
         """Keep the cached correction in step with what the device now holds."""
@@ -253,10 +257,6 @@ class CanDriver(Driver):
             return
         with contextlib.suppress(DriverError):
             self._load_calibration()
-
-    def _wait_stream_end(self) -> None:
-        """Raise DeviceDisconnected / the bus error once the device is gone."""
-        self._check_alive()
 
     def _timeout_error(self, what: str) -> DeviceTimeout:
         return DeviceTimeout(

@@ -66,7 +66,9 @@ class _ServiceInbox:
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         try:
-            return self.frames.get(timeout=timeout) if timeout else self.frames.get_nowait()
+            if timeout is not None and timeout <= 0:
+                return self.frames.get_nowait()
+            return self.frames.get(timeout=timeout)
         except queue.Empty:
             return None
 
@@ -201,28 +203,47 @@ class DroneCanDriver(CanDriver):
     # --------------------------------------------------------------- services
     def _call(self, request: Any, what: str) -> Any:
         """One service request with retries; returns the response payload."""
+        return self._call_many([request], what)[0]
+
+    def _call_many(self, requests: list[Any], what: str) -> list[Any]:
+        """Service requests with retries, up to ``WINDOW`` outstanding at once; the
+        responses in request order. Raises DeviceTimeout naming ``what``."""
         node = self._node
         if node is None or self.node_id is None:
             raise DeviceDisconnected("the CAN driver is not open")
+        results: list[Any] = [None] * len(requests)
         with self._svc_lock:
             for _ in range(self.retries):
+                todo = [i for i, r in enumerate(results) if r is None]
+                if not todo:
+                    break
+                for lo in range(0, len(todo), self.WINDOW):
+                    self._exchange(node, requests, results, todo[lo : lo + self.WINDOW])
+            if any(r is None for r in results):
                 self._check_alive()
-                box: list[Any] = []
-                node.request(request, self.node_id, box.append, timeout=self.timeout_s)
-                deadline = time.monotonic() + self.timeout_s + 0.2
-                while not box and time.monotonic() < deadline:
-                    try:
-                        node.spin(0.005)
-                    except DriverError:
-                        raise
-                    except (can.CanError, OSError) as exc:
-                        raise DeviceDisconnected(f"CAN bus failed: {exc}") from None
-                    except Exception:  # dronecan raises several types for a broken transfer
-                        self._count(malformed=1)  # a broken answer: wait for a retry
-                if box and box[0] is not None:
-                    return box[0].response
-            self._check_alive()
-            raise self._timeout_error(what)
+                raise self._timeout_error(what)
+        return results
+
+    WINDOW = 8  # requests in flight at once: a node answers them one by one
+
+    def _exchange(self, node: Any, requests: list[Any], results: list[Any], idx: list[int]) -> None:
+        self._check_alive()
+        boxes: dict[int, list[Any]] = {i: [] for i in idx}
+        for i in idx:
+            node.request(requests[i], self.node_id, boxes[i].append, timeout=self.timeout_s)
+        deadline = time.monotonic() + self.timeout_s + 0.2
+        while not all(boxes.values()) and time.monotonic() < deadline:
+            try:
+                node.spin(0.005)
+            except DriverError:
+                raise
+            except (can.CanError, OSError) as exc:
+                raise DeviceDisconnected(f"CAN bus failed: {exc}") from None
+            except Exception:  # dronecan raises several types for a broken transfer
+                self._count(malformed=1)  # a broken answer: it is asked again
+        for i, box in boxes.items():
+            if box and box[0] is not None:
+                results[i] = box[0].response
 
     def _getset(self, name: str, value: Any = None) -> tuple[str, float, str]:
         """GetSet by name; returns (name, value, union field). Raises UnknownParameter."""
@@ -240,6 +261,20 @@ class DroneCanDriver(CanDriver):
         self._types[name] = field
         self._remember(name, value)
         return value
+
+    def _read_params(self, names: list[str]) -> dict[str, float]:
+        """Several gets at once (pipelined). Raises UnknownParameter for the first missing one."""
+        reqs = [uavcan.protocol.param.GetSet.Request(name=n) for n in names]
+        out = {}
+        for name, resp in zip(
+            names, self._call_many(reqs, f"GetSet of {len(names)} params"), strict=True
+        ):
+            field = dronecan.get_active_union_field(resp.value)
+            if field in (None, "empty"):
+                raise UnknownParameter(name, f"node {self.node_id} has no parameter {name!r}")
+            self._types[name] = field
+            out[name] = _value(resp.value, field, name)
+        return out
 
     def set_param(self, name: str, value: float) -> float:
         old = self.get_param(name)  # also learns the param's type: nodes refuse a wrong one

@@ -292,7 +292,7 @@ class SimulatedCanNode:
     def _guard(self, target: Any) -> None:
         try:
             target()
-        except (can.CanError, OSError, ValueError) as exc:  # the bus went away under us
+        except Exception as exc:  # the bus went away under us, or a bug: kept for the caller
             if not self._stop.is_set():
                 self.error = exc
 

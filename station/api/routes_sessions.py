@@ -40,7 +40,7 @@ def _snapshot(svc: Services, session_id: str) -> dict[str, Any]:
 
 def _live_or_error(svc: Services, session_id: str, action: str) -> Any:
     """The live session, or 404 (unknown) / 409 (known but over, e.g. interrupted)."""
-    svc.manager  # noqa: B018 - raises 503 when the session engine is missing
+    svc.require_manager()  # 503 when the session engine is missing
     session = svc.live_session(session_id)
     if session is not None:
         return session
@@ -208,7 +208,11 @@ async def session_events(session_id: str, request: Request, svc: Svc) -> Streami
     headers = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
     if session is not None:
         stream = session_stream(
-            session, session_id, svc.settings.sse_keepalive_s, request.app.state.metrics
+            session,
+            session_id,
+            svc.settings.sse_keepalive_s,
+            request.app.state.metrics,
+            svc.closing,
         )
     else:
         stored = svc.stored_snapshot(session_id)

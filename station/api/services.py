@@ -71,6 +71,9 @@ class Services:
         self._own_manager = manager is None
         self.interrupted: list[str] = []
         self.started = False
+        #: set when the server begins to shut down: event streams end at once, so the
+        #: server's connection draining does not wait for them
+        self.closing: asyncio.Event | None = None
         self.not_found = _not_found_types()
 
     # --------------------------------------------------------------- lifecycle
@@ -95,10 +98,17 @@ class Services:
     async def start(self) -> None:
         if self.started:
             return
+        self.closing = asyncio.Event()
         await asyncio.to_thread(self._open)
         self.started = True
 
+    def begin_close(self) -> None:
+        """Ask open event streams to end (call on the server's loop)."""
+        if self.closing is not None:
+            self.closing.set()
+
     async def stop(self) -> None:
+        self.begin_close()
         manager = self._manager
         if manager is not None and self._own_manager and hasattr(manager, "shutdown"):
             try:
@@ -126,6 +136,9 @@ class Services:
                 hint="stored calibrations are still available; check the station's log",
             )
         return self._manager
+
+    def require_manager(self) -> Any:
+        return self.manager
 
     def require_store(self) -> Store:
         if self.store is None:

@@ -34,8 +34,8 @@ def format_event(event: dict[str, Any]) -> str:
     return f"{head}event: {kind}\ndata: {data}\n\n"
 
 
-def end_event(session_id: str, state: str | None) -> str:
-    return format_event({"type": "end", "session": session_id, "state": state})
+def end_event(session_id: str, state: str | None, reason: str = "session_over") -> str:
+    return format_event({"type": "end", "session": session_id, "state": state, "reason": reason})
 
 
 async def stored_stream(snapshot: dict[str, Any]) -> AsyncIterator[str]:
@@ -46,9 +46,14 @@ async def stored_stream(snapshot: dict[str, Any]) -> AsyncIterator[str]:
 
 
 async def session_stream(
-    session: Any, session_id: str, keepalive_s: float, metrics: StationMetrics | None = None
+    session: Any,
+    session_id: str,
+    keepalive_s: float,
+    metrics: StationMetrics | None = None,
+    closing: asyncio.Event | None = None,
 ) -> AsyncIterator[str]:
-    """The live stream of one session (see the module docstring)."""
+    """The live stream of one session (see the module docstring). ``closing`` set
+    (the station shuts down) ends the stream with ``end`` at once."""
     # a one-slot hand-over: a slow client backs up into the bus's own bounded
     # queue, which drops the oldest events and counts them
     handover: asyncio.Queue[Any] = asyncio.Queue(maxsize=1)
@@ -61,28 +66,46 @@ async def session_stream(
             await handover.put(_END)
 
     task = asyncio.create_task(pump())
+    closed: asyncio.Task[Any] | None = None
+    getter: asyncio.Future[Any] | None = None
     if metrics is not None:
         metrics.sse_clients.inc()
     try:
         yield "retry: 2000\n\n"
+        if closing is not None:
+            closed = asyncio.create_task(closing.wait())
         while True:
-            try:
-                item = await asyncio.wait_for(handover.get(), timeout=keepalive_s)
-            except TimeoutError:
+            getter = asyncio.ensure_future(handover.get())
+            waiting = {getter} if closed is None else {getter, closed}
+            done, _ = await asyncio.wait(
+                waiting, timeout=keepalive_s, return_when=asyncio.FIRST_COMPLETED
+            )
+            if getter not in done:
+                getter.cancel()
+                if closed is not None and closed in done:
+                    yield end_event(session_id, _state(session), "station_shutdown")
+                    return
                 yield ": keep-alive\n\n"
                 continue
+            item = getter.result()
             if item is _END:
                 if task.done() and not task.cancelled() and task.exception() is not None:
                     raise task.exception()  # type: ignore[misc]
-                state = None
-                with contextlib.suppress(Exception):
-                    state = session.snapshot().get("state")
-                yield end_event(session_id, state)
+                yield end_event(session_id, _state(session))
                 return
             yield format_event(item)
     finally:
-        task.cancel()
+        for pending in (task, closed, getter):
+            if pending is not None and not pending.done():
+                pending.cancel()
         with contextlib.suppress(asyncio.CancelledError, Exception):
             await task
         if metrics is not None:
             metrics.sse_clients.dec()
+
+
+def _state(session: Any) -> str | None:
+    try:
+        return session.snapshot().get("state")
+    except Exception:  # the stream's last words must not fail
+        return None

@@ -255,7 +255,7 @@ def quick_fit(theta0: np.ndarray, st: IntervalStats, gravity: float, iters: int 
             lam *= 10.0
         if c_new > cost:
             break
-        done = cost - c_new <= 1e-9 * max(cost, 1e-300)
+        done = cost - c_new <= 1e-7 * max(cost, 1e-300)  # ~1e-3 sigma of the parameters
         th, e, cost = th_new, e_new, c_new
         lam = max(lam / 10.0, 1e-9)
         if done:

@@ -357,24 +357,13 @@ def calibrate(
     report("noise", 1.0)
 
     # --------------------------------------------------------------- quality
+    q_details: dict = {}
     flags.extend(
         _quality_flags(
-            af,
-            gf,
-            si,
-            st,
-            th_a,
-            th_g,
-            a_unit,
-            a_nominal,
-            g_unit,
-            g_nominal,
-            gravity,
-            accel,
-            gyro,
-            opts,
+            af, gf, si, st, th_a, th_g, a_unit, a_nominal, g_unit, g_nominal, gravity,
+            accel, gyro, opts, q_details, noise_block, rate,
         )
-    )
+    )  # fmt: skip
     poses = [
         {
             "interval": [int(si.starts[i]), int(si.ends[i] - 1)],
@@ -440,6 +429,7 @@ def calibrate(
                 "accel_fit_sigma": af.scale_factor,
                 "gyro_chi2_red": gf.chi2_red,
                 "gyro_rate_noise": gf.sigma_rate,
+                **q_details,
             },
             "detector": {
                 "k": si.k,
@@ -467,8 +457,28 @@ def _quality_flags(
     accel: np.ndarray,
     gyro: np.ndarray,
     opts: FitOptions,
+    details: dict,
+    noise_block: dict,
+    rate: float,
 ) -> list[dict]:
     out: list[dict] = []
+    rates, lens = quality.gyro_still_rates(gyro, si.starts, si.ends, th_g)
+    allan = noise_block["gyroscope"]["allan"]
+    drift, drift_chi2 = quality.bias_drift(
+        rates[1:], lens[1:] / rate, np.asarray(allan["tau_s"]), np.asarray(allan["adev"])
+    )  # the initial still period itself is the reference
+    details["gyro_still_rate_max"] = drift
+    details["gyro_bias_drift_chi2"] = drift_chi2
+    if drift_chi2 > 9.0:
+        out.append(
+            quality.flag(
+                "gyro_bias_drift",
+                "warning",
+                f"the gyro bias changed during the recording (still poses read up to "
+                f"{np.degrees(drift):.3f} °/s, {math.sqrt(drift_chi2):.0f}× the noise): the "
+                "gyroscope fit is less accurate; let the device warm up before calibrating",
+            )
+        )
     k_used = int((~af.outlier).sum())
     if k_used < quality.RECOMMENDED_POSES:
         out.append(

@@ -285,6 +285,10 @@ def fit_gyro(
         sol = least_squares(fun, np.zeros(len(free)), jac=jac, method="lm", xtol=1e-12, ftol=1e-14)
         return sol.x, int(sol.nfev)
 
+    t_motion = float(np.median(mo.durations()))
+    natural = np.concatenate(
+        [np.ones(6), 1.0 / np.abs(theta0[6:9]), np.abs(theta0[6:9]) * t_motion]
+    )
     th = theta0.copy()
     keep = np.ones(nm, dtype=bool)
     max_out = int(max_outlier_fraction * nm)
@@ -297,13 +301,12 @@ def fit_gyro(
             d, _ = solve_surrogate(th, x, jr, sig)
             th = th.copy()
             th[free] += d
-            # the step against the parameter scale: once below 0.1 of a 1-sigma the
-            # surrogate (exact to second order in the step) is as good as a new integration
-            h = (skew(x[keep]) @ jr[keep][:, :, free] / sig[keep][:, None, None]).reshape(
-                -1, len(free)
-            )
-            std_guess = 1.0 / np.maximum(np.linalg.norm(h, axis=0), 1e-300)
-            if np.all(np.abs(d) < 0.1 * std_guess):
+            # the surrogate is exact to second order in the step: once the step is below
+            # 1e-3 in natural units (rad of misalignment, relative scale, rad of bias
+            # over a typical motion) its error (~step² ≈ 1e-6 rad) is far below the
+            # noise, and a new integration would change nothing
+            nat = np.abs(d) * natural[free]
+            if np.all(nat < 1e-3):
                 x = np.einsum("kij,kj->ki", so3_exp(-(jr[:, :, free] @ d)), x)
                 sig, sr = weights(th)
                 break

@@ -85,3 +85,31 @@ def gyro_natural_jacobian(jac: np.ndarray, theta: np.ndarray, dt_motion: float) 
     unit = np.concatenate([np.ones(6), s, 1.0 / (s * max(dt_motion, 1e-9))])
     j = jac * unit[None, :]
     return j / max(np.sqrt(np.sum(j * j) / j.shape[1]), 1e-300)
+
+
+def gyro_still_rates(
+    gyro: np.ndarray, starts: np.ndarray, ends: np.ndarray, theta_g: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Calibrated mean rate (K, 3) rad/s of each static interval [starts, ends) —
+    what the bias error is while the device is still — and each interval's length (K,)."""
+    from station.calibration.model import gyro_matrix
+
+    lens = ends - starts
+    c = np.zeros((3, gyro.shape[0] + 1))
+    np.cumsum(gyro.T - gyro[0][:, None], axis=1, out=c[:, 1:])
+    means = ((c[:, ends] - c[:, starts]) / lens).T + gyro[0]
+    return (means + theta_g[9:12]) @ gyro_matrix(theta_g).T, lens
+
+
+def bias_drift(
+    rates: np.ndarray, durations: np.ndarray, tau: np.ndarray, adev: np.ndarray
+) -> tuple[float, float]:
+    """Largest still-interval rate (rad/s) and the reduced χ² of all of them against
+    the stability of the initial still period: a mean over τ seconds scatters by
+    about the Allan deviation σ(τ) (so coloured noise is allowed for); ≈ 1 when
+    the bias stays what it was. tau (T,), adev (T, 3): the still period's Allan curve."""
+    lt = np.log(tau)
+    x = np.log(np.clip(durations, tau[0], tau[-1]))
+    se = np.exp(np.column_stack([np.interp(x, lt, np.log(adev[:, a])) for a in range(3)]))
+    chi2 = float(np.sum((rates / se) ** 2) / rates.size)
+    return float(np.max(np.linalg.norm(rates, axis=1))), chi2

@@ -46,6 +46,8 @@ def run(args: argparse.Namespace) -> int:
     )
     settings.check_bind()  # SettingsError → "station serve: error: ..." and exit 2
 
+    logging.getLogger("alembic").setLevel(logging.WARNING)  # migrations: quiet unless wrong
+
     import uvicorn  # heavy imports only once the settings are known to be usable
 
     from station.api import create_app
@@ -70,7 +72,15 @@ def run(args: argparse.Namespace) -> int:
         h11_max_incomplete_event_size=64 * 1024,
         server_header=False,
     )
-    server = uvicorn.Server(config)
+    services = app.state.services
+
+    class StationServer(uvicorn.Server):
+        async def shutdown(self, sockets=None) -> None:  # type: ignore[no-untyped-def]
+            # end the event streams first: the server waits for open responses
+            services.begin_close()
+            await super().shutdown(sockets)
+
+    server = StationServer(config)
     print(
         f"station: serving on {settings.host} port {settings.port or '(any free)'} "
         f"(data {settings.data_dir}, token {'set' if settings.token else 'not set'})",

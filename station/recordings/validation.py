@@ -98,10 +98,28 @@ def _check_shapes(
     return t, accel, gyro, temp
 
 
+def _nonfinite_rows(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray) -> np.ndarray:
+    """(n,) bool: rows with a NaN/inf anywhere. A row sum is non-finite if any entry
+    is (or on overflow), so the exact per-entry check runs on those rows only:
+    reductions along a 3-wide axis are slow, whole-column additions are not."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = t + accel[:, 0] + accel[:, 1] + accel[:, 2] + gyro[:, 0] + gyro[:, 1] + gyro[:, 2]
+    bad = ~np.isfinite(total)
+    cand = np.flatnonzero(bad)
+    if cand.size:
+        exact = ~(
+            np.isfinite(t[cand])
+            & np.isfinite(accel[cand]).all(axis=1)
+            & np.isfinite(gyro[cand]).all(axis=1)
+        )
+        bad[cand] = exact  # huge finite values that only overflowed the sum stay
+    return bad
+
+
 def _drop_invalid(
     t, accel, gyro, temp, rows, policy, first_line, warnings, report
 ):  # arrays as in preprocess
-    bad = ~(np.isfinite(t) & np.isfinite(accel).all(axis=1) & np.isfinite(gyro).all(axis=1))
+    bad = _nonfinite_rows(t, accel, gyro)
     n_bad = int(bad.sum())
     report["dropped_invalid_rows"] = n_bad
     if n_bad:
@@ -134,10 +152,11 @@ def _drop_invalid(
 
 def _drop_duplicates(t, accel, gyro, temp, rows, first_line, warnings, report):
     """Rows repeated exactly (same time and values) are logger artefacts: drop them."""
-    same = (np.diff(t) == 0) & (accel[1:] == accel[:-1]).all(1) & (gyro[1:] == gyro[:-1]).all(1)
-    report["dropped_duplicate_rows"] = int(same.sum())
-    if same.any():
-        dup = np.flatnonzero(same) + 1
+    rep = np.flatnonzero(np.diff(t) == 0) + 1  # rows stamped like the previous one (few)
+    same = (accel[rep] == accel[rep - 1]).all(axis=1) & (gyro[rep] == gyro[rep - 1]).all(axis=1)
+    dup = rep[same]
+    report["dropped_duplicate_rows"] = int(dup.size)
+    if dup.size:
         warnings.append(
             f"dropped {len(dup)} exactly repeated row(s) ({_lines(rows[dup], first_line)})"
         )

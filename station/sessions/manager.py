@@ -319,7 +319,7 @@ class SessionManager:
         sessions = self.list()
         for s in sessions:
             if s.live:
-                s.request_cancel()
+                s.request_cancel("the station is shutting down")
         deadline = time.monotonic() + timeout
         for s in sessions:
             s.join(max(0.0, deadline - time.monotonic()))

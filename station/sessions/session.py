@@ -68,8 +68,9 @@ LIVE_EVENT_PERIOD_S = 0.1  # wall: `live` events at most 10 Hz
 LOOP_PERIOD_S = 0.02  # wall: the loop wakes at most 50 times a second
 
 
-class _Cancelled(Exception):
-    pass
+class _Cancelled(BaseException):
+    """Raised in the session thread when a cancel was requested (a BaseException so
+    that no ``except Exception`` on the way, e.g. inside the engine, swallows it)."""
 
 
 class _Failure(Exception):
@@ -187,6 +188,7 @@ class Session:
         self._cancel = threading.Event()
         self._write = threading.Event()
         self._write_force = False
+        self._cancel_reason = "cancelled by request"
         self._thread: threading.Thread | None = None
         self._writer: Any = None
         self._recorded = 0
@@ -263,6 +265,7 @@ class Session:
                     "samples": self._recorded,
                 },
                 "calibration_id": self.calibration_id,
+                "warmup": _copy(self.warmup_info),
                 "warnings": list(self.warnings),
             }
 
@@ -278,7 +281,8 @@ class Session:
         self._write_force = bool(force)
         self._write.set()
 
-    def request_cancel(self) -> None:
+    def request_cancel(self, reason: str = "cancelled by request") -> None:
+        self._cancel_reason = reason
         self._cancel.set()
 
     def wait_for(self, states: Iterable[str], timeout: float | None = None) -> bool:
@@ -353,7 +357,7 @@ class Session:
             self._verify()
             final = ("done", "verified")
         except _Cancelled:
-            final = ("cancelled", "cancelled by request")
+            final = ("cancelled", self._cancel_reason)
         except _Failure as exc:
             final = self._fail(exc.code, exc.message, exc.hint)
         except DriverError as exc:
@@ -514,6 +518,20 @@ class Session:
         if rest is not None and len(rest):
             batch = SampleBatch.concat([batch, rest])
         self._last_data_wall = time.monotonic()
+        last = self._t_device
+        if (last is not None and batch.t[0] < last) or np.any(np.diff(batch.t) < 0):
+            # the recording and every duration need one monotonic device clock (repeated
+            # stamps of a quantised clock are fine: the recording's reader re-times them)
+            raise _Failure(
+                "device_rebooted",
+                f"the device clock went back during {self.state} (the device restarted?)",
+                "keep the device powered and start a new session"
+                + (
+                    f"; the samples before the restart are saved in {self.cfg.recording_path}"
+                    if self._recorded
+                    else ""
+                ),
+            )
         if record and self._writer is not None:
             self._writer.append(batch.t, batch.accel, batch.gyro, batch.temp)
             self._recorded += len(batch)
@@ -572,7 +590,6 @@ class Session:
         the still start so that ``station calibrate --init-s warmup_s`` on it
         sees the same initial period.
         """
-        from station.calibration import static_detection as sd
 
         self._set_state("warmup", "connected")
         info = self.info
@@ -794,7 +811,8 @@ class Session:
                             f"{hold:g} s until it is accepted",
                         )
                     if run is not None and self._poses and self._poses[-1].get("_run") is run:
-                        self._poses[-1]["t"][1] = round(run.t1, 4)
+                        with self._lock:  # the pose's hold ended: its final end time
+                            self._poses[-1]["t"][1] = round(run.t1, 4)
                     run = None
                     continue
                 if run is None:

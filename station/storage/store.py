@@ -130,7 +130,7 @@ class Store:
                 command.upgrade(cfg, "head")
         except OperationalError as exc:
             raise StorageError(
-                f"cannot open the database {self._safe_url()}: {exc.orig}",
+                f"cannot open the database {self._safe_url()}: {_one_line(exc.orig)}",
                 hint="check STATION_DATABASE_URL and that the database server is running",
             ) from None
 
@@ -161,10 +161,10 @@ class Store:
             with self._sessions.begin() as s:
                 return fn(s)
         except IntegrityError as exc:
-            raise StorageError(f"cannot {what}: {exc.orig}") from None
+            raise StorageError(f"cannot {what}: {_one_line(exc.orig)}") from None
         except OperationalError as exc:
             raise StorageError(
-                f"cannot {what}: the database is unreachable ({exc.orig})",
+                f"cannot {what}: the database is unreachable ({_one_line(exc.orig)})",
                 hint="check the database server; the session goes on and its recording is kept",
             ) from None
 
@@ -441,6 +441,10 @@ class Store:
             return [_write_dict(r) for r in s.scalars(q.order_by(ParamWrite.id))]
 
         return self._run("list parameter writes", fn)
+
+
+def _one_line(exc: BaseException | None) -> str:
+    return " ".join(str(exc).split())
 
 
 # ---------------------------------------------------------------- row → dict

@@ -110,25 +110,23 @@ def stop_station(station: Station) -> None:
         station.proc.wait(timeout=5)
 
 
+#: the token of the shared station: every test's mutating requests go through the Bearer path
+TOKEN = "bench-token-1234"
+
+
 @pytest.fixture(scope="module")
 def station(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Station]:
-    s = start_station(tmp_path_factory.mktemp("station"))
+    s = start_station(tmp_path_factory.mktemp("station"), token=TOKEN)
     yield s
     stop_station(s)
 
 
 @pytest.fixture
-def make_station(tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
-    """Start an extra station (e.g. with a token); stopped after the test."""
-    started: list[Station] = []
-
-    def make(token: str | None = None) -> Station:
-        s = start_station(tmp_path_factory.mktemp("station"), token=token)
-        started.append(s)
-        return s
-
-    yield make
-    for s in started:
+def own_station(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Station]:
+    """A station of this test alone (e.g. to stop it in mid-session)."""
+    s = start_station(tmp_path_factory.mktemp("own"), token=TOKEN)
+    yield s
+    if s.proc.poll() is None:
         stop_station(s)
 
 
@@ -168,10 +166,13 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> objec
     return report
 
 
-@pytest.fixture
-def page(browser: object, request: pytest.FixtureRequest) -> Iterator[object]:
-    """A fresh 1280×800 page; JavaScript errors on it fail the test."""
+def _new_page(
+    browser: object, request: pytest.FixtureRequest, token: str | None
+) -> Iterator[object]:
     context = browser.new_context(viewport=VIEWPORT)  # type: ignore[attr-defined]
+    if token:
+        # as if the operator had already given the station's token in this tab
+        context.add_init_script(f"sessionStorage.setItem('station.token', {token!r});")
     # every step the page shows, with its text at that moment, even if it lasts
     # only a frame (a fast device clock can finish the warm-up in a second)
     context.add_init_script(
@@ -201,3 +202,15 @@ def page(browser: object, request: pytest.FixtureRequest) -> Iterator[object]:
             pg.shots("FAILED")  # type: ignore[attr-defined]
     context.close()
     assert not errors, f"JavaScript errors on the page: {errors}"
+
+
+@pytest.fixture
+def page(browser: object, request: pytest.FixtureRequest) -> Iterator[object]:
+    """A fresh 1280×800 page that knows the station's token; JavaScript errors fail the test."""
+    yield from _new_page(browser, request, TOKEN)
+
+
+@pytest.fixture
+def page_without_token(browser: object, request: pytest.FixtureRequest) -> Iterator[object]:
+    """A fresh 1280×800 page whose operator has not given the token yet."""
+    yield from _new_page(browser, request, None)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 
+import httpx
 import pytest
 
 pytestmark = pytest.mark.browser
@@ -104,6 +105,15 @@ def test_whole_calibration_start_to_done(page: object, station: object) -> None:
     assert fits_screen(page), "the collecting step must fit 1280×800"
     page.shots("collecting")
 
+    # a reload (or a second screen) picks the same session up again from the URL
+    before = poses_done(page)
+    page.reload()
+    visible(page, "collect")
+    page.wait_for_function(
+        "(n) => Number(document.querySelector('#poses-done').textContent) >= n", arg=before
+    )
+    assert session_id(page) == sid
+
     # the fit starts by itself when the plan is met; review shows everything
     page.wait_for_selector("#write-button:not([disabled])", timeout=60_000)
     visible(page, "review")
@@ -176,7 +186,7 @@ def test_disconnect_mid_session_is_shown_with_next_step(page: object, station: o
     assert page.inner_text("#banner-title") == "Device disconnected"
     assert page.inner_text("#banner-message").strip()
     assert page.inner_text("#banner-hint").strip()
-    assert page.query_selector("#steps li.failed") is not None
+    page.wait_for_selector("#steps li.failed")
     # nothing lost: the collection so far is still on screen
     visible(page, "collect")
     page.shots("disconnected")
@@ -201,6 +211,7 @@ def test_refused_write_shows_rollback(page: object, station: object) -> None:
     page.wait_for_selector("#confirm-dialog[open]")
     page.click("#confirm-yes")
     page.wait_for_selector("#banner:not([hidden])", timeout=30_000)
+    page.wait_for_selector("#steps li.failed")
     snap = station.api("GET", f"/api/sessions/{sid}").json()
     assert snap["state"] == "failed"
     visible(page, "write")
@@ -244,26 +255,40 @@ def test_polling_fallback_and_failed_fit(page: object, station: object) -> None:
     # finishing with too few poses: the fit fails, the page says why and what to do
     page.keyboard.press("f")
     page.wait_for_selector("#banner:not([hidden])", timeout=30_000)
+    page.wait_for_selector("#steps li.failed")  # the error comes just before the state change
     snap = station.api("GET", f"/api/sessions/{sid}").json()
     assert snap["state"] == "failed"
     assert "fit failed" in page.inner_text("#banner-title").lower()
     assert page.inner_text("#banner-message") == snap["error"]["message"]
     assert page.inner_text("#banner-hint").strip()
-    assert page.query_selector("#steps li.failed") is not None
     page.shots("fit-failed")
 
 
-def test_token_is_asked_once_and_sent(page: object, make_station: object) -> None:
-    token = "bench-token-1234"
-    s = make_station(token)
-    page.goto(s.url + "/")
+def test_station_gone_keeps_what_the_operator_saw(page: object, own_station: object) -> None:
+    start_from_page(page, own_station, f"sim:?speed={SPEED}&seed=7", "DUT-WEB-7")
+    visible(page, "collect")
+    page.wait_for_function("Number(document.querySelector('#poses-done').textContent) >= 2")
+    own_station.proc.kill()  # the station dies (power cut, crash)
+    own_station.proc.wait(timeout=10)
+    page.wait_for_selector("#banner:not([hidden])", timeout=15_000)
+    assert page.inner_text("#banner-title") == "No answer from the station"
+    assert "station serve" in page.inner_text("#banner-hint")
+    page.wait_for_function("document.querySelector('#link-state').textContent === 'offline'")
+    visible(page, "collect")  # what the operator saw stays on screen
+    assert poses_done(page) >= 2
+    page.shots("station-gone")
+
+
+def test_token_is_asked_once_and_sent(page_without_token: object, station: object) -> None:
+    page = page_without_token
+    page.goto(station.url + "/")
     page.wait_for_selector("#device-select option", state="attached")
     page.fill("#device-text", f"sim:?speed={SPEED}&seed=5")
     page.fill("#serial", "DUT-WEB-5")
     page.press("#serial", "Enter")
     page.wait_for_selector("#token-dialog[open]")
     page.shots("token")
-    page.fill("#token-input", token)
+    page.fill("#token-input", station.token)
     page.press("#token-input", "Enter")
     shown(page, "warmup")
     sid = session_id(page)
@@ -273,8 +298,15 @@ def test_token_is_asked_once_and_sent(page: object, make_station: object) -> Non
     page.click("#cancel-yes")
     page.wait_for_selector("#banner:not([hidden])")
     assert not page.is_visible("#token-dialog")
-    assert "cancelled" in page.inner_text("#banner-title").lower()
-    assert s.api("GET", f"/api/sessions/{sid}").json()["state"] == "cancelled"
+    snap = station.api("GET", f"/api/sessions/{sid}").json()
+    assert "cancelled" in page.inner_text("#banner-title").lower(), (
+        page.inner_text("#banner"),
+        snap["state"],
+        snap["error"],
+    )
+    assert station.api("GET", f"/api/sessions/{sid}").json()["state"] == "cancelled"
+    # without the token the station refuses changes: the page really sent it
+    assert httpx.post(f"{station.url}/api/sessions/{sid}/cancel").status_code == 401
 
 
 def fits_screen(page: object) -> bool:

@@ -195,3 +195,14 @@ def test_options_are_validated() -> None:
         FitOptions(accel_model="tedaldi")
     with pytest.raises(InvalidInputError):
         FitOptions(gyro_model="none")
+
+
+def test_gyro_bias_drift_is_flagged_only_when_present(result) -> None:
+    from drivers.simulated.physics import RecordingConfig, simulate_recording
+
+    res, _ = result
+    assert "gyro_bias_drift" not in {f["code"] for f in res.flags}
+    rec = simulate_recording(RecordingConfig(seed=13, gyro_bias_walk=1e-4))
+    drifting = calibrate(rec.t, rec.accel, rec.gyro, gravity=rec.gravity)
+    assert "gyro_bias_drift" in {f["code"] for f in drifting.flags}
+    assert drifting.details["quality"]["gyro_bias_drift_chi2"] > 9

@@ -65,18 +65,20 @@ def test_slow_consumer_drops_oldest_and_counts() -> None:
     assert got[0].t[0] == pytest.approx((50 - 8) * 5 / 100.0)
 
 
-def test_fast_consumer_drops_nothing() -> None:
+def test_every_sample_is_delivered_or_counted() -> None:
     drv = FakeDriver(n_batches=200, size=3)
     got: list[SampleBatch] = []
     drv.start()
     deadline = time.monotonic() + 5
-    while sum(map(len, got)) < 600 and time.monotonic() < deadline:
-        b = drv.read(timeout=0.5)
+    while (drv.streaming or drv._queue.qsize()) and time.monotonic() < deadline:
+        b = drv.read(timeout=0.05)
         if b is not None:
             got.append(b)
-    assert drv.stats.dropped_batches <= 200 - 8  # bounded by construction
+    got += drain(drv)
     assert drv.stats.samples == 600
     assert sum(map(len, got)) + drv.stats.dropped_samples == 600
+    t = np.concatenate([b.t for b in got])
+    assert np.all(np.diff(t) > 0)  # what arrives is in order, drops only take the oldest
 
 
 def test_stream_error_is_raised_after_the_queue_drains() -> None:

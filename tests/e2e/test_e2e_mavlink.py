@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from e2e_helpers import calibrate_over_http
+from e2e_helpers import calibrate_over_http, wait_for_state
 
 from drivers.simulated.device import OperatorConfig
 from drivers.simulated.mavlink_vehicle import MavlinkVehicle
@@ -54,3 +54,38 @@ def test_calibrate_vehicle_over_http(api, vehicle):
         assert {"INS_ACCOFFS_X", "INS_ACCSCAL_Z", "INS_GYROFFS_Y"} <= names
     else:
         assert any(n.startswith("CAL_ACC") and n.endswith("XOFF") for n in names)
+
+
+def test_refused_write_on_ardupilot_rolls_back_over_http(api):
+    vehicle = MavlinkVehicle(
+        port=0,
+        flavour="ardupilot",
+        rate_hz=100.0,
+        speed=25.0,
+        seed=8,
+        imus=1,
+        refuse={"INS_ACCSCAL_Y": "Param write denied (INS_ACCSCAL_Y)"},
+        operator=OperatorConfig(warmup_s=25.0, hold_s=(5.0, 5.5), move_s=(1.5, 2.0)),
+    ).start()
+    try:
+        before = [a.copy() for a in vehicle.current_calibration(0)]
+        vehicle.device.hold_still(60.0)
+        device = {"driver": "mavlink", "url": vehicle.url, "profile": "ardupilot"}
+        r = api.post("/api/sessions", json={"device": device, "poses": 14, "warmup_s": 20})
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+        wait_for_state(api, sid, {"review"}, 90)
+        # (force: this test is about the refusal, whatever the review says of the fit)
+        r = api.post(f"/api/sessions/{sid}/write", json={"confirm": True, "force": True})
+        assert r.status_code == 202, r.text
+        snap = wait_for_state(api, sid, {"failed"}, 60)
+        assert snap["error"]["code"] == "write_refused"
+        assert "denied" in snap["error"]["message"]  # the vehicle's own words (STATUSTEXT)
+        assert snap["write"]["rolled_back"] is True
+        rolled = {w["name"] for w in snap["write"]["writes"] if w["ok"]}
+        assert rolled  # some parameters were written before the refusal...
+        after = vehicle.current_calibration(0)
+        for b, a in zip(before, after, strict=True):  # ...and are back at their old values
+            np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+    finally:
+        vehicle.stop()

@@ -27,6 +27,7 @@ def test_calibrate_serial_device_over_http(api, peer):
     device = f"serial:{peer.path}?baud=921600&format={peer.fmt}&rate=100"
     snap, result = calibrate_over_http(api, device, poses=14, warmup_s=20)
     assert snap["stats"]["malformed"] == 0
+    assert result["target"]["accel_model"] == "full"  # the station's firmware holds it all
     conv = StationConvention()
     held = conv.correction(peer.firmware.saved)  # saved: it survives a reboot
     intr = peer.device.intrinsics
@@ -34,4 +35,4 @@ def test_calibrate_serial_device_over_http(api, peer):
     np.testing.assert_allclose(held.accel_matrix, truth.accel_matrix, atol=1e-3)
     np.testing.assert_allclose(held.accel_offset, truth.accel_offset, atol=5e-3)
     np.testing.assert_allclose(held.gyro_offset, truth.gyro_offset, atol=2e-3)
-    np.testing.assert_allclose(held.gyro_matrix, truth.gyro_matrix, atol=0.03)
+    np.testing.assert_allclose(held.gyro_matrix, truth.gyro_matrix, atol=1e-2)

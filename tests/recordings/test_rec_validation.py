@@ -223,3 +223,13 @@ def test_long_gap_of_a_fractional_length_is_still_a_gap():
     t[1500:] += 3.337  # not a whole number of steps
     with pytest.raises(LongGap, match=r"a gap of 3.347 s \(334 missing samples\)"):
         preprocess(t, a, g)
+
+
+def test_huge_finite_values_are_not_taken_for_inf():
+    t, a, g, _ = make_samples(500)
+    a, g = a.copy(), g.copy()
+    a[5] = [1e308, 1e308, -1e308]  # their sum overflows, each is finite
+    g[9, 1] = -np.inf
+    g[11, 0] = np.nan
+    p = preprocess(t, a, g)
+    assert p.report["dropped_invalid_rows"] == 2 and p.accel[5, 0] == 1e308

@@ -421,3 +421,12 @@ def test_websocket_events(client: TestClient) -> None:
         ):
             pass
         assert info.value.code == code
+
+
+def test_healthz_reports_database_trouble(api, monkeypatch: pytest.MonkeyPatch) -> None:
+    client, _, store = api
+    monkeypatch.setattr(store, "ping", lambda: False)
+    r = client.get("/healthz")
+    assert (
+        r.status_code == 503 and r.json()["status"] == "degraded" and r.json()["database"] is False
+    )

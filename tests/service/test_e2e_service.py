@@ -158,46 +158,69 @@ def test_whole_calibration_over_http(server: Served) -> None:
     assert types[-1] == "end"
 
 
-def test_refuses_public_bind_without_token(tmp_path: Path) -> None:
-    env = {**os.environ, "STATION_DATA_DIR": str(tmp_path)}
-    env.pop("STATION_TOKEN", None)
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--host", "0.0.0.0"], "refusing to listen on '0.0.0.0' without an API token"),
+        (
+            ["--database-url", "postgresql+psycopg://nobody@127.0.0.1:1/none"],
+            "cannot open the database postgresql+psycopg://nobody@127.0.0.1:1/none",
+        ),
+    ],
+)
+def test_refuses_to_start_with_a_clear_reason(
+    tmp_path: Path, args: list[str], message: str
+) -> None:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("STATION_")}
+    env["STATION_DATA_DIR"] = str(tmp_path)
     r = subprocess.run(
-        [*STATION, "serve", "--host", "0.0.0.0", "--port", "0"],
+        [*STATION, "serve", "--port", "0", *args],
         env=env,
         cwd=REPO,
         capture_output=True,
         text=True,
         timeout=60,
     )
-    assert r.returncode != 0
-    assert "refusing to listen on '0.0.0.0' without an API token" in r.stderr
-    assert "STATION_TOKEN" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2
+    lines = [line for line in r.stderr.splitlines() if line.startswith("station serve: error:")]
+    assert len(lines) == 1 and message in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
 
 
 @pytest.mark.slow
-def test_token_server_accepts_bearer(tmp_path: Path) -> None:
+def test_token_server_and_graceful_shutdown(tmp_path: Path) -> None:
+    """Bearer token over a real socket; SIGTERM with an event stream open ends the
+    stream, cancels the live session and exits within seconds."""
+    auth = {"Authorization": "Bearer e2e-token-xyz"}
     s = serve(tmp_path / "data", env={"STATION_TOKEN": "e2e-token-xyz"})
+    lines: list[str] = []
     try:
         with httpx.Client(base_url=s.base, timeout=10) as http:
             assert http.post("/api/sessions", json={"device": "sim:"}).status_code == 401
-            ok = http.post(
-                "/api/sessions",
-                json={"device": "sim:?speed=5"},
-                headers={"Authorization": "Bearer e2e-token-xyz"},
-            )
+            ok = http.post("/api/sessions", json={"device": "sim:?speed=5"}, headers=auth)
             assert ok.status_code == 201
             sid = ok.json()["id"]
-            assert (
-                http.post(
-                    f"/api/sessions/{sid}/cancel", headers={"Authorization": "Bearer e2e-token-xyz"}
-                ).status_code
-                == 200
-            )
+            with http.stream("GET", f"/api/sessions/{sid}/events") as stream:
+                it = stream.iter_lines()
+                while not any(line.startswith("event: snapshot") for line in lines):
+                    lines.append(next(it))
+                t0 = time.monotonic()
+                s.proc.send_signal(signal.SIGTERM)
+                lines.extend(it)  # ends when the server closes the stream
+            ended_in = time.monotonic() - t0
     finally:
         code = s.stop()
-        # uvicorn shuts down gracefully, then re-raises the signal it caught
-        assert code in (0, -signal.SIGTERM), code
-        assert "Application shutdown complete" in s.log.read_text()
+    # uvicorn shuts down gracefully, then re-raises the signal it caught
+    assert code in (0, -signal.SIGTERM), code
+    assert "event: end" in lines and any("station_shutdown" in line for line in lines)
+    assert ended_in < 5, f"the event stream held the shutdown for {ended_in:.1f} s"
+    assert "Application shutdown complete" in s.log.read_text()
+    from station.storage import Store
+
+    store = Store(f"sqlite:///{tmp_path / 'data' / 'station.db'}")
+    assert store.get_session(sid)["state"] == "cancelled", "live sessions are cancelled, not lost"
+    store.close()
 
 
 @pytest.mark.slow

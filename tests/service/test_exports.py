@@ -164,3 +164,30 @@ def test_inconsistent_or_incomplete_records_are_refused() -> None:
         export_calibration(_stored(make_record(1)), "csv")
     with pytest.raises(ExportError, match="IMUs 1 to 3"):
         export_calibration(_stored(make_record(1)), "ardupilot", imu=4)
+
+
+def test_flight_controller_formats_prefer_the_stored_model_fit() -> None:
+    rec = make_record(8)
+    restricted = make_record(9)
+    for sensor in ("accelerometer", "gyroscope"):  # a scale/bias-only fit: no misalignment
+        part = restricted[sensor]
+        part["misalignment"] = [0.0] * len(part["misalignment"])
+        part["matrix"] = np.diag(part["scale"]).tolist()
+    rec["target"] = {
+        "convention": "station",
+        "accel_model": "scale_bias",
+        "gyro_model": "bias",
+        "stored_model": {k: restricted[k] for k in ("accelerometer", "gyroscope")},
+    }
+    rows = _qgc(export_calibration(_stored(rec), "px4").content)
+    assert rows["CAL_ACC0_YSCALE"][2] == pytest.approx(
+        restricted["accelerometer"]["scale"][1], rel=1e-8
+    )
+    assert rows["CAL_GYRO0_ZOFF"][2] == pytest.approx(
+        restricted["gyroscope"]["offset"][2], rel=1e-8
+    )
+    text = export_calibration(_stored(rec), "ardupilot").content
+    assert "model the firmware stores" in text
+    assert _mission_planner(text)["INS_ACCOFFS_X"] == pytest.approx(
+        restricted["accelerometer"]["offset"][0], rel=1e-8
+    )

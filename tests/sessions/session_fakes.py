@@ -82,6 +82,7 @@ class FakeDriver(Driver):
         *,
         convention: CalibrationConvention | None = None,
         unplug_at: float | None = None,
+        reboot_at: float | None = None,
         refuse: tuple[str, ...] = (),
         batch_s: float = 0.01,
     ) -> None:
@@ -91,6 +92,7 @@ class FakeDriver(Driver):
         self.params = convention.defaults() if convention is not None else {}  # type: ignore[attr-defined]
         self.saved = dict(self.params)
         self.unplug_at = unplug_at
+        self.reboot_at = reboot_at  # device s: the clock then restarts from 0
         self.refuse = set(refuse)
         self.batch_s = batch_s
         self.corrected = False
@@ -120,6 +122,8 @@ class FakeDriver(Driver):
                 if keep.any():
                     yield SampleBatch(t[keep], acc[keep], gyr[keep])
                 raise DeviceDisconnected("fake device unplugged", hint="plug it back in")
+            if self.reboot_at is not None and t.size:
+                t = np.where(t >= self.reboot_at, t - self.reboot_at, t)
             if self.corrected and self._convention is not None:
                 acc, gyr = self._convention.correction(self.params).apply(acc, gyr)
             if t.size:
@@ -155,11 +159,14 @@ def fake_device(
     warmup_s: float = 12.0,
     hold_s: tuple[float, float] = (4.0, 4.5),
     intrinsics: ImuIntrinsics | None = None,
+    scripted: bool = True,
 ) -> SimulatedDevice:
     return SimulatedDevice(
         intrinsics if intrinsics is not None else scale_bias_intrinsics(seed),
         seed=seed,
         rate_hz=100.0,
         speed=speed,
-        operator=OperatorConfig(warmup_s=warmup_s, hold_s=hold_s, move_s=(1.5, 2.0)),
+        operator=OperatorConfig(
+            warmup_s=warmup_s, hold_s=hold_s, move_s=(1.5, 2.0), scripted=scripted
+        ),
     )

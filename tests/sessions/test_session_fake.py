@@ -128,3 +128,47 @@ def test_events_subscription_sees_snapshot_then_states(make_manager):
     assert "prompt" in types and "pose_accepted" in types
     assert events[-1]["type"] == "state" and events[-1]["to"] == "cancelled"
     assert all(e["session"] == s.id for e in events)
+
+
+def test_cube6_plan_prompts_the_faces_in_order(make_manager):
+    # a sensor without misalignment: face poses then determine it completely; the
+    # operator holds each pose until prompted (a fixture), so a busy machine cannot
+    # make it wander off to poses of its own
+    dev = fake_device(seed=8, speed=40.0, warmup_s=20.0, hold_s=(5.0, 5.5), scripted=False)
+    drv = FakeDriver(dev, convention=ScaleBiasConvention())
+    m = _manager(make_manager, drv)
+    s = run_to_review(m, CreateSession(device="sim:?fake=cube", warmup_s=15, plan="cube6"))
+    snap = s.snapshot()
+    assert snap["plan"] == "cube6" and snap["progress"]["poses_done"] == 6
+    targets = [tuple(e["target"]) for e in s.events.history("prompt") if e["target"]]
+    faces = [(0, 0, 1), (0, 0, -1), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0)]
+    order = [faces.index(t) for t in dict.fromkeys(targets)]  # first time each was prompted
+    assert order == list(range(6))
+    # every face has an accepted pose within the plan's tolerance
+    dirs = np.array([p["gravity"] for p in snap["poses"]])
+    assert (np.degrees(np.arccos(np.clip(np.array(faces) @ dirs.T, -1, 1))).min(axis=1) < 30).all()
+    rec = s.result()
+    # face poses cannot see misalignment: the plan's model is scale + bias
+    assert rec["target"]["accel_model"] == "scale_bias"
+    assert rec["accelerometer"]["misalignment"] == [0.0, 0.0, 0.0]
+    m.write(s.id, confirm=True)
+    assert wait_state(s, "done") == "done"
+    intr = dev.intrinsics
+    for i, a in enumerate("XYZ"):
+        assert drv.params[f"ACC_SCALE_{a}"] == pytest.approx(intr.acc_scale[i], abs=5e-4)
+        assert drv.params[f"ACC_OFF_{a}"] == pytest.approx(-intr.acc_bias[i], abs=5e-3)
+
+
+def test_device_restart_mid_session_fails_clearly(make_manager):
+    drv = FakeDriver(fake_device(seed=9), convention=ScaleBiasConvention(), reboot_at=30.0)
+    m = _manager(make_manager, drv)
+    s = m.create(CreateSession(device="sim:?fake=reboot", warmup_s=10))
+    assert wait_state(s, "failed") == "failed"
+    snap = s.snapshot()
+    assert snap["error"]["code"] == "device_rebooted"
+    assert "collecting" in snap["error"]["message"]
+    # what was recorded before the restart is intact and monotonic
+    from station.recordings import load_recording
+
+    rec = load_recording(snap["recording"]["path"])
+    assert len(rec) == snap["recording"]["samples"] and rec.t[-1] < 30.0

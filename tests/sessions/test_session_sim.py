@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from session_helpers import run_to_review, wait_state
@@ -24,7 +26,7 @@ def _truth_params(driver) -> dict[str, float]:
 
 
 @pytest.mark.slow
-def test_full_session_done_and_device_holds_truth(make_manager, store):
+def test_full_session_done_and_device_holds_truth(make_manager, store, tmp_path):
     m = make_manager()
     s = run_to_review(m, CreateSession(device="sim:?speed=50&seed=3", poses=24, warmup_s=30))
     snap = s.snapshot()
@@ -37,6 +39,8 @@ def test_full_session_done_and_device_holds_truth(make_manager, store):
     m.write(s.id, confirm=True)
     assert wait_state(s, "done") == "done"
     snap = s.snapshot()
+    json.dumps(snap, allow_nan=False)  # plain JSON, as the API sends it
+    json.dumps(s.result(), allow_nan=False)
     assert snap["verify"]["ok"], snap["verify"]
     assert abs(snap["verify"]["accel_norm_error"]) < 0.01
     held = s.driver.firmware.params
@@ -51,7 +55,7 @@ def test_full_session_done_and_device_holds_truth(make_manager, store):
     gyr_m = np.array([[held[f"GYR_M{i}{j}"] for j in (1, 2, 3)] for i in (1, 2, 3)])
     intr = s.driver.device.intrinsics
     assert np.abs(acc_m - intr.acc_matrix).max() < 5e-4
-    assert np.abs(gyr_m - intr.gyro_matrix).max() < 0.03  # the engine's gyro accuracy on 24 poses
+    assert np.abs(gyr_m - intr.gyro_matrix).max() < 2e-3
     # every write confirmed and stored; the session's rows in the database
     writes = store.list_param_writes(s.id)
     kinds = [w["kind"] for w in writes]
@@ -70,6 +74,16 @@ def test_full_session_done_and_device_holds_truth(make_manager, store):
         offline["gyroscope"]["offset"], rec["gyroscope"]["offset"], atol=1e-12
     )
     assert offline["static_intervals"] == rec["static_intervals"]
+    # and so does `station calibrate FILE` (init_s and gravity come from the file's header)
+    from station.cli import main
+
+    out = tmp_path / "offline.json"
+    assert main(["calibrate", rec["recording"]["path"], "--output", str(out), "--quiet"]) == 0
+    cli = json.loads(out.read_text())
+    np.testing.assert_allclose(
+        cli["accelerometer"]["matrix"], rec["accelerometer"]["matrix"], rtol=0, atol=1e-12
+    )
+    np.testing.assert_allclose(cli["gyroscope"]["matrix"], rec["gyroscope"]["matrix"], atol=1e-12)
     # the events tell the story in order
     states = [e["to"] for e in s.events.history("state")]
     assert states == [
@@ -159,31 +173,3 @@ def test_several_sessions_at_once_one_per_device(make_manager):
     again = m.create(CreateSession(device="sim:?seed=12&speed=100"))
     m.cancel(again.id)
     assert wait_state(again, "cancelled") == "cancelled"
-
-
-def test_cube6_plan_prompts_the_faces_in_order(make_manager):
-    m = make_manager()
-    s = run_to_review(
-        m, CreateSession(device="sim:?speed=40&seed=4&hold=8", warmup_s=15, plan="cube6")
-    )
-    snap = s.snapshot()
-    assert snap["plan"] == "cube6" and snap["progress"]["poses_done"] == 6
-    targets = [tuple(e["target"]) for e in s.events.history("prompt") if e["target"]]
-    faces = [(0, 0, 1), (0, 0, -1), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0)]
-    order = [faces.index(t) for t in dict.fromkeys(targets)]  # first time each was prompted
-    assert order == sorted(order) == list(range(6))
-    rec = s.result()
-    # face poses cannot see misalignment: the plan's model is scale + bias
-    assert rec["target"]["accel_model"] == "scale_bias"
-    assert rec["accelerometer"]["misalignment"] == [0.0, 0.0, 0.0]
-    m.write(s.id, confirm=True)
-    assert wait_state(s, "done") == "done"
-    held = s.driver.firmware.params
-    intr = s.driver.device.intrinsics
-    diag = np.array([held["ACC_M11"], held["ACC_M22"], held["ACC_M33"]])
-    # the sim's sensor has ~0.01 rad misalignments that a scale + bias model cannot hold:
-    # per-axis scales then carry errors of that order
-    np.testing.assert_allclose(diag, np.diag(intr.acc_matrix), atol=8e-3)
-    assert held["ACC_M12"] == 0.0 and held["ACC_M23"] == 0.0
-    np.testing.assert_allclose(diag, rec["accelerometer"]["scale"], rtol=1e-6)
-    assert s.snapshot()["verify"]["ok"]

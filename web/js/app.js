@@ -149,6 +149,10 @@ function attach(id) {
       el.className = `link-state ${mode}`;
     },
     onPollError: (exc) => {
+      if (exc instanceof ApiError && exc.code === "network") {
+        state.request = { title: "No answer from the station", message: exc.message, hint: exc.hint, network: true };
+        invalidate();
+      }
       if (exc instanceof ApiError && exc.status === 404) {
         state.request = { title: "This session is not known to the station", message: "it may have been started before the station restarted", hint: "start a new calibration" };
         state.live.stop();
@@ -183,6 +187,7 @@ function setSnapshot(snap) {
     if (!state.messages.some((m) => m.text === w)) message(w, "warn");
   }
   state.snap = snap;
+  if (state.request && state.request.network) state.request = null; // back in touch
   if (snap.write && Array.isArray(snap.write.writes)) state.writeEvents = [];
   noteState(snap.state);
   maybeFetchResult();
@@ -271,6 +276,7 @@ async function handleEvent(type, data) {
       snap.verify = strip(data);
       break;
     case "error":
+      if (!data.code && !data.message) return;
       snap.error = strip(data);
       message(data.message, "bad");
       break;
@@ -328,6 +334,8 @@ function renderSteps(view) {
   const at = STEPS.indexOf(step);
   document.querySelectorAll("#steps li").forEach((li, i) => {
     li.className = i < at ? "done" : i === at ? (s === "failed" ? "failed" : "current") : "";
+    if (i === at) li.setAttribute("aria-current", "step");
+    else li.removeAttribute("aria-current");
   });
 }
 
@@ -422,6 +430,8 @@ async function startSession(ev) {
     return;
   }
   out.textContent = "";
+  // a new start replaces an ended session on screen (its banner would mislead)
+  if (state.sessionId && ["done", "failed", "cancelled"].includes(state.snap && state.snap.state)) detach();
   const button = $("start-button");
   button.disabled = true;
   state.pendingDevice = body.device;

@@ -57,12 +57,6 @@ export function num(v, digits = 4) {
   return String(Number(n.toPrecision(digits)));
 }
 
-/** A value with its 1σ: "1.0021 ± 0.0003". */
-export function withStd(v, s) {
-  if (s === null || s === undefined || !Number.isFinite(Number(s))) return num(v, 6);
-  return `${num(v, 6)} ± ${num(s, 2)}`;
-}
-
 export function pct(f) {
   return `${Math.round(Math.max(0, Math.min(1, Number(f) || 0)) * 100)} %`;
 }

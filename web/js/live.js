@@ -65,9 +65,12 @@ export class LiveSession {
     const src = new EventSource(`/api/sessions/${encodeURIComponent(this.id)}/events`);
     this.source = src;
     const deliver = (type) => (ev) => {
+      // EventSource fires its own data-less "error" on a broken connection: that
+      // is not the station's `error` event (it would invent an error with no text)
+      if (typeof ev.data !== "string" || !ev.data) return;
       let data = {};
       try {
-        data = ev.data ? JSON.parse(ev.data) : {};
+        data = JSON.parse(ev.data);
       } catch {
         return; // not ours to show
       }
@@ -137,7 +140,7 @@ export class LiveSession {
       }
     } catch (err) {
       if (this.h.onPollError) this.h.onPollError(err);
-      if (!this.source) this.setMode("offline");
+      this.setMode("offline"); // an event arriving puts it back to live
     }
     this.schedulePoll(this.mode === "live" ? SLOW_POLL_MS : FAST_POLL_MS);
   }

@@ -29,7 +29,7 @@ from drivers.errors import (
 from drivers.units import DEG, STANDARD_GRAVITY
 
 MAP = "configs/can/imu.toml"
-FAST = f"protocol=dbc&map={MAP}&timeout=0.2&offline=0.5&discover=1.0"
+FAST = f"protocol=dbc&map={MAP}&timeout=0.4&offline=1.2&discover=1.0"
 
 
 @pytest.fixture(scope="module")
@@ -191,3 +191,16 @@ def test_no_imu_on_the_bus(open_can):
 
     with pytest.raises(DeviceNotFound, match="no frame"):
         open_can(FAST.replace("discover=1.0", "discover=0.2"))
+
+
+def test_imu_reboot_restarts_the_clock_and_restores_saved_params(make_node, open_can):
+    node = make_node("dbc")
+    d = open_can(FAST)
+    d.set_param("imu.gyr.m_zz", 1.2)  # not saved
+    d.start()
+    collect(d, 0.3)
+    node.reboot()
+    b = collect(d, 0.8)
+    assert d.stats.reboots == 1 and d.stats.gaps == 0
+    assert d._params["imu.gyr.m_zz"] == pytest.approx(1.0)  # the saved (default) value again
+    assert b.t.min() < 0.5

@@ -22,7 +22,8 @@ from drivers.errors import (
 )
 from drivers.simulated.physics import GRAVITY
 
-FAST = "protocol=dronecan&node=42&timeout=0.2&offline=0.6&discover=1.5"
+FAST = "protocol=dronecan&node=42&timeout=0.4&offline=1.2&discover=1.5"
+OFFLINE_S = 1.2  # NodeStatus comes at 10 Hz; margin for a loaded machine
 
 
 def collect(driver, seconds: float) -> SampleBatch:
@@ -152,7 +153,7 @@ def test_timeout_after_retries(make_node, open_can):
     with pytest.raises(DeviceTimeout, match="after 3 tries"):
         d.set_param("imu.acc.m_xx", 1.001)
     assert node.requests - before == 3  # the get, tried three times; no set was sent
-    assert time.monotonic() - t0 < 3.0
+    assert time.monotonic() - t0 < 3 * 0.4 + 2.0
     assert node.params["imu.acc.m_xx"].value == pytest.approx(1.01)
     assert d.get_param("imu.acc.off_x") == pytest.approx(0.05)  # the link still works
 
@@ -193,7 +194,7 @@ def test_unplug_mid_stream_drains_then_disconnects(make_node, open_can):
     # every sample sent before the unplug was delivered: the last one, and no gap
     assert got.t[-1] == pytest.approx(node.last_timestamp_us * 1e-6)
     assert d.stats.gaps == 0 and d.stats.lost_samples == 0 and len(got) > 50
-    assert time.monotonic() - t0 < 2.5
+    assert time.monotonic() - t0 < OFFLINE_S + 2.0
     with pytest.raises(DeviceDisconnected):
         d.get_param("imu.acc.off_x")
 
@@ -223,7 +224,7 @@ def test_reconnect_after_the_node_comes_back(make_node, open_can):
     d.set_param("imu.acc.off_x", 0.3)
     d.save_params()
     node.unplug()
-    time.sleep(0.7)
+    time.sleep(OFFLINE_S + 0.3)
     with pytest.raises(DeviceDisconnected):
         d.get_param("imu.acc.off_x")
     node.start()  # plugged back in
@@ -248,7 +249,7 @@ def test_garbage_frames_on_the_bus_are_counted_and_the_stream_goes_on(make_node,
             cid = raw_id if rng.random() < 0.8 else status_id
             data = bytes(rng.integers(0, 256, int(rng.integers(0, 9))).astype(np.uint8))
             bus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=True))
-        b = collect(d, 0.5)
+        b = collect(d, 1.0)  # garbage NodeStatus may look like a restart: params are re-read
     finally:
         bus.shutdown()
     assert d.stats.malformed > 0

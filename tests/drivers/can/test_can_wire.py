@@ -184,3 +184,35 @@ def test_joining_mid_transfer_is_not_counted_as_malformed():
     for f in _transfer(2)[3:]:  # once in step, a missing start is malformed input
         asm.feed(f)
     assert asm.malformed == 4
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from(
+                [
+                    (20 << 24) | (1003 << 8) | 42,
+                    (20 << 24) | (341 << 8) | 42,
+                    (20 << 24) | (11 << 16) | (127 << 8) | 0x80 | 42,
+                ]
+            )
+            | st.integers(0, 2**29 - 1),
+            st.binary(max_size=8),
+        ),
+        max_size=80,
+    )
+)
+def test_driver_frame_dispatch_takes_any_frame(frames):
+    """Whatever arrives, the router's dispatch raises nothing and decoding stays sound."""
+    import can
+
+    from drivers.can.dronecan_driver import DroneCanDriver
+    from drivers.device_string import parse_device_string
+
+    d = DroneCanDriver(parse_device_string("can:virtual:unused?node=42"))
+    d._streaming = True
+    for cid, data in frames:
+        d._on_frame(can.Message(arbitration_id=cid, data=data, is_extended_id=True))
+    arrays, _ = wire.decode_raw_imu(d._imu.take())
+    assert np.isfinite(arrays.accel).all() and np.isfinite(arrays.gyro).all()

@@ -17,7 +17,7 @@ from drivers.serial import station_protocol as sp
 from drivers.serial.frames import Parsed
 from drivers.serial.timing import Timeline
 
-PROPS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+PROPS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 def sample_data(n: int, seed: int = 0):

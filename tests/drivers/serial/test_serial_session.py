@@ -26,7 +26,8 @@ def test_session_over_serial_writes_the_truth(tmp_path: Path) -> None:
 
     settings = Settings(data_dir=tmp_path, station_id="serial-test")
     store = Store(settings.resolved_database_url)
-    peer = SerialPeer("vectornav", rate_hz=200, speed=40, seed=3)
+    # the simulated operator follows the station's prompts ($PPOSE), like a person at the bench
+    peer = SerialPeer("vectornav", rate_hz=100, speed=30, seed=3, scripted=False)
     manager = SessionManager(settings, store, {})
     try:
         path = peer.start()

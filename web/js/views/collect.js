@@ -28,7 +28,8 @@ export function renderWarmup(state) {
 /** The top bar's short form: "SIM-1 · sim · DUT-1". */
 export function deviceChip(snap) {
   const d = (snap && snap.device) || {};
-  const who = d.unique_id || d.name || d.string || "device";
+  // a short id reads best; long ones (hardware UIDs) give way to the device's name
+  const who = (d.unique_id && d.unique_id.length <= 16 ? d.unique_id : d.name || d.unique_id) || d.string || "device";
   return [who, d.kind, snap && snap.serial ? `serial ${snap.serial}` : null].filter(Boolean).join(" · ");
 }
 

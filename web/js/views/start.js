@@ -96,7 +96,11 @@ export async function loadStartForm() {
   else if (sim) select.value = sim.value; // first use: the embedded simulated device
   if (!devices.length) select.value = "";
   showDescription();
-  select.addEventListener("change", showDescription);
+  if (!select.dataset.wired) {
+    select.dataset.wired = "1";
+    select.addEventListener("change", showDescription);
+    $("device-text").addEventListener("input", showDescription);
+  }
 
   let plans = [];
   try {
@@ -124,7 +128,12 @@ function showDescription() {
   } catch {
     /* keep empty */
   }
-  $("device-description").textContent = select.value ? map[select.value] || "" : "Type the device string, e.g. sim:?seed=1 or mavlink:tcp:127.0.0.1:5760";
+  const typed = $("device-text").value.trim();
+  $("device-description").textContent = typed
+    ? `The typed device string is used: ${typed}`
+    : select.value
+      ? map[select.value] || ""
+      : "Type the device string, e.g. sim:?seed=1 or mavlink:tcp:127.0.0.1:5760";
   $("device-text-field").classList.toggle("wanted", !select.value);
 }
 

@@ -19,8 +19,9 @@ export function renderWrite(state) {
   const texts = {
     writing: ["Writing the parameters…", ""],
     verifying: ["Checking the device with its new calibration…", ""],
-    done:
-      verify && verify.ok === false
+    done: !verify
+      ? ["Done", "pass"] // e.g. a session known only from the records: claim no more
+      : verify.ok === false
         ? ["Written, but the check on the device failed", "fail"]
         : ["Done: calibration written and verified", "pass"],
     failed: ["Writing failed: see what happened above", "fail"],
