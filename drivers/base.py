@@ -132,6 +132,14 @@ class Driver(ABC):
         self.stop()
         self.close()
 
+    def reconnect(self) -> DeviceInfo:
+        """Close and open again (after an unplug); counted in ``stats.reconnects``."""
+        self.stop()
+        self.close()
+        info = self.open()
+        self._count(reconnects=1)
+        return info
+
     # ----------------------------------------------------------------- streaming
     @abstractmethod
     def _read_batches(self, rate_hz: float | None) -> Iterator[SampleBatch]:

@@ -256,7 +256,6 @@ class SimDriver(Driver):
             elif not self._open:
                 self.firmware.reboot()  # re-plugged: unsaved params are gone
                 self._known_correction = self.firmware.correction
-                self._count(reconnects=1)
             if self._unplugged:
                 self.unplug_after = float("inf")  # plugged back in: the fault happened once
             self._open = True
@@ -269,12 +268,6 @@ class SimDriver(Driver):
             details={"rate_hz": self.rate_hz, "speed": self.speed, "simulated": True},
         )
         return self.info
-
-    def reconnect(self) -> DeviceInfo:
-        """Close and open again (after an unplug); counted in ``stats.reconnects``."""
-        self.stop()
-        self.close()
-        return self.open()
 
     def close(self) -> None:
         self._stop.set()

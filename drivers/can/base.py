@@ -30,7 +30,7 @@ from typing import Any
 import can
 import numpy as np
 
-from drivers.base import DeviceInfo, Driver, SampleBatch
+from drivers.base import Driver, SampleBatch
 from drivers.can.bus import open_bus, split_target
 from drivers.can.convention import CanImuConvention
 from drivers.can.stream import ClockTracker
@@ -163,14 +163,6 @@ class CanDriver(Driver):
                 self.bus.shutdown()
             self.bus = None
         self._sim = None  # a shared simulated node stays plugged in (see SimulatedCanNode.shared)
-
-    def reconnect(self) -> DeviceInfo:
-        """Close and open again (after an unplug); counted in ``stats.reconnects``."""
-        self.stop()
-        self.close()
-        info = self.open()
-        self._count(reconnects=1)
-        return info
 
     # ----------------------------------------------------------- calibration
     def convention(self) -> CanImuConvention | None:

@@ -168,14 +168,6 @@ class SerialDriver(Driver):
         self.info = DeviceInfo(f"serial-{self.fmt}", uid, firmware, name, details)
         return self.info
 
-    def reconnect(self) -> DeviceInfo:
-        """Close and open the port again (after an unplug); counted in ``stats.reconnects``."""
-        self.stop()
-        self.close()
-        info = self.open()
-        self._count(reconnects=1)
-        return info
-
     def close(self) -> None:
         self._closing.set()
         if self.client is not None:  # a caller waiting for a reply must not wait 3 timeouts

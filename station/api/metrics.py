@@ -19,18 +19,8 @@ from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-STATES = (
-    "connecting",
-    "warmup",
-    "collecting",
-    "fitting",
-    "review",
-    "writing",
-    "verifying",
-    "done",
-    "failed",
-    "cancelled",
-)
+from station.states import STATES
+
 _STAT_KEYS = ("samples", "gaps", "lost_samples", "dropped_samples", "malformed")
 LATENCY_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0)
 FIT_BUCKETS = (0.05, 0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 30.0, 60.0)

@@ -1,11 +1,11 @@
 """Bulk parsing of numeric text tables (CSV and whitespace-separated).
 
-The body is parsed by numpy's C number parser in large chunks with no
-per-line Python work: for CSV the newlines become separators, so one
-``np.fromstring`` call turns a chunk into a flat float64 array. numpy releases
-the GIL while it parses, so chunks are parsed on a few threads at once. Only
-when a chunk fails does a slow per-line pass run, to name the first bad line
-and cell.
+The body is parsed in large chunks with no per-line Python work: CSV chunks
+by Arrow's CSV reader (pyarrow, about 10x faster than numpy's text parser),
+whitespace-separated ones (imu_tk) by ``np.fromstring`` with the newlines as
+separators. Both release the GIL, so chunks are parsed on a few threads at
+once. Only when a chunk fails does a slow per-line pass run, to name the first
+bad line and cell.
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pa_csv
 
 from station.recordings.errors import ColumnError, NonNumericCell
 
@@ -75,10 +77,43 @@ def _diagnose(
     return NonNumericCell(f"{label}: cannot parse lines {first_line}–{last}")
 
 
+def _parse_csv_chunk(chunk: bytes, sep: str, ncols: int, n_lines: int) -> np.ndarray | None:
+    """Flat row-major values of a CSV chunk via Arrow, or None if it does not parse.
+
+    No null values: an empty cell is an error (as for numpy's parser), while
+    ``nan``/``inf`` read as floats.
+    """
+    names = [f"c{i}" for i in range(ncols)]
+    try:
+        table = pa_csv.read_csv(
+            pa.py_buffer(chunk),
+            read_options=pa_csv.ReadOptions(
+                column_names=names, use_threads=False, block_size=max(len(chunk) + 1, 1 << 20)
+            ),
+            parse_options=pa_csv.ParseOptions(delimiter=sep),
+            convert_options=pa_csv.ConvertOptions(
+                column_types=dict.fromkeys(names, pa.float64()),
+                null_values=[],
+                strings_can_be_null=False,
+                quoted_strings_can_be_null=False,
+            ),
+        )
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        return None
+    if table.num_rows != n_lines:
+        return None
+    out = np.empty((n_lines, ncols), dtype=np.float64)
+    for i in range(ncols):
+        out[:, i] = table.column(i).to_numpy()
+    return out.reshape(-1)
+
+
 def _parse_chunk(chunk: bytes, sep: str | None, ncols: int, n_lines: int) -> np.ndarray | None:
     """Flat values of one chunk, or None if it does not parse into n_lines × ncols."""
     if sep is not None and chunk.count(sep.encode()) != n_lines * (ncols - 1):
         return None
+    if sep is not None and len(sep) == 1:
+        return _parse_csv_chunk(chunk, sep, ncols, n_lines)
     try:
         text = chunk.replace(b"\n", sep.encode()) if sep else chunk
         values = np.fromstring(text, sep=sep or " ")

@@ -40,6 +40,7 @@ from station.sessions import detector as live
 from station.sessions.events import EventBus, utc_now_iso
 from station.sessions.guidance import Guide, describe_direction, pose_prompt
 from station.sessions.plans import Plan
+from station.states import STATES, TERMINAL  # noqa: F401  (STATES re-exported)
 from station.targets import (
     WritePlan,
     build_write_plan,
@@ -51,19 +52,6 @@ from station.targets import (
 
 log = logging.getLogger(__name__)
 
-STATES = (
-    "connecting",
-    "warmup",
-    "collecting",
-    "fitting",
-    "review",
-    "writing",
-    "verifying",
-    "done",
-    "failed",
-    "cancelled",
-)
-TERMINAL = frozenset({"done", "failed", "cancelled"})
 LIVE_EVENT_PERIOD_S = 0.1  # wall: `live` events at most 10 Hz
 LOOP_PERIOD_S = 0.02  # wall: the loop wakes at most 50 times a second
 

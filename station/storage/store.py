@@ -24,12 +24,13 @@ from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import StaticPool
 
 from station.errors import StationError
+from station.states import TERMINAL
 from station.storage.models import Calibration, Device, ParamWrite, SessionRow, utcnow
 
 MIGRATIONS = Path(__file__).resolve().parent / "migrations"
 
 #: states after which a session is over; anything else was live
-TERMINAL_STATES = frozenset({"done", "failed", "cancelled"})
+TERMINAL_STATES = TERMINAL
 
 INTERRUPTED_ERROR = {
     "code": "interrupted",

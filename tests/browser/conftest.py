@@ -130,8 +130,10 @@ def own_station(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Station]:
         stop_station(s)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser() -> Iterator[object]:
+    # module scope: Playwright's sync API keeps an event loop running on this
+    # thread while it is open, which would break later tests calling asyncio.run()
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as pw:

@@ -76,7 +76,8 @@ def poses_done(page: object) -> int:
 
 def test_whole_calibration_start_to_done(page: object, station: object) -> None:
     serial = "DUT-WEB-1"
-    sid = start_from_page(page, station, f"sim:?speed={SPEED}&seed=1", serial)
+    # a little slower than the others so that the 30 s warm-up lasts 1.5 s on screen
+    sid = start_from_page(page, station, "sim:?speed=20&seed=1", serial)
 
     # identified before collecting, then the warm-up with its progress bar
     page.wait_for_selector("#device-chip:not([hidden])")
@@ -290,7 +291,8 @@ def test_token_is_asked_once_and_sent(page_without_token: object, station: objec
     page.shots("token")
     page.fill("#token-input", station.token)
     page.press("#token-input", "Enter")
-    shown(page, "warmup")
+    # the session runs (under load the 1 s warm-up may be over before the page looks)
+    page.wait_for_function("window.__viewsSeen.some((s) => ['warmup', 'collect'].includes(s.view))")
     sid = session_id(page)
     # cancel is mutating too: it goes through with the token given once
     page.keyboard.press("Escape")

@@ -82,8 +82,7 @@ def test_params_roundtrip_save_and_reboot(sim) -> None:
     drv.set_param("GYR_OFF_Z", -0.02)
     drv.save_params()
     drv.set_param("ACC_M22", 1.05)  # not saved
-    drv.close()
-    drv.open()  # a reboot: unsaved values are lost, saved ones kept
+    drv.reconnect()  # unplug and plug in: a reboot, unsaved values lost, saved ones kept
     assert drv.get_param("ACC_OFF_X") == stored
     assert drv.get_param("GYR_OFF_Z") == pytest.approx(-0.02)
     assert drv.get_param("ACC_M22") == 1.0
@@ -137,7 +136,8 @@ def test_unplug_drains_then_raises_and_reconnects(sim) -> None:
     drv.start()
     got = []
     with pytest.raises(DeviceDisconnected, match="unplugged"):
-        for _ in range(200):
+        deadline = time.monotonic() + 20.0  # count time, not reads: batches are small
+        while time.monotonic() < deadline:
             b = drv.read(timeout=0.5)
             if b is not None:
                 got.append(b)

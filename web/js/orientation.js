@@ -16,7 +16,10 @@ const FACES = [
 ];
 
 const AZ = (-58 * Math.PI) / 180; // camera heading
-const EL = (24 * Math.PI) / 180; // camera elevation above the bench
+// Camera elevation above the bench: at 60° the face that is most "up" (its
+// up-component is at least 1/√3) always faces the camera, so the operator
+// sees the side that is on top, whichever way the board is tilted.
+const EL = (60 * Math.PI) / 180;
 const CAM = [Math.cos(EL) * Math.cos(AZ), Math.cos(EL) * Math.sin(AZ), Math.sin(EL)];
 const RIGHT = unit([-CAM[1], CAM[0], 0]);
 const UPV = cross(CAM, RIGHT); // screen up: (right, up, toward viewer) is right-handed
@@ -46,7 +49,7 @@ export function drawDevice(canvas, gravity, opts = {}) {
   const { ctx, w, h } = prepare(canvas);
   const g = unit(gravity);
   const rot = bodyToWorld(g || [0, 0, 1]);
-  const scale = Math.min(w, h) * 0.34;
+  const scale = Math.min(w, h) * 0.3;
   const cx = w / 2;
   const cy = h * 0.5;
   const project = (pw) => [cx + scale * dot(pw, RIGHT), cy - scale * dot(pw, UPV)];
@@ -57,7 +60,7 @@ export function drawDevice(canvas, gravity, opts = {}) {
   const floor = [];
   for (let i = 0; i < 48; i += 1) {
     const a = (i / 48) * 2 * Math.PI;
-    floor.push(project([1.7 * Math.cos(a), 1.7 * Math.sin(a), -1.25]));
+    floor.push(project([1.45 * Math.cos(a), 1.45 * Math.sin(a), -1.2]));
   }
   floor.forEach(([x, y], i) => (i ? ctx.lineTo(x, y) : ctx.moveTo(x, y)));
   ctx.closePath();
@@ -107,9 +110,9 @@ export function drawDevice(canvas, gravity, opts = {}) {
   // body axes: X red, Y green, Z blue, drawn over the box so they always show
   const o = project(apply(rot, [0, 0, 0]));
   const axes = [
-    [[1.55, 0, 0], COLORS.x, "X"],
-    [[0, 1.25, 0], COLORS.y, "Y"],
-    [[0, 0, 0.95], COLORS.z, "Z"],
+    [[1.45, 0, 0], COLORS.x, "X"],
+    [[0, 1.15, 0], COLORS.y, "Y"],
+    [[0, 0, 0.9], COLORS.z, "Z"],
   ];
   font(ctx, 16, "bold");
   for (const [tip, colour, name] of axes) {

@@ -112,8 +112,9 @@ def test_unplug_mid_stream_drains_then_raises(serial_pair) -> None:
     peer, drv = serial_pair("vectornav", unplug_after=1.0, speed=2.0)
     drv.start()
     got = []
+    deadline = time.monotonic() + 20.0  # batches are small: count time, not reads
     with pytest.raises(DeviceDisconnected):
-        for _ in range(100):
+        while time.monotonic() < deadline:
             b = drv.read(timeout=0.5)
             if b is not None:
                 got.append(b)
@@ -215,7 +216,8 @@ def test_reconnect_after_replug(tmp_path) -> None:
         drv.start()
         got = []
         with pytest.raises(DeviceDisconnected):
-            for _ in range(100):
+            deadline = time.monotonic() + 20.0  # count time, not reads: batches are small
+            while time.monotonic() < deadline:
                 b = drv.read(timeout=0.5)
                 if b is not None:
                     got.append(b)

@@ -31,7 +31,11 @@ def test_session_over_serial_writes_the_truth(tmp_path: Path) -> None:
     manager = SessionManager(settings, store, {})
     try:
         path = peer.start()
-        req = CreateSession(device=f"serial:{path}?format=vectornav", poses=24, warmup_s=30)
+        # at 30x the device sends 3000 lines/s: on a loaded machine the replies to the
+        # parameter reads after the fit queue behind that backlog, so allow them time
+        req = CreateSession(
+            device=f"serial:{path}?format=vectornav&param_timeout=2", poses=24, warmup_s=30
+        )
         s = run_to_review(manager, req, timeout=90)
         snap = s.snapshot()
         assert snap["review"]["pass"], snap["review"]["checks"]

@@ -49,6 +49,14 @@ export function deviceLine(snap) {
   );
 }
 
+/** Samples received, and any lost / dropped / malformed (shown in colour: they matter). */
+function streamLine(stats) {
+  if (!stats || stats.samples === undefined) return null;
+  const bad = ["lost_samples", "dropped_samples", "malformed"].filter((k) => Number(stats[k]) > 0);
+  const text = [`${stats.samples} samples`, ...bad.map((k) => `${stats[k]} ${k.replace("_samples", "").replace("_", " ")}`)].join(" · ");
+  return h("span", { class: bad.length ? "warn-text" : "", title: "stream statistics" }, text);
+}
+
 export function renderCollect(state) {
   const snap = state.snap || {};
   const live = snap.live || {};
@@ -83,9 +91,10 @@ export function renderCollect(state) {
   const g = Array.isArray(live.gravity) ? live.gravity : null;
   fill(
     $("gravity-vec"),
-    h("span", {}, "gravity (body):"),
+    h("span", { title: "measured gravity direction, body frame" }, "gravity"),
     ...["x", "y", "z"].map((a, i) => h("span", { class: a }, `${a} ${g ? num(g[i], 3) : "—"}`)),
-    live.t_device !== undefined ? h("span", {}, `t ${num(live.t_device, 5)} s`) : null,
+    live.t_device !== undefined && live.t_device !== null ? h("span", {}, `t ${num(live.t_device, 5)} s`) : null,
+    streamLine(snap.stats),
   );
 
   const msgs = state.messages.slice(-30).reverse();
