@@ -11,5 +11,5 @@ mkdir -p "$STATION_DATA_DIR"
 .venv/bin/station simulate recording --seed 1 --output "$STATION_DATA_DIR/example.csv" --truth "$STATION_DATA_DIR/example-truth.json" >/dev/null
 .venv/bin/station calibrate "$STATION_DATA_DIR/example.csv" --output "$STATION_DATA_DIR/example-calibration.json"
 echo
-echo "Starting the station: open http://127.0.0.1:${STATION_PORT:-8000}/ and pick the simulated device."
+echo "Starting the station: open the address printed below (default http://127.0.0.1:8000/) and pick the simulated device (sim)."
 exec .venv/bin/station serve "$@"

@@ -25,12 +25,24 @@ integration gives each motion's rotation R_k(θ₀) and Jacobian J_k; then
 The integration is redone at θ₀ + δ and the surrogate rebuilt until δ is
 negligible against the parameter uncertainty (typically 3 integrations).
 
-Residual of motion k: ``(R_kᵀ u_k − u_{k+1}) / σ_k`` with u the measured
-gravity directions (unit vectors, body frame) and
-``σ_k² = σ_ω² Σ dt_i² + σ_u,k² + σ_u,k+1²`` (gyro white noise integrated over
-the motion plus the direction noise of both static means), rad.
-The bias enters through a prior from the initial still period,
-``(b − b₀)/σ_b₀``; its uncertainty is thus carried into every parameter's.
+Residual of motion k: ``B_{k+1}ᵀ (R_kᵀ u_k − u_{k+1})`` (2,), rad, with u the
+measured gravity directions (unit vectors, body frame) and B_{k+1} (3, 2) a
+basis of the tangent plane at u_{k+1}. The residuals of all motions are
+whitened together with their full covariance: ``σ_ω² Σ dt_i² I`` (gyro white
+noise integrated over the motion: long motions weigh less) plus the noise of
+the measured directions (σ_u per static mean), which two consecutive motions
+share — pose k+1 ends motion k and starts motion k+1. This generalised least
+squares is the maximum likelihood with each pose's direction as a nuisance;
+with this and the bias prior below, the fit reaches the Cramér–Rao bound of
+:mod:`station.calibration.gyro_bound` on the issue's simulated sessions.
+
+The bias enters through a prior ``(b − b₀)/σ_b₀`` with b₀ the mean gyro
+reading over *all* used static intervals (the device is still there), not only
+the initial still period: ~5× the samples on those sessions, a bias error
+halved and, through its correlation with the motions, smaller scale and
+misalignment errors. Intervals whose mean disagrees with the pooled one
+(``outlier_sigma``) are left out. Its uncertainty is carried into every
+parameter's.
 """
 
 from __future__ import annotations
@@ -38,6 +50,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import solve_triangular
 from scipy.optimize import least_squares
 
 from station.calibration.errors import FitFailedError, NoMotionError
@@ -65,6 +78,9 @@ class Motions:
 
     w0, w1: (3, N) raw rate at both ends of each step; dt: (N,) s;
     lengths: (M,) steps per motion; src, dst: (M,) interval indices.
+    static_sum: (U, 3) raw sum and static_n: (U,) sample count of the gyro over
+    each used static interval (the device is still there, so they measure −bias);
+    None when unknown.
     """
 
     w0: np.ndarray
@@ -73,6 +89,8 @@ class Motions:
     lengths: np.ndarray
     src: np.ndarray
     dst: np.ndarray
+    static_sum: np.ndarray | None = None
+    static_n: np.ndarray | None = None
 
     @property
     def offsets(self) -> np.ndarray:
@@ -103,6 +121,12 @@ def build_motions(
     seg_first = np.repeat(first - (np.cumsum(lengths) - lengths), lengths)
     steps = np.arange(int(lengths.sum())) + seg_first
     g_t = np.ascontiguousarray(gyro.T)
+    # gyro sum over each used interval: reduceat over [start, end) pairs (even entries)
+    bounds = np.column_stack([starts[idx], ends[idx]]).ravel()
+    if bounds[-1] >= gyro.shape[0]:
+        bounds = bounds[:-1]  # the last interval runs to the end of the recording
+    st_sum = np.add.reduceat(gyro, bounds, axis=0)[0::2]
+    n_st = (ends[idx] - starts[idx]).astype(float)
     return Motions(
         w0=g_t[:, steps],
         w1=g_t[:, steps + 1],
@@ -110,6 +134,8 @@ def build_motions(
         lengths=lengths,
         src=src,
         dst=dst,
+        static_sum=st_sum,
+        static_n=n_st,
     )
 
 
@@ -159,7 +185,8 @@ class GyroFit:
     """Result of :func:`fit_gyro`. theta/std (12,) DESIGN order incl. bias; cov (12, 12);
     angle: (M,) rad angle between predicted and measured gravity per motion;
     outlier: (M,) bool; chi2_red: reduced χ² of the residuals; jacobian: weighted
-    residual Jacobian (3·kept, 12) at theta."""
+    residual Jacobian (2·kept, 12) at theta (tangent-plane residuals, whitened
+    with their full covariance)."""
 
     theta: np.ndarray
     cov: np.ndarray
@@ -173,6 +200,15 @@ class GyroFit:
     motions: Motions
     nfev: int = 0
     info: dict = field(default_factory=dict)
+
+
+def tangent_basis(u: np.ndarray) -> np.ndarray:
+    """(K, 3, 2) orthonormal basis of the plane perpendicular to each unit vector u (K, 3)."""
+    ref = np.where(np.abs(u[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    e1 = np.cross(u, ref)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(u, e1)
+    return np.stack([e1, e2], axis=2)
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -192,6 +228,28 @@ def initial_scale(mo: Motions, u: np.ndarray, bias: np.ndarray) -> float:
             hint="turn the device to clearly different orientations between still poses",
         )
     return float(np.percentile(alpha[ok] / integ[ok], 90))
+
+
+def static_bias(
+    mo: Motions, rate_std_raw: np.ndarray, outlier_sigma: float = 5.0
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Bias (3,) raw from the gyro means of the static intervals, its 1-sigma (3,)
+    raw, and how many intervals it pools. Intervals whose mean departs from the
+    pooled one by more than ``outlier_sigma`` of its own noise (a turn about the
+    vertical that the accelerometer cannot see) are left out, worst first."""
+    n = mo.static_n
+    mean = mo.static_sum / n[:, None]
+    keep = n > 0
+    sd = np.maximum(rate_std_raw, 1e-300)
+    while True:
+        pooled = mo.static_sum[keep].sum(axis=0) / n[keep].sum()
+        z = np.max(np.abs(mean - pooled) * np.sqrt(n)[:, None] / sd, axis=1)
+        z[~keep] = 0.0
+        worst = int(np.argmax(z))
+        if z[worst] <= outlier_sigma or keep.sum() <= 1:
+            break
+        keep[worst] = False
+    return -pooled, sd / np.sqrt(n[keep].sum()), int(keep.sum())
 
 
 def _free_params(model: str, refine_bias: bool) -> np.ndarray:
@@ -235,6 +293,14 @@ def fit_gyro(
     b0 = theta0[9:12].copy()
     nm = len(mo.lengths)
     prior_w = 1.0 / np.maximum(bias_std, 1e-300)
+    bias_info: dict = {"bias_prior": "initial still period"}
+    if np.any(free >= 9) and mo.static_sum is not None and len(mo.static_n):
+        # every still pose measures −bias, not only the initial period: pooling them
+        # all (~5× the samples on the issue's sessions) sharpens the bias and, through
+        # its correlation with the motions, the scales and misalignments
+        b0, b0_std, n_used = static_bias(mo, rate_std_raw, outlier_sigma if robust else np.inf)
+        prior_w = 1.0 / np.maximum(b0_std, 1e-300)
+        bias_info = {"bias_prior": "static intervals", "bias_intervals": n_used}
     if 2 * nm + (3 if np.any(free >= 9) else 0) < len(free):
         raise NoMotionError(
             f"{nm} motions cannot determine {len(free)} gyroscope parameters",
@@ -242,6 +308,26 @@ def fit_gyro(
         )
     sum_dt2 = np.add.reduceat(mo.dt**2, mo.offsets)
     u_src, u_dst = u[mo.src], u[mo.dst]
+    basis = tangent_basis(u)  # (K, 3, 2)
+    b_dst = basis[mo.dst]
+    # A_k = B_dstᵀ R_kᵀ B_src: how the direction noise of the start pose reaches residual k
+    a_src = np.zeros((nm, 2, 2))
+
+    def whitener(sr: float, kp: np.ndarray) -> np.ndarray:
+        """(2k, 2k) inverse Cholesky factor of the covariance of the kept motions'
+        tangent residuals: the gyro noise integrated over each motion (its variance
+        grows with the motion's duration) plus the noise of the measured directions,
+        which consecutive motions share (pose k+1 ends motion k and starts k+1)."""
+        idx = np.flatnonzero(kp)
+        nk = len(idx)
+        g = np.zeros((nk, 2, len(u), 2))
+        rows = np.arange(nk)
+        g[rows, :, mo.src[idx], :] = sigma_u[mo.src[idx], None, None] * a_src[idx]
+        g[rows, :, mo.dst[idx], :] -= sigma_u[mo.dst[idx], None, None] * np.eye(2)
+        gg = g.reshape(2 * nk, -1)
+        cov_r = gg @ gg.T + np.diag(np.repeat(sr**2 * sum_dt2[idx], 2))
+        chol = np.linalg.cholesky(cov_r)
+        return solve_triangular(chol, np.eye(2 * nk), lower=True)
 
     def weights(th: np.ndarray) -> tuple[np.ndarray, float]:
         sr = float(np.sqrt(np.mean((rate_std_raw * th[6:9]) ** 2)))
@@ -251,6 +337,7 @@ def fit_gyro(
     # and weak ones (0.1 rad of misalignment, 20 % of scale) that only pin what the
     # motions cannot observe (e.g. all rotations about one axis)
     th_prior = theta0.copy()
+    th_prior[9:12] = b0
     pw_all = np.concatenate([np.full(6, 10.0), 5.0 / np.abs(theta0[6:9]), prior_w])
     pw = pw_all[free]
     prior_rows = np.diag(pw)
@@ -260,26 +347,28 @@ def fit_gyro(
         """x (M, 3) predicted directions Rᵀ u_src and J (M, 3, 12) of the rotation vector."""
         pi = preintegrate(th, mo, True)
         last_rot[0] = pi.rot
+        a_src[:] = np.einsum("kia,kji,kjb->kab", b_dst, pi.rot, basis[mo.src])
         return np.einsum("kji,kj->ki", pi.rot, u_src), pi.jac
 
     last_rot: list[np.ndarray] = [np.empty(0)]
 
     def solve_surrogate(
-        th: np.ndarray, x: np.ndarray, jr: np.ndarray, sig: np.ndarray
+        th: np.ndarray, x: np.ndarray, jr: np.ndarray, sr: float
     ) -> tuple[np.ndarray, int]:
         """δ minimising the surrogate cost x(δ) = Exp(−J δ) x over the kept motions."""
-        xk, jk, sk, tk = x[keep], jr[keep][:, :, free], sig[keep], u_dst[keep]
+        xk, jk, tk, bk = x[keep], jr[keep][:, :, free], u_dst[keep], b_dst[keep]
+        wh = whitener(sr, keep)
 
         def fun(d: np.ndarray) -> np.ndarray:
             xd = np.einsum("kij,kj->ki", so3_exp(-(jk @ d)), xk)
-            res = ((xd - tk) / sk[:, None]).ravel()
+            res = wh @ np.einsum("kia,ki->ka", bk, xd - tk).ravel()
             if use_prior:
                 res = np.concatenate([res, pw * (th[free] + d - th_prior[free])])
             return res
 
         def jac(d: np.ndarray) -> np.ndarray:
             xd = np.einsum("kij,kj->ki", so3_exp(-(jk @ d)), xk)
-            jj = (skew(xd) @ jk / sk[:, None, None]).reshape(-1, len(free))
+            jj = wh @ np.einsum("kia,kin->kan", bk, skew(xd) @ jk).reshape(-1, len(free))
             return np.vstack([jj, prior_rows]) if use_prior else jj
 
         sol = least_squares(fun, np.zeros(len(free)), jac=jac, method="lm", xtol=1e-12, ftol=1e-14)
@@ -298,7 +387,7 @@ def fit_gyro(
     n_int += 1
     while True:
         for _ in range(max_outer if len(free) else 0):
-            d, _ = solve_surrogate(th, x, jr, sig)
+            d, _ = solve_surrogate(th, x, jr, sr)
             th = th.copy()
             th[free] += d
             # the surrogate is exact to second order in the step: once the step is below
@@ -329,9 +418,10 @@ def fit_gyro(
             hint="check the gyro units and that the motions between poses are recorded in full",
         )
     ang = _angle(x, u_dst)
-    rk = ((x - u_dst) / sig[:, None])[keep]
-    jw = skew(x[keep]) @ jr[keep] / sig[keep][:, None, None]  # (kept, 3, 12)
-    jj = jw.reshape(-1, 12)
+    wh = whitener(sr, keep)
+    bk = b_dst[keep]
+    rk = wh @ np.einsum("kia,ki->ka", bk, (x - u_dst)[keep]).ravel()
+    jj = wh @ np.einsum("kia,kin->kan", bk, skew(x[keep]) @ jr[keep]).reshape(-1, 12)
     bias_prior = bool(np.any(free >= 9))
     dof = max(2 * int(keep.sum()) - len(free) + (3 if bias_prior else 0), 1)
     prior_res = (th[9:12] - b0) * prior_w
@@ -353,7 +443,7 @@ def fit_gyro(
                 np.einsum("kji,kjp->kip", rot_k, du_dtheta_a[mo.src[keep]])
                 - du_dtheta_a[mo.dst[keep]]
             )
-            ha = (ha / sig[keep][:, None, None]).reshape(-1, du_dtheta_a.shape[2])
+            ha = wh @ np.einsum("kia,kin->kan", bk, ha).reshape(-1, du_dtheta_a.shape[2])
             if use_prior:
                 ha = np.vstack([ha, np.zeros((len(free), ha.shape[1]))])
             gain = -inv @ (hh.T @ ha)
@@ -373,5 +463,5 @@ def fit_gyro(
         free=free,
         motions=mo,
         nfev=n_int,
-        info={"dof": dof, "sigma_k": sig, "integrations": n_int},
+        info={"dof": dof, "sigma_k": sig, "integrations": n_int, **bias_info},
     )
