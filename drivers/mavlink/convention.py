@@ -29,17 +29,63 @@ def _nudge(value: float) -> float:
     return ZERO_NUDGE if value == 0.0 else float(value)
 
 
-class ArdupilotConvention(CalibrationConvention):
-    """ArduPilot's INS_* parameters of IMU ``instance`` (0, 1 or 2)."""
+class OffsetScaleConvention(CalibrationConvention):
+    """Per-axis accelerometer scale and offset, gyro offset: what both autopilots store.
 
-    name = "ardupilot"
+    Subclasses set the parameter names (``acc_offs``, ``acc_scal``, ``gyr_offs``,
+    ``acc_id``, ``gyr_id``) and :meth:`_offset_value` (ArduPilot nudges zeros).
+    """
+
     accel_model = "scale_bias"
     gyro_model = "bias"
     reboot_required = False
 
-    ACC_OFFSET_RANGE = (-3.5, 3.5)  # m/s², ArduPilot's own limit
+    ACC_OFFSET_RANGE = (-3.5, 3.5)  # m/s²
     ACC_SCALE_RANGE = (0.8, 1.2)
     GYRO_OFFSET_RANGE = (-0.5, 0.5)  # rad/s, station sanity limit
+
+    acc_offs: list[str]
+    acc_scal: list[str]
+    gyr_offs: list[str]
+
+    def param_names(self) -> list[str]:
+        return [*self.acc_offs, *self.acc_scal, *self.gyr_offs]
+
+    def _offset_value(self, value: float) -> float:
+        return float(value)
+
+    def correction(self, params: dict[str, float]) -> Correction:
+        scale = np.array([params[k] for k in self.acc_scal], dtype=float)
+        return Correction(
+            accel_matrix=np.diag(scale),
+            accel_offset=np.array([params[k] for k in self.acc_offs], dtype=float),
+            gyro_matrix=np.eye(3),
+            gyro_offset=np.array([params[k] for k in self.gyr_offs], dtype=float),
+        )
+
+    def to_params(self, correction: Correction) -> dict[str, float]:
+        scale = np.diag(np.asarray(correction.accel_matrix, dtype=float))
+        out: dict[str, float] = {}
+        for k, v in zip(self.acc_offs, correction.accel_offset, strict=True):
+            out[k] = self._offset_value(v)
+        for k, v in zip(self.acc_scal, scale, strict=True):
+            out[k] = float(v)
+        for k, v in zip(self.gyr_offs, correction.gyro_offset, strict=True):
+            out[k] = self._offset_value(v)
+        return out
+
+    def limits(self) -> dict[str, tuple[float, float]]:
+        out = dict.fromkeys(self.acc_offs, self.ACC_OFFSET_RANGE)
+        out.update(dict.fromkeys(self.acc_scal, self.ACC_SCALE_RANGE))
+        out.update(dict.fromkeys(self.gyr_offs, self.GYRO_OFFSET_RANGE))
+        return out
+
+
+class ArdupilotConvention(OffsetScaleConvention):
+    """ArduPilot's INS_* parameters of IMU ``instance`` (0, 1 or 2)."""
+
+    name = "ardupilot"
+    ACC_OFFSET_RANGE = (-3.5, 3.5)  # m/s², ArduPilot's own limit
 
     def __init__(self, instance: int = 0) -> None:
         if instance not in (0, 1, 2):
@@ -57,38 +103,12 @@ class ArdupilotConvention(CalibrationConvention):
         #: INS_ACC_ID as read from the vehicle (the driver fills it in at open)
         self.acc_id_value: float | None = None
 
-    def param_names(self) -> list[str]:
-        return [*self.acc_offs, *self.acc_scal, *self.gyr_offs]
-
     def read_names(self) -> list[str]:
         """Everything the driver reads at open: calibration, ids, board orientation."""
         return [*self.param_names(), self.acc_id, "AHRS_ORIENTATION"]
 
-    def correction(self, params: dict[str, float]) -> Correction:
-        scale = np.array([params[k] for k in self.acc_scal], dtype=float)
-        return Correction(
-            accel_matrix=np.diag(scale),
-            accel_offset=np.array([params[k] for k in self.acc_offs], dtype=float),
-            gyro_matrix=np.eye(3),
-            gyro_offset=np.array([params[k] for k in self.gyr_offs], dtype=float),
-        )
-
-    def to_params(self, correction: Correction) -> dict[str, float]:
-        scale = np.diag(np.asarray(correction.accel_matrix, dtype=float))
-        out: dict[str, float] = {}
-        for k, v in zip(self.acc_offs, correction.accel_offset, strict=True):
-            out[k] = _nudge(float(v))
-        for k, v in zip(self.acc_scal, scale, strict=True):
-            out[k] = float(v)
-        for k, v in zip(self.gyr_offs, correction.gyro_offset, strict=True):
-            out[k] = _nudge(float(v))
-        return out
-
-    def limits(self) -> dict[str, tuple[float, float]]:
-        out = dict.fromkeys(self.acc_offs, self.ACC_OFFSET_RANGE)
-        out.update(dict.fromkeys(self.acc_scal, self.ACC_SCALE_RANGE))
-        out.update(dict.fromkeys(self.gyr_offs, self.GYRO_OFFSET_RANGE))
-        return out
+    def _offset_value(self, value: float) -> float:
+        return _nudge(float(value))
 
     def extra_writes(self, current: dict[str, float]) -> dict[str, float]:
         """Re-save INS_ACC_ID (INS_ACC2_ID, …): the prearm check wants it saved
@@ -100,7 +120,7 @@ class ArdupilotConvention(CalibrationConvention):
         return {} if value is None else {self.acc_id: float(value)}
 
 
-class Px4Convention(CalibrationConvention):
+class Px4Convention(OffsetScaleConvention):
     """PX4's CAL_ACCn_* / CAL_GYROn_* parameters of slots ``accel_slot`` / ``gyro_slot``.
 
     The slot is the one whose ``CAL_ACCn_ID`` (``CAL_GYROn_ID``) equals the
@@ -108,14 +128,7 @@ class Px4Convention(CalibrationConvention):
     """
 
     name = "px4"
-    accel_model = "scale_bias"
-    gyro_model = "bias"
-    reboot_required = False
-
-    SLOTS = 4
-    ACC_OFFSET_RANGE = (-3.5, 3.5)  # m/s², station sanity limit (PX4 checks none)
-    ACC_SCALE_RANGE = (0.8, 1.2)
-    GYRO_OFFSET_RANGE = (-0.5, 0.5)
+    SLOTS = 4  # ACC_OFFSET_RANGE is a station sanity limit here: PX4 checks none
 
     def __init__(self, accel_slot: int = 0, gyro_slot: int | None = None) -> None:
         gyro_slot = accel_slot if gyro_slot is None else gyro_slot
@@ -129,37 +142,8 @@ class Px4Convention(CalibrationConvention):
         self.acc_id = f"CAL_ACC{accel_slot}_ID"
         self.gyr_id = f"CAL_GYRO{gyro_slot}_ID"
 
-    def param_names(self) -> list[str]:
-        return [*self.acc_offs, *self.acc_scal, *self.gyr_offs]
-
     def read_names(self) -> list[str]:
         return [*self.param_names(), self.acc_id, self.gyr_id, "SENS_BOARD_ROT"]
-
-    def correction(self, params: dict[str, float]) -> Correction:
-        scale = np.array([params[k] for k in self.acc_scal], dtype=float)
-        return Correction(
-            accel_matrix=np.diag(scale),
-            accel_offset=np.array([params[k] for k in self.acc_offs], dtype=float),
-            gyro_matrix=np.eye(3),
-            gyro_offset=np.array([params[k] for k in self.gyr_offs], dtype=float),
-        )
-
-    def to_params(self, correction: Correction) -> dict[str, float]:
-        scale = np.diag(np.asarray(correction.accel_matrix, dtype=float))
-        out: dict[str, float] = {}
-        for k, v in zip(self.acc_offs, correction.accel_offset, strict=True):
-            out[k] = float(v)
-        for k, v in zip(self.acc_scal, scale, strict=True):
-            out[k] = float(v)
-        for k, v in zip(self.gyr_offs, correction.gyro_offset, strict=True):
-            out[k] = float(v)
-        return out
-
-    def limits(self) -> dict[str, tuple[float, float]]:
-        out = dict.fromkeys(self.acc_offs, self.ACC_OFFSET_RANGE)
-        out.update(dict.fromkeys(self.acc_scal, self.ACC_SCALE_RANGE))
-        out.update(dict.fromkeys(self.gyr_offs, self.GYRO_OFFSET_RANGE))
-        return out
 
 
 def find_px4_slot(params: dict[str, float], kind: str, device_id: int) -> int:
