@@ -229,6 +229,24 @@ def test_refused_write_shows_rollback(page: object, station: object) -> None:
     assert len(page.query_selector_all("#params-table tr[data-param]")) == 21
 
 
+def test_pose_held_too_briefly_is_explained(page: object, station: object) -> None:
+    # the sim operator holds each pose ~2.5 device-s; the default plan wants 3 s
+    start_from_page(page, station, f"sim:?speed={SPEED}&seed=7&hold=2.5", "DUT-WEB-7")
+    visible(page, "collect")
+    page.wait_for_function(
+        "document.querySelector('#messages').textContent.includes('Moved after')",
+        timeout=30_000,
+    )
+    text = page.inner_text("#messages")
+    assert "hold each pose still for 3 s" in text, text
+    assert page.inner_text("#poses-done") == "1"  # only the warm-up pose counts
+    page.shots("moved-too-early")
+    page.keyboard.press("Escape")
+    page.wait_for_selector("#cancel-dialog[open]")
+    page.click("#cancel-yes")
+    page.wait_for_selector("#banner:not([hidden])")
+
+
 def test_warmup_restarts_visibly_when_the_device_moves(page: object, station: object) -> None:
     # the sim operator starts posing 3 device-s in, long before the 30 s warm-up is over
     start_from_page(page, station, f"sim:?speed={SPEED}&seed=6&warmup=3", "DUT-WEB-6")
