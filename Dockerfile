@@ -35,7 +35,7 @@ RUN pip install /src && rm -rf /src
 COPY configs /app/configs
 COPY web /app/web
 
-USER station
+USER 10001:10001
 WORKDIR /app
 VOLUME ["/data"]
 EXPOSE 8000

@@ -28,9 +28,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drivers.simulated.physics import RecordingConfig, simulate_recording  # noqa: E402
-from station.calibration import calibrate  # noqa: E402
-from station.calibration.gyro_bound import gyro_cramer_rao_cov, true_static_ranges  # noqa: E402
+from drivers.simulated.physics import RecordingConfig, simulate_recording
+from station.calibration import calibrate
+from station.calibration.gyro_bound import gyro_cramer_rao_cov, true_static_ranges
 
 GROUPS = {"misalignment": slice(0, 6), "scale": slice(6, 9), "bias": slice(9, 12)}
 

@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import solve_triangular
 from scipy.optimize import least_squares
+from scipy.sparse import coo_matrix
 
 from station.calibration.errors import FitFailedError, NoMotionError
 from station.calibration.model import gyro_basis, gyro_matrix
@@ -320,12 +321,19 @@ def fit_gyro(
         which consecutive motions share (pose k+1 ends motion k and starts k+1)."""
         idx = np.flatnonzero(kp)
         nk = len(idx)
-        g = np.zeros((nk, 2, len(u), 2))
-        rows = np.arange(nk)
-        g[rows, :, mo.src[idx], :] = sigma_u[mo.src[idx], None, None] * a_src[idx]
-        g[rows, :, mo.dst[idx], :] -= sigma_u[mo.dst[idx], None, None] * np.eye(2)
-        gg = g.reshape(2 * nk, -1)
-        cov_r = gg @ gg.T + np.diag(np.repeat(sr**2 * sum_dt2[idx], 2))
+        # loadings of the residuals (2 per motion) on the poses' direction noise
+        # (2 per pose, unit variance): sparse, two 2×2 blocks per motion
+        shape = (nk, 2, 2)
+        rows = np.broadcast_to(2 * np.arange(nk)[:, None, None] + np.arange(2)[:, None], shape)
+        c_src = np.broadcast_to(2 * mo.src[idx][:, None, None] + np.arange(2), shape)
+        c_dst = np.broadcast_to(2 * mo.dst[idx][:, None, None] + np.arange(2), shape)
+        v_src = sigma_u[mo.src[idx], None, None] * a_src[idx]
+        v_dst = -sigma_u[mo.dst[idx], None, None] * np.broadcast_to(np.eye(2), shape)
+        vals = np.concatenate([v_src.ravel(), v_dst.ravel()])
+        ij = (np.tile(rows.ravel(), 2), np.concatenate([c_src.ravel(), c_dst.ravel()]))
+        gg = coo_matrix((vals, ij), shape=(2 * nk, 2 * len(u))).tocsr()
+        gyro_var = np.maximum(sr**2 * sum_dt2[idx], 1e-24)  # floor: noiseless input stays finite
+        cov_r = (gg @ gg.T).toarray() + np.diag(np.repeat(gyro_var, 2))
         chol = np.linalg.cholesky(cov_r)
         return solve_triangular(chol, np.eye(2 * nk), lower=True)
 
