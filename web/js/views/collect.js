@@ -86,7 +86,14 @@ export function renderCollect(state) {
   st.className = `v ${live.still === undefined ? "" : still ? "still" : "moving"}`;
 
   const cov = snap.coverage;
-  $("coverage-score").textContent = cov && cov.score !== undefined ? `coverage ${pct(cov.score)}` : "";
+  // the score needs as many distinct poses as the model has parameters (9) to mean anything
+  const posesIn = (snap.poses || []).length;
+  $("coverage-score").textContent =
+    cov && cov.score !== undefined
+      ? posesIn < 9
+        ? `coverage: ${9 - posesIn} more poses before it can be scored`
+        : `coverage ${pct(cov.score)}`
+      : "";
   drawCoverage($("cv-sphere"), { poses: snap.poses || [], target, live: gravity });
   const g = Array.isArray(live.gravity) ? live.gravity : null;
   fill(
