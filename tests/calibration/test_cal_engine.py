@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import sim
+from cal_helpers import sim
 
 from drivers.simulated.physics import GRAVITY, ImuIntrinsics, MotionSchedule, SimulatedImu
 from station.calibration import CalibrationResult, FitOptions, calibrate

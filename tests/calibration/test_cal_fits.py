@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import sim, truth_accel, truth_gyro
+from cal_helpers import sim, truth_accel, truth_gyro
 
 from drivers.simulated.physics import ImuIntrinsics, RecordingConfig, simulate_recording
 from station.calibration import (

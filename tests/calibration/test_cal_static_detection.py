@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import sim
+from cal_helpers import sim
 
 from station.calibration import DetectorConfig, detect_static, moving_variance
 from station.calibration.errors import NotStillError, TooFewPosesError

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import XSENS_GRAVITY
+from cal_helpers import XSENS_GRAVITY
 
 from station.calibration import calibrate
 
