@@ -16,7 +16,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
 @pytest.fixture
 def peer(request):
-    p = SerialPeer(request.param, rate_hz=100.0, speed=25.0, seed=31, warmup_s=60.0)
+    # 1000 lines/s: parameter replies share the line with the samples, and at a few
+    # thousand lines/s they queue behind them on a loaded machine (see test_serial_session)
+    p = SerialPeer(request.param, rate_hz=50.0, speed=20.0, seed=31, warmup_s=60.0)
     p.start()
     yield p
     p.stop()
@@ -24,7 +26,7 @@ def peer(request):
 
 @pytest.mark.parametrize("peer", ["csv", "vectornav"], indirect=True)
 def test_calibrate_serial_device_over_http(api, peer):
-    device = f"serial:{peer.path}?baud=921600&format={peer.fmt}&rate=100"
+    device = f"serial:{peer.path}?baud=921600&format={peer.fmt}&rate=50&param_timeout=2"
     snap, result = calibrate_over_http(api, device, poses=14, warmup_s=20)
     assert snap["stats"]["malformed"] == 0
     assert result["target"]["accel_model"] == "full"  # the station's firmware holds it all

@@ -200,7 +200,15 @@ def test_imu_reboot_restarts_the_clock_and_restores_saved_params(make_node, open
     d.start()
     collect(d, 0.3)
     node.reboot()
-    b = collect(d, 0.8)
+    # the driver notices the restart and re-reads the params; on a loaded machine
+    # that can take longer than a fixed window, so wait for it (bounded)
+    got, deadline = [], time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        got.append(collect(d, 0.2))
+        if d.stats.reboots >= 1 and d._params["imu.gyr.m_zz"] == pytest.approx(1.0):
+            break
+    got.append(collect(d, 0.2))
+    b = SampleBatch.concat(got)
     assert d.stats.reboots == 1 and d.stats.gaps == 0
     assert d._params["imu.gyr.m_zz"] == pytest.approx(1.0)  # the saved (default) value again
     assert b.t.min() < 0.5

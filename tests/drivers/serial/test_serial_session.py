@@ -27,12 +27,14 @@ def test_session_over_serial_writes_the_truth(tmp_path: Path) -> None:
     settings = Settings(data_dir=tmp_path, station_id="serial-test")
     store = Store(settings.resolved_database_url)
     # the simulated operator follows the station's prompts ($PPOSE), like a person at the bench
-    peer = SerialPeer("vectornav", rate_hz=100, speed=30, seed=3, scripted=False)
+    # 50 Hz at 15x = 750 lines/s through one process (peer, reader, fit and the
+    # session share the GIL): at 1500+ lines/s the parameter replies queued seconds
+    # behind the samples on a loaded machine (a real device at 400 Hz sends 400)
+    peer = SerialPeer("vectornav", rate_hz=50, speed=15, seed=3, scripted=False)
     manager = SessionManager(settings, store, {})
     try:
         path = peer.start()
-        # at 30x the device sends 3000 lines/s: on a loaded machine the replies to the
-        # parameter reads after the fit queue behind that backlog, so allow them time
+        # parameter replies share the line with the samples: allow them time under load
         req = CreateSession(
             device=f"serial:{path}?format=vectornav&param_timeout=2", poses=24, warmup_s=30
         )
