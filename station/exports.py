@@ -34,14 +34,15 @@ from typing import Any
 
 import numpy as np
 
+from drivers.convention import Correction
+from drivers.mavlink.convention import ArdupilotConvention, Px4Convention
+from station.calibration.model import accel_t, gyro_t
 from station.errors import StationError
 
 FORMATS = ("json", "ardupilot", "ardupilot-mavproxy", "px4", "imutk")
 SENSORS = ("accelerometer", "gyroscope")
-AXES = "XYZ"
 
 #: ArduPilot's own valid ranges (INS_ACCOFFS_*: m/s², INS_ACCSCAL_*)
-ARDUPILOT_LIMITS = {"ACCOFFS": (-3.5, 3.5), "ACCSCAL": (0.8, 1.2)}
 
 
 class ExportError(StationError):
@@ -96,15 +97,6 @@ def safe_filename(text: str, default: str = "calibration") -> str:
     return cleaned[:80] or default
 
 
-def misalignment_matrix(sensor: str, mis: np.ndarray) -> np.ndarray:
-    """T of DESIGN section 2 from the misalignment parameters (order fixed there)."""
-    if sensor == "accelerometer":
-        a_yz, a_zy, a_zx = mis
-        return np.array([[1.0, -a_yz, a_zy], [0.0, 1.0, -a_zx], [0.0, 0.0, 1.0]])
-    g_yz, g_zy, g_xz, g_zx, g_xy, g_yx = mis
-    return np.array([[1.0, -g_yz, g_zy], [g_xz, 1.0, -g_zx], [-g_xy, g_yx, 1.0]])
-
-
 def sensor_model(
     record: Mapping[str, Any], sensor: str
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -115,7 +107,8 @@ def sensor_model(
     """
     section = _sensor(record, sensor)
     n_mis = 3 if sensor == "accelerometer" else 6
-    t = misalignment_matrix(sensor, _vec(section, "misalignment", n_mis, sensor))
+    mis = _vec(section, "misalignment", n_mis, sensor)
+    t = accel_t(mis) if sensor == "accelerometer" else gyro_t(mis)
     k = np.diag(_vec(section, "scale", 3, sensor))
     if section.get("offset") is not None:
         offset = _vec(section, "offset", 3, sensor)
@@ -188,30 +181,29 @@ def ardupilot_params(record: Mapping[str, Any], imu: int = 1) -> tuple[dict[str,
     """ArduPilot's calibration parameters for IMU ``imu`` (1..3) and notes for the file."""
     if imu not in (1, 2, 3):
         raise ExportError(f"ArduPilot has IMUs 1 to 3, not {imu}")
-    acc = "ACC" if imu == 1 else f"ACC{imu}"
-    gyr = "GYR" if imu == 1 else f"GYR{imu}"
     stored = _stored_params(record, "INS_")
     if stored is not None and imu == 1:
         return stored, ["parameters as fitted for this ArduPilot device (stored model)"]
     _units_si(record)
     model, note = _flight_controller_model(record, "ArduPilot")
+    convention = ArdupilotConvention(imu - 1)
+    params = convention.to_params(_offset_scale_correction(model))
+    notes = [note]
+    limits = convention.limits()
+    for name in [*convention.acc_offs, *convention.acc_scal]:
+        lo, hi = limits[name]
+        if not lo <= params[name] <= hi:
+            notes.append(
+                f"WARNING: {name}={_num(params[name])} is outside ArduPilot's range {lo}..{hi}"
+            )
+    return params, notes
+
+
+def _offset_scale_correction(model: Mapping[str, Any]) -> Correction:
+    """The part of a record an offset-and-scale autopilot holds (accel K, offsets)."""
     _, ka, oa = sensor_model(model, "accelerometer")
     _, _, og = sensor_model(model, "gyroscope")
-    params: dict[str, float] = {}
-    for i, axis in enumerate(AXES):
-        params[f"INS_{acc}OFFS_{axis}"] = float(oa[i])
-    for i, axis in enumerate(AXES):
-        params[f"INS_{acc}SCAL_{axis}"] = float(ka[i, i])
-    for i, axis in enumerate(AXES):
-        params[f"INS_{gyr}OFFS_{axis}"] = float(og[i])
-    notes = [note]
-    for name, value in params.items():
-        for key, (lo, hi) in ARDUPILOT_LIMITS.items():
-            if key in name and not lo <= value <= hi:
-                notes.append(
-                    f"WARNING: {name}={_num(value)} is outside ArduPilot's range {lo}..{hi}"
-                )
-    return params, notes
+    return Correction(accel_matrix=ka, accel_offset=oa, gyro_offset=og)
 
 
 def _header(record: Mapping[str, Any], meta: Mapping[str, Any], notes: list[str]) -> list[str]:
@@ -248,15 +240,7 @@ def px4_params(record: Mapping[str, Any], slot: int = 0) -> tuple[dict[str, floa
         return stored, ["parameters as fitted for this PX4 device (stored model)"]
     _units_si(record)
     model, note = _flight_controller_model(record, "PX4")
-    _, ka, oa = sensor_model(model, "accelerometer")
-    _, _, og = sensor_model(model, "gyroscope")
-    params: dict[str, float] = {}
-    for i, axis in enumerate(AXES):
-        params[f"CAL_ACC{slot}_{axis}OFF"] = float(oa[i])
-    for i, axis in enumerate(AXES):
-        params[f"CAL_ACC{slot}_{axis}SCALE"] = float(ka[i, i])
-    for i, axis in enumerate(AXES):
-        params[f"CAL_GYRO{slot}_{axis}OFF"] = float(og[i])
+    params = Px4Convention(slot).to_params(_offset_scale_correction(model))
     return params, [note]
 
 
