@@ -145,10 +145,7 @@ def write_session(session_id: str, body: WriteBody, svc: Svc) -> dict[str, Any]:
     ``done``, or ``failed`` with the reason (parameters already written are rolled back)."""
     # body.confirm is True here: anything else was refused as confirm_required (422)
     _live_or_error(svc, session_id, "write")
-    if body.force:
-        svc.manager.write(session_id, confirm=True, force=True)
-    else:
-        svc.manager.write(session_id, confirm=True)
+    svc.manager.write(session_id, confirm=True, force=body.force)
     return _snapshot(svc, session_id)
 
 
