@@ -58,21 +58,28 @@ const NEXT_STEP = {
 };
 const FIT_CODES = /fit|calibration|pose|static|still|motion|converge|degenerate|interval/;
 
+// what belongs to one session: reset whenever the page attaches to another
+function sessionState(id = null) {
+  return {
+    sessionId: id,
+    snap: null,
+    result: null,
+    resultFor: null,
+    messages: [],
+    warmupRestarts: 0,
+    warmupRestartText: "",
+    writeEvents: [],
+    rollbackEvents: [],
+    lastActiveView: null,
+    reviewDrawn: null,
+    showResults: false,
+    request: null, // last failed button request: {title, message, hint}
+  };
+}
+
 const state = {
-  sessionId: null,
-  snap: null,
-  result: null,
-  resultFor: null,
-  messages: [],
-  warmupRestarts: 0,
-  warmupRestartText: "",
-  writeEvents: [],
-  rollbackEvents: [],
-  lastActiveView: null,
-  reviewDrawn: null,
-  showResults: false,
+  ...sessionState(),
   live: null,
-  request: null, // last failed button request: {title, message, hint}
 };
 
 // ------------------------------------------------------------------ helpers
@@ -124,21 +131,7 @@ function requestFailed(title, exc) {
 // ------------------------------------------------------------ session wiring
 function attach(id) {
   if (state.live) state.live.stop();
-  Object.assign(state, {
-    sessionId: id,
-    snap: null,
-    result: null,
-    resultFor: null,
-    messages: [],
-    warmupRestarts: 0,
-    warmupRestartText: "",
-    writeEvents: [],
-    rollbackEvents: [],
-    lastActiveView: null,
-    reviewDrawn: null,
-    showResults: false,
-    request: null,
-  });
+  Object.assign(state, sessionState(id));
   if (location.hash !== `#session=${id}`) history.replaceState(null, "", `#session=${encodeURIComponent(id)}`);
   state.live = new LiveSession(id, {
     onEvent,
