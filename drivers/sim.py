@@ -27,11 +27,12 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Iterable, Iterator
+from typing import ClassVar
 
 import numpy as np
 
 from drivers.base import DeviceInfo, Driver, SampleBatch
-from drivers.convention import CalibrationConvention, Correction
+from drivers.convention import Correction, MatrixOffsetConvention, SensorName
 from drivers.device_string import BadDeviceString, DeviceSpec
 from drivers.errors import (
     DeviceDisconnected,
@@ -46,76 +47,27 @@ AXES = "XYZ"
 
 
 # ----------------------------------------------------------------- convention
-class StationConvention(CalibrationConvention):
+class StationConvention(MatrixOffsetConvention):
     """The station's own firmware: it holds the full model as a matrix and an offset.
 
     ``a_body = M_a @ (a_raw - o_a)`` and ``w_body = M_g @ (w_raw - o_g)`` (DESIGN
     section 3's ``matrix`` and ``offset``), in SI units. Parameters:
     ``ACC_M11``..``ACC_M33`` (row i, column j of M_a, dimensionless),
     ``ACC_OFF_X/Y/Z`` (o_a, m/s²), ``GYR_M11``..``GYR_M33``, ``GYR_OFF_X/Y/Z``
-    (o_g, rad/s). Defaults: identity and zero. No reboot needed.
+    (o_g, rad/s). Defaults: identity and zero. No reboot needed. Limits:
+    diagonal 0.5..1.5, off-diagonal ±0.2, offsets ±5 m/s² and ±1 rad/s.
     """
 
     name = "station"
-    accel_model = "full"
-    gyro_model = "full"
     reboot_required = False
+    PREFIX: ClassVar[dict[str, str]] = {"accel": "ACC", "gyro": "GYR"}
 
-    DIAG = (0.5, 1.5)
-    OFF_DIAG = (-0.2, 0.2)
-    ACC_OFF = (-5.0, 5.0)  # m/s²
-    GYR_OFF = (-1.0, 1.0)  # rad/s
-
-    @staticmethod
-    def matrix_names(prefix: str) -> list[str]:
+    def matrix_names(self, sensor: SensorName) -> list[str]:
+        prefix = self.PREFIX[sensor]
         return [f"{prefix}_M{i}{j}" for i in range(1, 4) for j in range(1, 4)]
 
-    @staticmethod
-    def offset_names(prefix: str) -> list[str]:
-        return [f"{prefix}_OFF_{a}" for a in AXES]
-
-    def param_names(self) -> list[str]:
-        return (
-            self.matrix_names("ACC")
-            + self.offset_names("ACC")
-            + self.matrix_names("GYR")
-            + self.offset_names("GYR")
-        )
-
-    def defaults(self) -> dict[str, float]:
-        return self.to_params(Correction())
-
-    def correction(self, params: dict[str, float]) -> Correction:
-        p = {**self.defaults(), **params}
-
-        def mat(prefix: str) -> np.ndarray:
-            return np.array([p[n] for n in self.matrix_names(prefix)], float).reshape(3, 3)
-
-        def vec(prefix: str) -> np.ndarray:
-            return np.array([p[n] for n in self.offset_names(prefix)], float)
-
-        return Correction(mat("ACC"), vec("ACC"), mat("GYR"), vec("GYR"))
-
-    def to_params(self, correction: Correction) -> dict[str, float]:
-        out: dict[str, float] = {}
-        for prefix, m, o in (
-            ("ACC", correction.accel_matrix, correction.accel_offset),
-            ("GYR", correction.gyro_matrix, correction.gyro_offset),
-        ):
-            out.update(
-                zip(self.matrix_names(prefix), np.asarray(m, float).ravel().tolist(), strict=True)
-            )
-            out.update(zip(self.offset_names(prefix), np.asarray(o, float).tolist(), strict=True))
-        return out
-
-    def limits(self) -> dict[str, tuple[float, float]]:
-        out: dict[str, tuple[float, float]] = {}
-        for prefix, off in (("ACC", self.ACC_OFF), ("GYR", self.GYR_OFF)):
-            for name in self.matrix_names(prefix):
-                out[name] = self.DIAG if name[-1] == name[-2] else self.OFF_DIAG
-            for name in self.offset_names(prefix):
-                out[name] = off
-        return out
+    def offset_names(self, sensor: SensorName) -> list[str]:
+        return [f"{self.PREFIX[sensor]}_OFF_{a}" for a in AXES]
 
 
 def same_float32(a: float, b: float) -> bool:
