@@ -190,6 +190,18 @@ def _new_page(
             }
           }
         }).observe(document, {attributes: true, attributeFilter: ['hidden'], subtree: true});
+        // every banner title shown, so a test that waits for one banner can say
+        // which others came and went before it (a slow poll, a 401)
+        window.__bannersSeen = [];
+        document.addEventListener('DOMContentLoaded', () => {
+          const title = document.querySelector('#banner-title');
+          if (!title) return;
+          new MutationObserver(() => {
+            const t = title.textContent;
+            const seen = window.__bannersSeen;
+            if (t && seen[seen.length - 1] !== t) seen.push(t);
+          }).observe(title, {childList: true, characterData: true, subtree: true});
+        });
         """
     )
     pg = context.new_page()

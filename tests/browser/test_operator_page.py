@@ -70,6 +70,28 @@ def start_from_page(page: object, station: object, device: str, serial: str) -> 
     return session_id(page)
 
 
+def banner(page: object, contains: str, timeout: float = 30_000) -> str:
+    """Wait until the banner's title contains `contains` (case-insensitive), return it.
+
+    Other banners may come and go first (a slow poll under load says "No answer
+    from the station" for a moment); the failure message lists every one seen.
+    """
+    try:
+        page.wait_for_function(  # type: ignore[attr-defined]
+            """(want) => {
+                const b = document.querySelector('#banner');
+                const t = document.querySelector('#banner-title').textContent.toLowerCase();
+                return !b.hidden && t.includes(want);
+            }""",
+            arg=contains.lower(),
+            timeout=timeout,
+        )
+    except Exception as exc:
+        seen = page.evaluate("window.__bannersSeen")  # type: ignore[attr-defined]
+        raise AssertionError(f"no banner with {contains!r}; banners seen: {seen}") from exc
+    return str(page.inner_text("#banner-title"))  # type: ignore[attr-defined]
+
+
 def poses_done(page: object) -> int:
     return int(page.inner_text("#poses-done"))  # type: ignore[attr-defined]
 
@@ -183,8 +205,7 @@ def test_disconnect_mid_session_is_shown_with_next_step(page: object, station: o
     # the sim device warms up 35 device-s, then unplugs at 60 s: in mid-collection
     start_from_page(page, station, f"sim:?speed={SPEED}&seed=2&unplug_after=60", "DUT-WEB-2")
     visible(page, "collect")
-    page.wait_for_selector("#banner:not([hidden])", timeout=30_000)
-    assert page.inner_text("#banner-title") == "Device disconnected"
+    assert banner(page, "Device disconnected") == "Device disconnected"
     assert page.inner_text("#banner-message").strip()
     assert page.inner_text("#banner-hint").strip()
     page.wait_for_selector("#steps li.failed")
@@ -211,12 +232,11 @@ def test_refused_write_shows_rollback(page: object, station: object) -> None:
     page.click("#write-button")
     page.wait_for_selector("#confirm-dialog[open]")
     page.click("#confirm-yes")
-    page.wait_for_selector("#banner:not([hidden])", timeout=30_000)
+    banner(page, "refused")
     page.wait_for_selector("#steps li.failed")
     snap = station.api("GET", f"/api/sessions/{sid}").json()
     assert snap["state"] == "failed"
     visible(page, "write")
-    assert "refused" in page.inner_text("#banner-title").lower()
     assert "ACC_OFF_Y" in page.inner_text("#banner-message")
     assert page.inner_text("#banner-hint").strip()
     page.wait_for_selector("#rollback-note:not([hidden])")
@@ -244,7 +264,7 @@ def test_pose_held_too_briefly_is_explained(page: object, station: object) -> No
     page.keyboard.press("Escape")
     page.wait_for_selector("#cancel-dialog[open]")
     page.click("#cancel-yes")
-    page.wait_for_selector("#banner:not([hidden])")
+    banner(page, "cancelled")
 
 
 def test_warmup_restarts_visibly_when_the_device_moves(page: object, station: object) -> None:
@@ -259,7 +279,7 @@ def test_warmup_restarts_visibly_when_the_device_moves(page: object, station: ob
     page.keyboard.press("Escape")
     page.wait_for_selector("#cancel-dialog[open]")
     page.click("#cancel-yes")
-    page.wait_for_selector("#banner:not([hidden])")
+    banner(page, "cancelled")
 
 
 def test_polling_fallback_and_failed_fit(page: object, station: object) -> None:
@@ -273,11 +293,10 @@ def test_polling_fallback_and_failed_fit(page: object, station: object) -> None:
     page.shots("polling")
     # finishing with too few poses: the fit fails, the page says why and what to do
     page.keyboard.press("f")
-    page.wait_for_selector("#banner:not([hidden])", timeout=30_000)
+    banner(page, "fit failed")
     page.wait_for_selector("#steps li.failed")  # the error comes just before the state change
     snap = station.api("GET", f"/api/sessions/{sid}").json()
     assert snap["state"] == "failed"
-    assert "fit failed" in page.inner_text("#banner-title").lower()
     assert page.inner_text("#banner-message") == snap["error"]["message"]
     assert page.inner_text("#banner-hint").strip()
     page.shots("fit-failed")
@@ -289,8 +308,7 @@ def test_station_gone_keeps_what_the_operator_saw(page: object, own_station: obj
     page.wait_for_function("Number(document.querySelector('#poses-done').textContent) >= 2")
     own_station.proc.kill()  # the station dies (power cut, crash)
     own_station.proc.wait(timeout=10)
-    page.wait_for_selector("#banner:not([hidden])", timeout=15_000)
-    assert page.inner_text("#banner-title") == "No answer from the station"
+    assert banner(page, "No answer from the station", 15_000) == "No answer from the station"
     assert "station serve" in page.inner_text("#banner-hint")
     page.wait_for_function("document.querySelector('#link-state').textContent === 'offline'")
     visible(page, "collect")  # what the operator saw stays on screen
@@ -316,15 +334,10 @@ def test_token_is_asked_once_and_sent(page_without_token: object, station: objec
     page.keyboard.press("Escape")
     page.wait_for_selector("#cancel-dialog[open]")
     page.click("#cancel-yes")
-    page.wait_for_selector("#banner:not([hidden])")
+    banner(page, "cancelled")
     assert not page.is_visible("#token-dialog")
     snap = station.api("GET", f"/api/sessions/{sid}").json()
-    assert "cancelled" in page.inner_text("#banner-title").lower(), (
-        page.inner_text("#banner"),
-        snap["state"],
-        snap["error"],
-    )
-    assert station.api("GET", f"/api/sessions/{sid}").json()["state"] == "cancelled"
+    assert snap["state"] == "cancelled", snap
     # without the token the station refuses changes: the page really sent it
     assert httpx.post(f"{station.url}/api/sessions/{sid}/cancel").status_code == 401
 
