@@ -1,7 +1,9 @@
 """Calibration engine figures: accuracy at the statistical limit, the real Xsens
-recording, speed and memory. Prints tables and ends with one JSON line.
+recording, speed and memory, and the gyro bias models (pooled / interpolated /
+auto) on the Xsens recording and on sessions whose gyro bias drifts. Prints
+tables and ends with one JSON line.
 
-    .venv/bin/python benchmarks/bench_engine.py [--seeds 32] [--quick]
+    .venv/bin/python benchmarks/bench_engine.py [--seeds 32] [--quick] [--only-gyro-bias]
 
 Timings are given as wall time (best of several runs) and process CPU time:
 on a shared machine the wall time includes waiting for a core, the CPU time
@@ -30,7 +32,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from drivers.simulated.physics import RecordingConfig, simulate_recording  # noqa: E402
-from station.calibration import calibrate, cramer_rao_std  # noqa: E402
+from station.calibration import FitOptions, calibrate, cramer_rao_std  # noqa: E402
 
 XSENS = REPO.parent / "shared" / "data" / "xsens"
 XSENS_GRAVITY = 9.81744
@@ -132,6 +134,119 @@ def xsens(repeat: int) -> dict:
     return out
 
 
+GYRO_BIAS_MODELS = ("pooled", "interpolated", "auto")
+GYRO_BIAS_WALKS = (0.0, 1e-4, 3e-4)  # rad/s/√s; 1e-4 raises the gyro_bias_drift flag
+
+
+def _rms(x) -> float:
+    return float(np.sqrt(np.mean(np.asarray(x, dtype=float) ** 2)))
+
+
+def gyro_bias_xsens(repeat: int) -> dict:
+    """The Xsens recording (its bias drifts: the drift flag fires) under each bias model."""
+    acc = np.loadtxt(XSENS / "xsens_acc.mat")
+    gyr = np.loadtxt(XSENS / "xsens_gyro.mat")
+    t, a, g = acc[:, 0], acc[:, 1:], gyr[:, 1:]
+    out = {}
+    print("\ngyro bias models on xsens")
+    for model in GYRO_BIAS_MODELS:
+        opts = FitOptions(gyro_bias=model)
+        calibrate(t, a, g, gravity=XSENS_GRAVITY, options=opts)  # warm-up
+        wall, cpu, res = timed(
+            lambda opts=opts: calibrate(t, a, g, gravity=XSENS_GRAVITY, options=opts), repeat
+        )
+        out[model] = {
+            "bias_model_used": res.gyro_bias_model,
+            "gyro_residual_rms": res.gyro_residual_rms,
+            "gyro_counts_per_radps": (1 / res.gyro_theta[6:9]).tolist(),
+            "gyro_scale": res.gyro_theta[6:9].tolist(),
+            "gyro_scale_std": res.gyro_std[6:9].tolist(),
+            "gyro_misalignment": res.gyro_theta[0:6].tolist(),
+            "gyro_chi2_red": res.details["quality"]["gyro_chi2_red"],
+            "fit_wall_s": wall,
+            "fit_cpu_s": cpu,
+            "gyro_stage_s": res.timings["gyroscope"],
+        }
+        r = out[model]
+        print(
+            f"  {model:12s} ({r['bias_model_used']:12s}) gyro residual RMS {r['gyro_residual_rms']:.4f} rad,"
+            f" counts per rad/s {np.round(r['gyro_counts_per_radps'], 1)},"
+            f" fit {wall * 1e3:.1f} ms wall / {cpu * 1e3:.1f} ms CPU (best of {repeat})"
+        )
+    return out
+
+
+def gyro_bias_simulated(seeds: int) -> dict:
+    """Gyro errors of each bias model on simulated sessions with a gyro bias random
+    walk (RecordingConfig.gyro_bias_walk) and without. The truth of the reported bias
+    under "interpolated" (the initial still period's) is the walk-free twin session's
+    bias minus the walk's mean over that period: the simulator draws the same noise
+    for both, so the twins' raw gyro differ by exactly the walk."""
+    out: dict = {"seeds": seeds, "walks": {}}
+    print(
+        f"\ngyro bias models on simulated sessions ({seeds} seeds; errors RMS, z = (est − truth)/std)"
+    )
+    for walk in GYRO_BIAS_WALKS:
+        err = {m: [] for m in GYRO_BIAS_MODELS}
+        z = {m: [] for m in GYRO_BIAS_MODELS}
+        zb = {m: [] for m in GYRO_BIAS_MODELS}
+        used = {m: 0 for m in GYRO_BIAS_MODELS}
+        for seed in range(seeds):
+            rec = simulate_recording(RecordingConfig(seed=seed, gyro_bias_walk=walk))
+            drift = np.zeros_like(rec.gyro)
+            if walk > 0:
+                twin = simulate_recording(RecordingConfig(seed=seed))
+                assert np.array_equal(twin.accel, rec.accel)  # same noise: the trick holds
+                drift = rec.gyro - twin.gyro
+            i = rec.intrinsics
+            tg = np.concatenate([i.gyro_misalignment, i.gyro_scale, i.gyro_bias])
+            for m in GYRO_BIAS_MODELS:
+                res = calibrate(
+                    rec.t, rec.accel, rec.gyro, gravity=rec.gravity, options=FitOptions(gyro_bias=m)
+                )
+                used[m] += res.gyro_bias_model == "interpolated"
+                e = res.gyro_theta - tg
+                err[m].append(e[:9])
+                z[m].append(e[:9] / res.gyro_std[:9])
+                i0, i1 = res.poses[0]["interval"]
+                b_true = i.gyro_bias - drift[i0 : i1 + 1].mean(axis=0)  # initial still period's
+                zb[m].append((res.gyro_theta[9:12] - b_true) / res.gyro_std[9:12])
+        row = {}
+        for m in GYRO_BIAS_MODELS:
+            ea, za = np.array(err[m]), np.array(z[m])
+            row[m] = {
+                "misalignment_error_rms": _rms(ea[:, 0:6]),
+                "scale_error_rms": _rms(ea[:, 6:9]),
+                "z_rms": {
+                    "misalignment": _rms(za[:, 0:6]),
+                    "scale": _rms(za[:, 6:9]),
+                    "bias_vs_initial_period": _rms(zb[m]),  # pooled reports a session bias
+                },
+                "interpolated_sessions": used[m],
+            }
+        p = row["pooled"]
+        for m in ("interpolated", "auto"):
+            row[m]["misalignment_error_vs_pooled"] = (
+                row[m]["misalignment_error_rms"] / p["misalignment_error_rms"]
+            )
+            row[m]["scale_error_vs_pooled"] = row[m]["scale_error_rms"] / p["scale_error_rms"]
+        out["walks"][f"{walk:g}"] = row
+        print(f"  walk {walk:g} rad/s/√s")
+        for m in GYRO_BIAS_MODELS:
+            r = row[m]
+            ratio = (
+                ""
+                if m == "pooled"
+                else f" (×{r['misalignment_error_vs_pooled']:.3f}, ×{r['scale_error_vs_pooled']:.3f} of pooled)"
+            )
+            print(
+                f"    {m:12s} misalignment {r['misalignment_error_rms']:.2e}, scale {r['scale_error_rms']:.2e}{ratio};"
+                f" z RMS {', '.join(f'{k} {v:.2f}' for k, v in r['z_rms'].items())};"
+                f" interpolated in {r['interpolated_sessions']}/{seeds}"
+            )
+    return out
+
+
 # VmHWM (peak resident set of this process image) rather than ru_maxrss, which
 # Linux carries over from the parent across exec
 _CHILD = r"""
@@ -220,11 +335,24 @@ def main() -> None:
     parser.add_argument(
         "--quick", action="store_true", help="skip the one-hour recording, smaller scaling table"
     )
+    parser.add_argument(
+        "--only-gyro-bias",
+        action="store_true",
+        help="only the gyro bias model figures (the 'gyro_bias' key)",
+    )
     args = parser.parse_args()
+    gyro_bias = {
+        "xsens": gyro_bias_xsens(7) if XSENS.exists() else None,
+        "simulated": gyro_bias_simulated(args.seeds),
+    }
+    if args.only_gyro_bias:
+        print(json.dumps({"benchmark": "engine", "gyro_bias": gyro_bias}))
+        return
     figures = {"accuracy": accuracy(args.seeds), "xsens": xsens(7) if XSENS.exists() else None}
     figures["scaling"] = scaling(args.quick)
     if not args.quick:
         figures["one_hour_1khz"] = one_hour()
+    figures["gyro_bias"] = gyro_bias
     print(json.dumps({"benchmark": "engine", **figures}))
 
 

@@ -1,6 +1,6 @@
-"""MAVLink driver figures: decode rate, 1 kHz streaming over TCP, a full ArduPilot write.
+"""MAVLink driver figures: decode rate, 1 kHz streaming over TCP and UDP, a full ArduPilot write.
 
-Run: .venv/bin/python benchmarks/bench_mavlink.py [--duration 60] [--messages 200000]
+Run: .venv/bin/python benchmarks/bench_mavlink.py [--duration 60] [--udp-duration 10] [--messages 200000]
 
 1. HIGHRES_IMU decode on one core: a pre-encoded buffer of messages through the
    driver's own path (bulk FrameParser → per-source arrays → clock tracker →
@@ -9,6 +9,9 @@ Run: .venv/bin/python benchmarks/bench_mavlink.py [--duration 60] [--messages 20
    (`station simulate mavlink --rate 1000`), the driver here. Lost samples are
    counted from the device timestamps (first..last at 1 ms); CPU share = process
    CPU time / wall time, for the driver's process and the vehicle's.
+   Then the same over UDP for --udp-duration s: the vehicle sends to the station
+   (`station simulate mavlink --udp-out 127.0.0.1:PORT`, one HIGHRES_IMU per
+   datagram, as mavproxy --out forwards them), the driver listens (`udpin:`).
 3. A full ArduPilot calibration write (9 params + INS_ACC_ID, each verified by its
    echo, then saved) against the simulated vehicle while it streams at 200 Hz.
 
@@ -20,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -74,7 +78,14 @@ def proc_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def bench_stream(duration: float) -> dict[str, float]:
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def bench_stream(duration: float, udp: bool = False) -> dict[str, float]:
+    where = ["--udp-out", f"127.0.0.1:{free_udp_port()}"] if udp else ["--port", "0"]
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -82,8 +93,7 @@ def bench_stream(duration: float) -> dict[str, float]:
             "station",
             "simulate",
             "mavlink",
-            "--port",
-            "0",
+            *where,
             "--rate",
             "1000",
             "--imus",
@@ -97,8 +107,8 @@ def bench_stream(duration: float) -> dict[str, float]:
     )
     try:
         line = proc.stdout.readline()
-        url = line.split(" on ", 1)[1].split(" ", 1)[0]
-        driver = open_driver(f"mavlink:{url}?rate=1000")
+        device = line.rsplit("device string: ", 1)[1].strip().split("?", 1)[0]
+        driver = open_driver(f"{device}?rate=1000")
         driver.open()
         driver.start(1000)
         first = driver.read(timeout=5.0)
@@ -166,6 +176,7 @@ def bench_write(repeats: int = 5) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0, help="1 kHz streaming time, s (60)")
+    ap.add_argument("--udp-duration", type=float, default=10.0, help="1 kHz over UDP, s (10)")
     ap.add_argument("--messages", type=int, default=200_000, help="messages to decode (200000)")
     args = ap.parse_args()
     out: dict[str, float] = {}
@@ -185,6 +196,15 @@ def main() -> None:
         f"{out['stream_lost']} lost, {out['stream_gaps']} gaps, {out['stream_dropped']} dropped; "
         f"CPU share driver {out['driver_cpu_share'] * 100:.1f} %, "
         f"vehicle {out['vehicle_cpu_share'] * 100:.1f} %"
+    )
+    udp = {f"udp_{k}": v for k, v in bench_stream(args.udp_duration, udp=True).items()}
+    out.update(udp)
+    print(
+        f"1 kHz over UDP (udpin, one message a datagram) for {out['udp_stream_s']:.0f} s: "
+        f"{out['udp_stream_samples']} samples, {out['udp_stream_lost']} lost, "
+        f"{out['udp_stream_gaps']} gaps, {out['udp_stream_dropped']} dropped; "
+        f"CPU share driver {out['udp_driver_cpu_share'] * 100:.1f} %, "
+        f"vehicle {out['udp_vehicle_cpu_share'] * 100:.1f} %"
     )
     print(json.dumps({"benchmark": "mavlink", **out}))
 

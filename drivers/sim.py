@@ -2,14 +2,17 @@
 
 Device string options (all optional)::
 
-    sim:?seed=3&speed=5&rate=400&warmup=35&hold=5&noise=1&scripted=1
+    sim:?seed=3&speed=5&rate=400&warmup=35&hold=5&noise=1&scripted=1&repeat=1
         &unplug_after=120&refuse=ACC_OFF_X,GYR_M11&mismatch=ACC_M22&silent=ACC_M33
 
 * ``seed`` (0): the device's intrinsics, trajectory and noise; ``rate`` (100 Hz);
   ``speed`` (1): device clock / wall clock; ``batch_ms`` (10): device time per batch.
 * ``warmup`` (35 s) initial still period; ``hold`` (5.5 s) still time per pose;
   ``move`` (2 s) time per motion; ``scripted`` (1): pose by itself, else hold
-  still until :meth:`SimDriver.follow_prompt` asks for a pose.
+  still until :meth:`SimDriver.follow_prompt` asks for a pose; ``repeat`` (0): the
+  first N times the operator holds a new pose, he then goes back to the previous one
+  (the still start at first) and holds it again (the station refuses it as too
+  close), then takes the next prompted pose.
 * ``noise`` (1): multiplies the default white noise (0.01 m/s², 0.002 rad/s).
 * fault injection: ``unplug_after`` device seconds; ``refuse`` (writes of these
   parameters are refused with a reason); ``mismatch`` (the device stores a
@@ -191,6 +194,7 @@ class SimDriver(Driver):
             hold_s=(hold, hold * 1.1),
             move_s=(move * 0.8, move * 1.2),
             scripted=o.opt_int("scripted", 1) != 0,
+            repeat=max(0, o.opt_int("repeat", 0)),
         )
         self._device = SimulatedDevice(
             seed=self.seed,

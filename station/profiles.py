@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from station.calibration.engine import GYRO_BIAS_OPTIONS
 from station.errors import InputError
 
 _ROOT = Path(__file__).resolve().parents[1]
@@ -32,6 +33,8 @@ class Profile:
     plan: str | None = None
     rate_hz: float | None = None
     limits: dict[str, float] = field(default_factory=dict)
+    #: the engine's gyro-bias model for this device (FitOptions.gyro_bias); None: pooled
+    gyro_bias: str | None = None
     path: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -70,6 +73,12 @@ def load_profile(path: str | os.PathLike[str]) -> Profile:
         raise ProfileError(f"device profile {path}: rate_hz must be a number, not {rate!r}")
     if not isinstance(limits, dict):
         raise ProfileError(f"device profile {path}: [limits] must be a table")
+    gyro_bias = data.pop("gyro_bias", None)
+    if gyro_bias is not None and gyro_bias not in GYRO_BIAS_OPTIONS:
+        raise ProfileError(
+            f"device profile {path}: gyro_bias must be one of {', '.join(GYRO_BIAS_OPTIONS)}, "
+            f"not {gyro_bias!r}"
+        )
     return Profile(
         name=name,
         device=device.strip(),
@@ -77,6 +86,7 @@ def load_profile(path: str | os.PathLike[str]) -> Profile:
         plan=data.pop("plan", None),
         rate_hz=float(rate) if rate is not None else None,
         limits={str(k): float(v) for k, v in limits.items()},
+        gyro_bias=gyro_bias,
         path=str(path),
         extra=data,
     )

@@ -1,7 +1,10 @@
 """MAVLink driver: ArduPilot and PX4 flight controllers (DESIGN section 5).
 
 Device string: ``mavlink:CONNECTION?options`` where CONNECTION is pymavlink's
-(``tcp:127.0.0.1:5760``, ``udpin:0.0.0.0:14550``, ``/dev/ttyACM0``). Options:
+(``tcp:127.0.0.1:5760``, ``udpin:0.0.0.0:14550`` — the station listens and the
+vehicle, SITL ``--out`` or ``mavproxy --out`` sends to it —, ``udpout:HOST:PORT``
+— the station sends first to a vehicle listening there —, ``/dev/ttyACM0``).
+Options:
 
 =================  ==========================================================
 ``profile``        ``ardupilot`` | ``px4`` (default: from HEARTBEAT.autopilot)
@@ -12,8 +15,12 @@ Device string: ``mavlink:CONNECTION?options`` where CONNECTION is pymavlink's
                    HIGHRES_IMU where the vehicle sends it, else SCALED_IMU*)
 ``trunc``          1/0: compensate the C-cast truncation of int16 messages (1)
 ``timeout``        s to wait for HEARTBEAT / first IMU message (5)
+``link_timeout``   s of silence (not even a HEARTBEAT) after which the link is
+                   lost: DeviceDisconnected (default: ``timeout``, at least 3)
 ``param_timeout``  s to wait for each parameter answer (1.0); ``retries`` tries (3)
-``reconnect``      reconnect attempts after the link drops (0: fail instead)
+``reconnect``      reconnect attempts after the link drops (0: fail instead);
+                   over UDP, which has no connection to reopen: wait up to
+                   ``reconnect`` × ``link_timeout`` more for the vehicle to speak
 ``accel_id``       PX4: the accelerometer's device id, to find its CAL_ACCn slot
 ``gyro_id``        PX4: likewise for CAL_GYROn (default: the accel slot)
 =================  ==========================================================
@@ -21,7 +28,14 @@ Device string: ``mavlink:CONNECTION?options`` where CONNECTION is pymavlink's
 Threads: one *link* thread, from ``open()`` to ``close()``, reads bytes in bulk,
 parses them, routes PARAM_VALUE / STATUSTEXT / COMMAND_ACK / AUTOPILOT_VERSION
 to the caller waiting for them, and turns IMU messages into batches while
-streaming (the base class's reader thread hands them to the consumer).
+streaming (the base class's reader thread hands them to the consumer). It also
+watches for silence: a vehicle sends HEARTBEAT at 1 Hz whatever else it does,
+so ``link_timeout`` s without a byte means the link is gone — the only sign of
+it over UDP, and of a half-open TCP connection.
+
+Over ``udpin`` the station learns the vehicle's address from its datagrams:
+requests go to the address that sends the vehicle's own messages (its system
+id), and follow it if it changes (a restarted SITL or router).
 """
 
 from __future__ import annotations
@@ -72,6 +86,7 @@ ENCODING: dict[str, P.Encoding] = {"ardupilot": "ccast", "px4": "bytewise", "mav
 GCS_SYSID, GCS_COMPID = 255, MAV.MAV_COMP_ID_MISSIONPLANNER
 BATCH_WALL_S = 0.02  # hand a batch over at least every 20 ms
 PENDING_MAX = 20000  # messages kept per source before the source is chosen
+FOREIGN_MAX = 16  # udpin: other senders whose partial frames are kept apart
 
 
 @dataclass
@@ -147,6 +162,9 @@ class MavlinkDriver(Driver):
         self.param_timeout = spec.opt_float("param_timeout", 1.0)
         self.retries = max(1, spec.opt_int("retries", 3))
         self.reconnect_tries = spec.opt_int("reconnect", 0)
+        self.link_timeout = spec.opt_float("link_timeout", max(self.timeout, 3.0))
+        if self.link_timeout <= 0:
+            raise BadDeviceString(f"link_timeout={self.link_timeout:g}: must be positive")
         self.link = Link(spec.target, baud=spec.opt_int("baud", 115200))
 
         self._tx = MAV.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
@@ -162,6 +180,10 @@ class MavlinkDriver(Driver):
         self._autopilot = "mavlink"
         self._vehicle_type = 0
         self._last_rx = 0.0
+        self._lost_at: float | None = None  # UDP: silent since (waiting for it to come back)
+        self.peer_changes = 0  # udpin: times the vehicle's address changed
+        self.foreign_datagrams = 0  # udpin: datagrams from other senders, dropped
+        self._foreign: dict[tuple[str, int], FrameParser] = {}  # their parsers
         self._statustexts: deque[tuple[int, float, str]] = deque(maxlen=64)
         self._status_seq = 0
         self._params: dict[str, _Param] = {}
@@ -187,6 +209,8 @@ class MavlinkDriver(Driver):
     def open(self) -> DeviceInfo:
         self._closed.clear()
         self._link_error = None
+        self._last_rx = 0.0
+        self._lost_at = None
         self.link.open()
         self._link_thread = threading.Thread(
             target=self._link_loop, name="mavlink-link", daemon=True
@@ -206,7 +230,7 @@ class MavlinkDriver(Driver):
             self._raise_link_error()
             raise DeviceTimeout(
                 f"no HEARTBEAT from a vehicle on {self.spec.target} within {self.timeout:g} s",
-                hint="is this the vehicle's MAVLink port (and baud rate)?",
+                hint=self._no_heartbeat_hint(),
             )
         kind = self.profile or self._autopilot
         if kind not in ("ardupilot", "px4"):
@@ -258,6 +282,68 @@ class MavlinkDriver(Driver):
             details=details,
         )
         return self.info
+
+    def _no_heartbeat_hint(self) -> str:
+        link = self.link
+        if link.udp == "in":
+            host, port = link.local or ("?", 0)
+            if not self._last_rx:
+                return (
+                    f"nothing arrived on UDP {host}:{port}: is the vehicle sending to this "
+                    f"address and port (SITL --out, mavproxy --out udp:{host}:{port}, the "
+                    "companion computer's router)? Check the address, the port and any firewall"
+                )
+            return (
+                f"datagrams arrive on UDP {host}:{port} but none carries a vehicle's "
+                "HEARTBEAT: is it a ground station, not the vehicle, that sends there?"
+            )
+        if link.udp == "out":
+            host, port = link.peer or ("?", 0)
+            return (
+                f"no answer from UDP {host}:{port}: is the vehicle listening there? UDP gives "
+                "no error when nothing listens; a vehicle that sends to the station instead "
+                "needs mavlink:udpin:HOST:PORT"
+            )
+        return "is this the vehicle's MAVLink port (and baud rate)?"
+
+    def _silence_error(self, silent: float) -> DeviceDisconnected:
+        link, lt = self.link, self.link_timeout
+        waited = link.datagram and self.reconnect_tries > 0
+        again = (
+            f", {self.reconnect_tries} × {lt:g} s of it waiting to hear it again" if waited else ""
+        )
+        wait_hint = ""
+        if self.reconnect_tries <= 0:
+            wait_hint = (
+                f"; add reconnect=N to the device string to wait up to N × {lt:g} s for it "
+                "to come back"
+                if link.datagram
+                else "; add reconnect=N to the device string to reconnect by itself"
+            )
+        if link.udp == "in":
+            host, port = link.local or ("?", 0)
+            return DeviceDisconnected(
+                f"nothing from the vehicle on {self.spec.target} for {silent:.1f} s, not even "
+                f"a HEARTBEAT{again}: the link is lost (UDP has no connection, so silence is "
+                "how a lost vehicle shows)",
+                hint=f"check that the vehicle is powered and still sends to {host}:{port} "
+                "(its --out / mavproxy --out / the companion computer's router, and the "
+                f"network between){wait_hint}",
+            )
+        if link.udp == "out":
+            host, port = link.peer or ("?", 0)
+            return DeviceDisconnected(
+                f"nothing from the vehicle at UDP {host}:{port} for {silent:.1f} s, not even "
+                f"a HEARTBEAT{again}: the link is lost (UDP has no connection, so silence is "
+                "how a lost vehicle shows)",
+                hint=f"check that the vehicle is powered and still listens at {host}:{port}, "
+                f"and the network between{wait_hint}",
+            )
+        return DeviceDisconnected(
+            f"nothing from the vehicle on {self.spec.target} for {silent:.1f} s, not even a "
+            f"HEARTBEAT{again}: the link is lost",
+            hint=f"check the cable, power and link{wait_hint}",
+        )
 
     def _make_convention(self) -> CalibrationConvention:
         if self.profile == "ardupilot":
@@ -323,27 +409,34 @@ class MavlinkDriver(Driver):
     # =============================================================== link thread
     def _link_loop(self) -> None:
         next_heartbeat = time.monotonic() + 1.0
+        datagram = self.link.datagram
         while not self._closed.is_set():
             try:
-                data = self.link.read(0.01)
+                heard = self._receive_datagrams() if datagram else self._receive()
+                now = time.monotonic()
+                if heard:
+                    self._last_rx = now
+                    if self._lost_at is not None:
+                        self._link_back()
+                elif (
+                    self._heartbeat_seen.is_set()
+                    and self._last_rx
+                    and now - self._last_rx > self.link_timeout
+                    and not self._silent_link(now)
+                ):
+                    raise self._silence_error(now - self._last_rx)
             except DeviceDisconnected as exc:
                 self._flush(force=True)
                 if self._closed.is_set():
                     return
-                if self.reconnect_tries > 0 and self._reconnect():
+                if not datagram and self.reconnect_tries > 0 and self._reconnect():
+                    self._last_rx = time.monotonic()
                     continue
                 self._fail(exc)
                 return
             except Exception as exc:  # a bug: still typed for the caller
                 self._fail(DeviceDisconnected(f"MAVLink link stopped: {exc!r}"))
                 return
-            now = time.monotonic()
-            if data:
-                self._last_rx = now
-                self._dispatch(self._parser.feed(data))
-                if self._parser.malformed != self._malformed_seen:
-                    self._count(malformed=self._parser.malformed - self._malformed_seen)
-                    self._malformed_seen = self._parser.malformed
             self._flush()
             if now >= next_heartbeat:
                 next_heartbeat = now + 1.0
@@ -353,6 +446,82 @@ class MavlinkDriver(Driver):
                             MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
                         )
                     )
+
+    def _receive(self) -> bool:
+        data = self.link.read(0.01)
+        if not data:
+            return False
+        self._dispatch(self._parser.feed(data))
+        self._count_malformed()
+        return True
+
+    def _receive_datagrams(self) -> bool:
+        """UDP: parse each datagram, learn the vehicle's address; True if the vehicle spoke.
+
+        ``udpout``: everything that arrives is the vehicle's. ``udpin``: only datagrams
+        from the vehicle's address (:attr:`Link.peer`) are used; others (another ground
+        station, a second vehicle, garbage) get a parser of their own, so a partial frame
+        of theirs cannot spoil the vehicle's, and are dropped unless they carry the
+        vehicle's own messages: then that address becomes the peer (a restarted vehicle).
+        """
+        link = self.link
+        heard = False
+        for data, addr in link.read_datagrams(0.01):
+            if link.udp != "in" or addr == link.peer:
+                self._dispatch(self._parser.feed(data))
+                heard = True
+                continue
+            parser = self._foreign.get(addr)
+            if parser is None:
+                if len(self._foreign) >= FOREIGN_MAX:
+                    self._foreign.clear()
+                parser = self._foreign[addr] = FrameParser()
+            msgs = parser.feed(data)
+            if msgs and self._from_vehicle(msgs):
+                if link.peer is not None:
+                    self.peer_changes += 1
+                    self._foreign[link.peer] = self._parser  # if the old address speaks again
+                del self._foreign[addr]
+                self._parser, self._malformed_seen = parser, parser.malformed
+                link.peer = addr  # before dispatching: replies to what it asks go there
+                self._dispatch(msgs)
+                heard = True
+            else:
+                self.foreign_datagrams += 1
+        self._count_malformed()
+        return heard
+
+    def _from_vehicle(self, msgs: list[Any]) -> bool:
+        if self._heartbeat_seen.is_set():
+            sysid = self._target[0]
+            return any(m.get_srcSystem() == sysid for m in msgs)
+        return any(
+            m._type == "HEARTBEAT" and m.autopilot != MAV.MAV_AUTOPILOT_INVALID for m in msgs
+        )
+
+    def _count_malformed(self) -> None:
+        if self._parser.malformed != self._malformed_seen:
+            self._count(malformed=self._parser.malformed - self._malformed_seen)
+            self._malformed_seen = self._parser.malformed
+
+    def _silent_link(self, now: float) -> bool:
+        """The link has been silent past ``link_timeout``. True: go on waiting (UDP with
+        ``reconnect``, nothing to reopen), False: the link is lost."""
+        if not self.link.datagram or self.reconnect_tries <= 0:
+            return False
+        if self._lost_at is None:
+            self._lost_at = self._last_rx
+            self._flush(force=True)
+        return now - self._last_rx <= self.link_timeout * (1 + self.reconnect_tries)
+
+    def _link_back(self) -> None:
+        """UDP: the vehicle speaks again after a silence longer than ``link_timeout``."""
+        self._lost_at = None
+        self._count(reconnects=1)
+        if self._streaming:
+            with contextlib.suppress(DriverError):
+                self._send_intervals(self._stream_rate, wait=False)
+        self._refresh_async()
 
     def _fail(self, exc: DriverError) -> None:
         self._link_error = exc
@@ -580,6 +749,8 @@ class MavlinkDriver(Driver):
     # ================================================================= sending
     def _send(self, msg: Any) -> None:
         self._raise_link_error()
+        if self._closed.is_set():
+            raise DeviceDisconnected(f"the MAVLink driver for {self.spec.target} is closed")
         with self._tx_lock:
             data = msg.pack(self._tx)
             self._tx.seq = (self._tx.seq + 1) % 256

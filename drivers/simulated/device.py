@@ -39,6 +39,9 @@ class OperatorConfig:
     move_s: tuple[float, float] = (1.5, 2.5)
     scripted: bool = True  # pose by itself when no prompt arrives
     poses: int = 30  # scripted poses per sphere sweep (repeats with a new rotation)
+    #: times the operator, after holding a new pose, goes back to the new pose before
+    #: it (the still start at first) and holds that again: a pose the station refuses
+    repeat: int = 0
 
 
 class SimulatedDevice:
@@ -78,6 +81,9 @@ class SimulatedDevice:
         self._lock = threading.Lock()
         self._pending_prompt: np.ndarray | None = None
         self._script: list[np.ndarray] = []
+        self._repeats_left = int(self.operator.repeat)
+        self._return_to: np.ndarray | None = None  # the pose to go back to next
+        self._last_pose: np.ndarray | None = None  # the last new pose (not a return)
         self._wall0 = time.monotonic()
 
     # -------------------------------------------------------------------- clock
@@ -135,12 +141,22 @@ class SimulatedDevice:
         """Append motions so the schedule covers sample ``until_index`` (lock held)."""
         t_needed = until_index / self.rate_hz
         while self.schedule.t_end <= t_needed:
-            target = self._pending_prompt
-            self._pending_prompt = None
-            if target is None:
-                if not self.operator.scripted:
-                    self.schedule.hold(1.0)
-                    continue
-                target = self._next_scripted()
+            if self._return_to is not None:
+                # going back: a prompt that came meanwhile waits for the next pose
+                target, self._return_to = self._return_to, None
+                self._repeats_left -= 1
+            else:
+                target = self._pending_prompt
+                self._pending_prompt = None
+                if target is None:
+                    if not self.operator.scripted:
+                        self.schedule.hold(1.0)
+                        continue
+                    target = self._next_scripted()
+                if self._last_pose is None:
+                    self._last_pose = self.schedule.gravity_dir_at_end()  # the still start
+                if self._repeats_left > 0:
+                    self._return_to = self._last_pose
+                self._last_pose = np.asarray(target, float)
             self.schedule.move_to(target, float(self.rng.uniform(*self.operator.move_s)), self.rng)
             self.schedule.hold(float(self.rng.uniform(*self.operator.hold_s)))

@@ -1,4 +1,4 @@
-"""A simulated MAVLink vehicle (ArduPilot or PX4 flavour) on TCP loopback.
+"""A simulated MAVLink vehicle (ArduPilot or PX4 flavour) on TCP or UDP loopback.
 
 It is the peer of every MAVLink test and of ``station simulate mavlink``:
 one :class:`~drivers.simulated.device.SimulatedDevice` (raw samples in SI,
@@ -19,10 +19,27 @@ behaviour on top:
   refusals of out-of-range calibration values (old value echoed + STATUSTEXT).
 * Faults for tests: refuse a given param, clamp one silently, ignore PARAM_SET
   of a given param (so the driver times out), leave params out of a list
-  reply, unplug after N s, reboot (clock restarts, gyro offsets re-learnt).
+  reply, unplug after N s, hang (silent, nothing closed), reboot (clock
+  restarts, gyro offsets re-learnt).
 
-One client at a time; after a client leaves (or is unplugged) the next may
-connect. The device clock keeps running without a client.
+Transports, the same behaviour over each:
+
+* TCP (default): listens on ``host:port``; one client at a time, after a client
+  leaves (or is unplugged) the next may connect. The station connects with
+  ``mavlink:tcp:HOST:PORT``.
+* UDP, sending (``udp_out=(HOST, PORT)``): like SITL's ``--out`` or
+  ``mavproxy --out``: HEARTBEAT and streams go to a station listening there
+  (``mavlink:udpin:HOST:PORT``) from the start, whether anyone listens or not.
+* UDP, listening (``udp=True``): bound to ``host:port``, silent until a station
+  sends to it (``mavlink:udpout:HOST:PORT``), then streaming to that station.
+  Both may be combined (``udp=True`` and ``udp_out``).
+
+Over UDP every reply (PARAM_VALUE, COMMAND_ACK, AUTOPILOT_VERSION, STATUSTEXT of
+a refusal) goes to the address the request came from; each message is one
+datagram (as MAVProxy and mavlink-router forward them), or several are packed
+into datagrams of up to ``udp_pack`` bytes (as ArduPilot's own UDP ports do).
+"Unplugged" over UDP is silence: nothing sent, nothing taken in, until
+:meth:`MavlinkVehicle.resume`. The device clock keeps running without a client.
 """
 
 from __future__ import annotations
@@ -72,6 +89,8 @@ class VehicleConfig:
     clamp: dict[str, tuple[float, float]] = field(default_factory=dict)  # stored clamped, echoed
     list_drop: float = 0.0  # share of params left out of a PARAM_REQUEST_LIST reply
     unplug_after_s: float | None = None  # close each client after this many wall seconds
+    # (UDP: fall silent this long after the first datagram sent, until resume())
+    udp_pack: int = 0  # UDP: 0 = one message per datagram; N = pack messages up to N bytes
     px4_swap_slots: bool = False  # PX4: IMU 0 calibrated in slot 1 and IMU 1 in slot 0
     record_raw: bool = False  # keep every raw sample sent (tests compare against it)
     lowpass_hz: float | None = None  # ArduPilot-like low-pass of the streamed output (off)
@@ -89,7 +108,14 @@ class MavlinkVehicle:
     """Run with :meth:`start` (returns self; :attr:`port` is then bound), stop with :meth:`stop`."""
 
     def __init__(
-        self, config: VehicleConfig | None = None, host: str = "127.0.0.1", port: int = 0, **kw: Any
+        self,
+        config: VehicleConfig | None = None,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        *,
+        udp: bool = False,
+        udp_out: tuple[str, int] | None = None,
+        **kw: Any,
     ) -> None:
         cfg = config or VehicleConfig()
         for key, value in kw.items():
@@ -102,6 +128,20 @@ class MavlinkVehicle:
             raise ValueError("imus must be 1, 2 or 3")
         self.config = cfg
         self.host, self._want_port = host, port
+        #: "tcp" or "udp"; over UDP the vehicle listens on host:port when ``udp`` is set,
+        #: and sends to ``udp_out`` (a listening station) when given
+        self.transport = "udp" if udp or udp_out is not None else "tcp"
+        self.udp_listen = bool(udp)
+        self.udp_out: tuple[str, int] | None = (
+            (socket.gethostbyname(udp_out[0]), int(udp_out[1])) if udp_out is not None else None
+        )
+        self._udp: socket.socket | None = None
+        self._bound_port: int | None = None  # known after start(), kept after stop()
+        self._udp_client: tuple[str, int] | None = None  # the station that last sent to us
+        self._silent = threading.Event()  # UDP "unplugged": nothing out, nothing in
+        self.udp_peers: set[tuple[str, int]] = set()  # addresses that sent us a datagram
+        self.udp_datagrams_sent = 0
+        self.udp_send_errors = 0  # datagrams the OS refused (buffer full, nothing listening)
         self.rng = np.random.default_rng(cfg.seed)
         self.device = SimulatedDevice(
             seed=cfg.seed,
@@ -276,22 +316,38 @@ class MavlinkVehicle:
     # ---------------------------------------------------------------- control
     @property
     def port(self) -> int:
-        assert self._server is not None, "start() the vehicle first"
-        return self._server.getsockname()[1]
+        """The vehicle's own port (TCP: listening; UDP: bound, and the source of its datagrams)."""
+        assert self._bound_port is not None, "start() the vehicle first"
+        return self._bound_port
 
     @property
     def url(self) -> str:
-        return f"tcp:{self.host}:{self.port}"
+        """The station's pymavlink connection string for this vehicle."""
+        if self.transport == "tcp":
+            return f"tcp:{self.host}:{self.port}"
+        if self.udp_out is not None:
+            return f"udpin:{self.udp_out[0]}:{self.udp_out[1]}"  # the station listens there
+        return f"udpout:{self.host}:{self.port}"  # the station sends to the vehicle first
+
+    @property
+    def listen_url(self) -> str | None:
+        """UDP listening as well as sending: the string of a station that sends first."""
+        if self.transport == "udp" and self.udp_listen:
+            return f"udpout:{self.host}:{self.port}"
+        return None
 
     def device_string(self, **options: Any) -> str:
         query = "&".join(f"{k}={v}" for k, v in options.items())
         return f"mavlink:{self.url}" + (f"?{query}" if query else "")
 
     def start(self) -> MavlinkVehicle:
+        if self.transport == "udp":
+            return self._start_udp()
         server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         server.bind((self.host, self._want_port))
         server.listen(1)
+        self._bound_port = server.getsockname()[1]
         server.settimeout(0.1)
         self._server = server
         self.device.reset_clock()
@@ -299,11 +355,29 @@ class MavlinkVehicle:
         self._thread.start()
         return self
 
+    def _start_udp(self) -> MavlinkVehicle:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            # listening: the given port (0 = any free); only sending: any free port
+            sock.bind((self.host, self._want_port if self.udp_listen else 0))
+        except OSError:
+            sock.close()
+            raise
+        sock.setblocking(False)
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+        self._udp = sock
+        self._bound_port = sock.getsockname()[1]
+        self.device.reset_clock()
+        self._thread = threading.Thread(target=self._run_udp, name="sim-mavlink-udp", daemon=True)
+        self._thread.start()
+        return self
+
     def stop(self) -> None:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=3.0)
-        for sock in (self._client, self._server):
+        for sock in (self._client, self._server, self._udp):
             if sock is not None:
                 with contextlib.suppress(OSError):
                     sock.close()
@@ -315,8 +389,26 @@ class MavlinkVehicle:
         self.stop()
 
     def unplug(self) -> None:
-        """Drop the current client now (it sees the connection close)."""
+        """Drop the current client now (it sees the connection close). UDP has no
+        connection: the vehicle falls silent (sends nothing, ignores what arrives)
+        until :meth:`resume`."""
+        if self.transport == "udp":
+            self._silent.set()
         self._unplug_now.set()
+
+    def hang(self) -> None:
+        """Fall silent without closing anything (a hung firmware, a half-open TCP
+        connection): sends nothing, ignores what arrives, until :meth:`resume`."""
+        self._silent.set()
+
+    def resume(self) -> None:
+        """Speak again after :meth:`hang` (or a UDP :meth:`unplug`): same address,
+        streams as before."""
+        self._silent.clear()
+
+    @property
+    def silent(self) -> bool:
+        return self._silent.is_set()
 
     def reboot(self) -> None:
         """Restart the firmware: its clock starts again from 0; ArduPilot with
@@ -378,19 +470,112 @@ class MavlinkVehicle:
             ):
                 return
             out: list[bytes] = []
+            silent = self._silent.is_set()  # hung: nothing out, what arrives is lost
             if now >= next_hb:
                 next_hb = now + 1.0
-                out.append(self._pack(self._heartbeat()))
+                if not silent:
+                    out.append(self._pack(self._heartbeat()))
             ready, _, _ = select.select([client], [], [], TICK_S)
             if ready:
                 data = client.recv(65536)
                 if not data:
                     return
-                for msg in self._rx.parse_buffer(data) or []:
+                for msg in [] if silent else self._rx.parse_buffer(data) or []:
                     out.extend(self._handle(msg))
-            out.extend(self._tick(client))
+            out.extend(self._tick(None if silent else client))
             if out:
                 client.sendall(b"".join(out))
+
+    # -------------------------------------------------------------------- UDP
+    def _run_udp(self) -> None:
+        cfg, sock = self.config, self._udp
+        assert sock is not None
+        self._rx = mav.MAVLink(None)
+        self._rx.robust_parsing = True
+        next_hb = time.monotonic()
+        first_sent: float | None = None
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if (
+                cfg.unplug_after_s is not None
+                and first_sent is not None
+                and now - first_sent >= cfg.unplug_after_s
+                and not self._unplug_now.is_set()
+            ):
+                self.unplug()  # once; resume() lets it speak again
+            silent = self._silent.is_set()
+            dests = self._udp_destinations()
+            if now >= next_hb:
+                next_hb = now + 1.0
+                if dests and not silent:
+                    self._udp_send([self._pack(self._heartbeat())], dests)
+            try:
+                ready, _, _ = select.select([sock], [], [], TICK_S)
+            except (OSError, ValueError):
+                return
+            if ready:
+                for data, addr in self._udp_drain(sock):
+                    if silent:
+                        continue  # unplugged: what arrives is lost
+                    if addr not in self.udp_peers:
+                        self.udp_peers.add(addr)
+                        self.clients += 1
+                    if self.udp_listen:
+                        self._udp_client = addr  # streams follow the station that spoke last
+                    replies: list[bytes] = []
+                    for msg in self._rx.parse_buffer(data) or []:
+                        replies.extend(self._handle(msg))
+                    if replies:
+                        self._udp_send(replies, [addr])  # to the sender, not to everyone
+                dests = self._udp_destinations()
+            stream = self._tick(bool(dests) and not silent)
+            if stream:
+                self._udp_send(stream, dests)
+                if first_sent is None:
+                    first_sent = now
+
+    def _udp_destinations(self) -> list[tuple[str, int]]:
+        dests = [self.udp_out] if self.udp_out is not None else []
+        if self._udp_client is not None and self._udp_client not in dests:
+            dests.append(self._udp_client)
+        return dests
+
+    @staticmethod
+    def _udp_drain(sock: socket.socket) -> list[tuple[bytes, tuple[str, int]]]:
+        out = []
+        while True:
+            try:
+                out.append(sock.recvfrom(65535))
+            except (BlockingIOError, InterruptedError):
+                return out
+            except ConnectionRefusedError:
+                continue  # ICMP for an earlier datagram to a station not listening (yet)
+            except OSError:
+                return out
+
+    def _udp_send(self, frames: list[bytes], dests: list[tuple[str, int]]) -> None:
+        sock, limit = self._udp, self.config.udp_pack
+        if sock is None:
+            return
+        if limit > 0:
+            datagrams, cur, size = [], [], 0
+            for f in frames:
+                if cur and size + len(f) > limit:
+                    datagrams.append(b"".join(cur))
+                    cur, size = [], 0
+                cur.append(f)
+                size += len(f)
+            if cur:
+                datagrams.append(b"".join(cur))
+        else:
+            datagrams = frames
+        for addr in dests:
+            for d in datagrams:
+                try:
+                    sock.sendto(d, addr)
+                    self.udp_datagrams_sent += 1
+                except OSError:
+                    self.udp_send_errors += 1  # lost, as a datagram may be
 
     def _pack(self, msg: Any) -> bytes:
         data = msg.pack(self._mav)
@@ -423,8 +608,8 @@ class MavlinkVehicle:
             return self._scaled_ids().index(msg_id) < self.config.imus
         return msg_id == mav.MAVLINK_MSG_ID_RAW_IMU and self.config.flavour == "ardupilot"
 
-    def _tick(self, client: socket.socket | None) -> list[bytes]:
-        """Sample what is due; with a client, the IMU messages to send."""
+    def _tick(self, client: Any) -> list[bytes]:
+        """Sample what is due; with a client (truthy), the IMU messages to send."""
         s0 = self.device.due_samples()
         n = len(s0["t"])
         if n == 0:
@@ -436,7 +621,7 @@ class MavlinkVehicle:
             if self.config.record_raw:
                 for i, s in enumerate(samples):
                     self.raw_log[i].append((usec, s["accel"], s["gyro"]))
-        if client is None:
+        if not client:
             return []
         out: list[bytes] = []
         ms = np.floor(t_dev * 1e3 + 1e-6).astype(np.int64) & 0xFFFFFFFF

@@ -71,6 +71,12 @@ class CreateSessionBody(BaseModel):
         default="", max_length=200, pattern=PLAIN_TEXT, description="the DUT's serial (barcode)"
     )
     plan: str | None = Field(default=None, pattern=NAME_PATTERN, description="configs/plans NAME")
+    gyro_bias: Literal["pooled", "interpolated", "auto"] | None = Field(
+        default=None,
+        description="gyro bias model of the fit: pooled (one bias for the session), "
+        "interpolated (drifts linearly between still poses: for gyros that warm up), "
+        "auto (interpolated when the drift flag fires); default: the profile's, else pooled",
+    )
 
     def device_text(self) -> str:
         if isinstance(self.device, DeviceRef):

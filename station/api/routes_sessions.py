@@ -63,6 +63,7 @@ def _create_request(body: CreateSessionBody) -> Any:
         "operator": body.operator,
         "serial": body.serial,
         "plan": body.plan,
+        "gyro_bias": body.gyro_bias,
     }
     try:
         from station.sessions import CreateSession

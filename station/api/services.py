@@ -174,7 +174,13 @@ class Services:
         if self.store is None:
             return None
         row = self.store.get_session(session_id)
-        return None if row is None else stored_snapshot(row, self.store)
+        if row is None:
+            return None
+        snap = stored_snapshot(row, self.store)
+        write = stored_write(self.store.list_param_writes(session_id))
+        if write is not None:
+            snap["write"] = write
+        return snap
 
 
 def stored_snapshot(row: dict[str, Any], store: Store | None = None) -> dict[str, Any]:
@@ -197,6 +203,39 @@ def stored_snapshot(row: dict[str, Any], store: Store | None = None) -> dict[str
         "error": row.get("error"),
         "created_at": row.get("created_at"),
         "updated_at": row.get("updated_at"),
+        "stored": True,
+    }
+
+
+def stored_write(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The snapshot's ``write`` part rebuilt from the stored parameter writes.
+
+    After a restart the session object is gone but every write, rollback and
+    save is in the database, so a reloaded page can still say what was written
+    and what was put back. None when the session wrote nothing.
+    """
+    if not rows:
+        return None
+    writes = [
+        {k: r.get(k) for k in ("name", "old", "new", "read_back", "ok")}
+        for r in rows
+        if r.get("kind") == "write"
+    ]
+    # rows are in the order they happened, which is the live list's order (newest
+    # write restored first); a rollback row stores the restored value as `new`
+    rollback = [
+        {"name": r["name"], "value": r.get("new"), "ok": bool(r.get("ok")), "message": None}
+        for r in rows
+        if r.get("kind") == "rollback"
+    ]
+    saved = any(r.get("kind") == "save" and r.get("ok") for r in rows)
+    ok = bool(writes) and all(w["ok"] for w in writes) and saved and not rollback
+    return {
+        "ok": ok,
+        "writes": writes,
+        "rolled_back": bool(rollback) and all(r["ok"] for r in rollback),
+        "reason": None,
+        "rollback": rollback,
         "stored": True,
     }
 

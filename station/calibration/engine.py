@@ -3,7 +3,9 @@
 Pipeline: validate → static detection with its threshold sweep → robust
 accelerometer fit on interval statistics → gyro bias from the initial still
 period → gyro fit on the motions between static intervals (accelerometer
-uncertainty carried over) → noise (Allan) of the still period → quality flags.
+uncertainty carried over; the bias pooled over the still poses, or interpolated
+between them, ``FitOptions.gyro_bias``) → noise (Allan) of the still period →
+quality flags.
 """
 
 from __future__ import annotations
@@ -28,6 +30,11 @@ from station.calibration.static_detection import (
 
 Progress = Callable[[str, float], None]
 
+#: FitOptions.gyro_bias values (see FitOptions)
+GYRO_BIAS_OPTIONS = ("pooled", "interpolated", "auto")
+#: the gyro_bias_drift flag fires above this reduced χ² of the still poses' rates
+DRIFT_CHI2_FLAG = 9.0
+
 
 @dataclass(frozen=True)
 class FitOptions:
@@ -38,6 +45,18 @@ class FitOptions:
     the detected unit; only the bias from the still period).
     refine_gyro_bias: fit the gyro bias jointly, with the still-period estimate as a prior.
     robust: drop (and report) poses and motions whose residual is an outlier.
+    gyro_bias: how the gyro bias behaves over the session.
+      ``pooled`` (default): one constant bias, measured by every still pose together.
+      ``interpolated``: the bias may drift; during each motion it is linear in
+      time between the biases at the still poses before and after it (each
+      pose's bias measured by its mean gyro, its noise known from the pose's
+      length, and tied to its neighbours by a random walk whose size the poses
+      show), so the drift does not leak into misalignment and scale. The
+      record's gyroscope ``bias`` (and ``offset``, ``std.bias``) is then the
+      bias of the initial still period (the first static interval); every
+      pose's is in ``gyroscope.bias_series``. See gyro_fit's module docstring.
+      ``auto``: ``pooled``, refitted as ``interpolated`` when the pooled fit
+      raises the ``gyro_bias_drift`` flag (identical to ``pooled`` otherwise).
     """
 
     accel_model: str = "full"
@@ -46,6 +65,7 @@ class FitOptions:
     robust: bool = True
     outlier_sigma: float = 5.0
     detector: DetectorConfig = field(default_factory=DetectorConfig)
+    gyro_bias: str = "pooled"
 
     def __post_init__(self) -> None:
         if self.accel_model not in ("full", "scale_bias"):
@@ -55,6 +75,10 @@ class FitOptions:
         if self.gyro_model not in ("full", "scale_bias", "bias"):
             raise InvalidInputError(
                 f"gyro_model must be 'full', 'scale_bias' or 'bias', not {self.gyro_model!r}"
+            )
+        if self.gyro_bias not in GYRO_BIAS_OPTIONS:
+            raise InvalidInputError(
+                f"gyro_bias must be 'pooled', 'interpolated' or 'auto', not {self.gyro_bias!r}"
             )
 
 
@@ -83,6 +107,11 @@ class CalibrationResult:
     units: dict
     timings: dict
     details: dict = field(default_factory=dict)
+    #: the gyro bias model the fit used (``pooled`` | ``interpolated``) and, with
+    #: ``interpolated``, the per-pose series (:class:`gyro_fit.GyroFit` ``biases``,
+    #: plus ``pose``: the index in ``poses`` of each used interval)
+    gyro_bias_model: str = "pooled"
+    gyro_bias_series: dict | None = None
 
     @property
     def accel_matrix(self) -> np.ndarray:
@@ -109,6 +138,25 @@ class CalibrationResult:
         return (accel - self.accel_offset) @ self.accel_matrix.T, (
             gyro - self.gyro_offset
         ) @ self.gyro_matrix.T
+
+    def _gyro_bias_extras(self) -> dict[str, Any]:
+        """With the interpolated bias: the per-pose series and its drift range."""
+        ser = self.gyro_bias_series
+        if ser is None:
+            return {}
+        b = np.asarray(ser["bias"])
+        return {
+            "bias_series": {
+                "pose": [int(p) for p in ser["pose"]],
+                "t": np.asarray(ser["t"]).tolist(),
+                "bias": b.tolist(),
+                "std": np.asarray(ser["std"]).tolist(),
+                "measured": np.asarray(ser["measured"]).tolist(),
+                "used": [bool(x) for x in ser["used"]],
+            },
+            "bias_drift_range": (b.max(axis=0) - b.min(axis=0)).tolist(),
+            "bias_walk": np.asarray(ser["walk"]).tolist(),
+        }
 
     def to_record(self) -> dict[str, Any]:
         """DESIGN section 3 record plus extras (docs/contracts.md section 1); JSON-serialisable."""
@@ -148,6 +196,9 @@ class CalibrationResult:
                 },
                 "residual_rms": float(self.gyro_residual_rms),
                 "model": self.options.gyro_model,
+                "bias_model": self.gyro_bias_model,
+                "bias_model_requested": self.options.gyro_bias,
+                **self._gyro_bias_extras(),
             },
             "timings_s": {k: float(v) for k, v in self.timings.items()},
             "quality": {"flags": self.flags, **self.details.get("quality", {})},
@@ -331,27 +382,50 @@ def calibrate(
     th_g0 = np.concatenate([np.zeros(6), np.full(3, s0), bias0])
     g_model = opts.gyro_model
     fit_model = "scale_bias" if g_model == "bias" else g_model
-    gf = gyro_fit.fit_gyro(
-        mo, u, sigma_u, th_g0, bias_std, raw_std, model=fit_model, refine_bias=opts.refine_gyro_bias,
-        robust=opts.robust, outlier_sigma=opts.outlier_sigma, du_dtheta_a=du, accel_cov=af.cov,
-    )  # fmt: skip
-    g_unit, g_nominal = units.gyro_units(gf.theta[6:9])
-    if g_model == "bias":
-        nominal = g_nominal if g_nominal is not None else float(np.mean(gf.theta[6:9]))
-        th_b = np.concatenate([np.zeros(6), np.full(3, nominal), bias0])
-        gf = gyro_fit.fit_gyro(mo, u, sigma_u, th_b, bias_std, raw_std, model="bias", robust=False)
+    dt = 1.0 / rate
+
+    def fit_gyro_stage(bias_model: str) -> tuple[gyro_fit.GyroFit, str, float | None]:
+        gf = gyro_fit.fit_gyro(
+            mo, u, sigma_u, th_g0, bias_std, raw_std, model=fit_model,
+            refine_bias=opts.refine_gyro_bias, robust=opts.robust,
+            outlier_sigma=opts.outlier_sigma, du_dtheta_a=du, accel_cov=af.cov,
+            bias_model=bias_model,
+        )  # fmt: skip
+        g_unit, g_nominal = units.gyro_units(gf.theta[6:9])
+        if g_model == "bias":
+            nominal = g_nominal if g_nominal is not None else float(np.mean(gf.theta[6:9]))
+            th_b = np.concatenate([np.zeros(6), np.full(3, nominal), bias0])
+            gf = gyro_fit.fit_gyro(
+                mo, u, sigma_u, th_b, bias_std, raw_std, model="bias", robust=False,
+                bias_model=bias_model,
+            )  # fmt: skip
+        return gf, g_unit, g_nominal
+
+    def gyro_noise(th: np.ndarray) -> dict:
+        gyr_cal = (gyro[:n_init] + th[9:12]) @ gyro_matrix(th).T
+        return noise.noise_report(gyr_cal, dt, "gyroscope")
+
+    auto = opts.gyro_bias == "auto"
+    gf, g_unit, g_nominal = fit_gyro_stage("pooled" if auto else opts.gyro_bias)
+    g_noise = None
+    auto_chi2 = None
+    if auto:
+        # interpolate only when the pooled fit sees the drift (the gyro_bias_drift flag)
+        g_noise = gyro_noise(gf.theta)
+        _, auto_chi2 = _gyro_drift(gyro, si, gf.theta, g_noise, rate)
+        if auto_chi2 > DRIFT_CHI2_FLAG:
+            gf, g_unit, g_nominal = fit_gyro_stage("interpolated")
+            g_noise = None
     th_g = gf.theta
     gyro_rms = float(np.sqrt(np.mean(gf.angle[~gf.outlier] ** 2)))
     t_gyro = time.perf_counter()
     report("gyroscope", 1.0)
 
     # ----------------------------------------------------------------- noise
-    dt = 1.0 / rate
     acc_cal = (accel[:n_init] + th_a[6:9]) @ m_a.T
-    gyr_cal = (gyro[:n_init] + th_g[9:12]) @ gyro_matrix(th_g).T
     noise_block = {
         "accelerometer": noise.noise_report(acc_cal, dt, "accelerometer"),
-        "gyroscope": noise.noise_report(gyr_cal, dt, "gyroscope"),
+        "gyroscope": g_noise if g_noise is not None else gyro_noise(th_g),
         "init_s": float(init_s),
     }
     report("noise", 1.0)
@@ -421,6 +495,12 @@ def calibrate(
             "gyroscope_scale_per_unit": float(np.mean(th_g[6:9])),
         },
         timings=timings,
+        gyro_bias_model=gf.bias_model,
+        gyro_bias_series=(
+            None
+            if gf.biases is None
+            else {**gf.biases, "pose": np.append(gf.motions.src, gf.motions.dst[-1])}
+        ),
         details={
             "quality": {
                 "accel_outliers": int(af.outlier.sum()),
@@ -429,6 +509,8 @@ def calibrate(
                 "accel_fit_sigma": af.scale_factor,
                 "gyro_chi2_red": gf.chi2_red,
                 "gyro_rate_noise": gf.sigma_rate,
+                "gyro_bias_model": gf.bias_model,
+                **({} if auto_chi2 is None else {"gyro_bias_auto_drift_chi2": auto_chi2}),
                 **q_details,
             },
             "detector": {
@@ -440,6 +522,18 @@ def calibrate(
             },
         },
     )
+
+
+def _gyro_drift(
+    gyro: np.ndarray, si: StaticIntervals, th_g: np.ndarray, gyro_noise: dict, rate: float
+) -> tuple[float, float]:
+    """Largest still-pose rate (rad/s) and the reduced χ² of all of them (the
+    ``gyro_bias_drift`` flag's statistic, :func:`quality.bias_drift`) at gyro parameters th_g."""
+    rates, lens = quality.gyro_still_rates(gyro, si.starts, si.ends, th_g)
+    allan = gyro_noise["allan"]
+    return quality.bias_drift(
+        rates[1:], lens[1:] / rate, np.asarray(allan["tau_s"]), np.asarray(allan["adev"])
+    )  # the initial still period itself is the reference
 
 
 def _quality_flags(
@@ -462,21 +556,26 @@ def _quality_flags(
     rate: float,
 ) -> list[dict]:
     out: list[dict] = []
-    rates, lens = quality.gyro_still_rates(gyro, si.starts, si.ends, th_g)
-    allan = noise_block["gyroscope"]["allan"]
-    drift, drift_chi2 = quality.bias_drift(
-        rates[1:], lens[1:] / rate, np.asarray(allan["tau_s"]), np.asarray(allan["adev"])
-    )  # the initial still period itself is the reference
+    drift, drift_chi2 = _gyro_drift(gyro, si, th_g, noise_block["gyroscope"], rate)
     details["gyro_still_rate_max"] = drift
     details["gyro_bias_drift_chi2"] = drift_chi2
-    if drift_chi2 > 9.0:
+    if drift_chi2 > DRIFT_CHI2_FLAG:
+        if gf.bias_model == "interpolated":
+            effect = (
+                "the bias was interpolated between the poses, so the drift does not leak into "
+                "misalignment and scale; the bias reported is the initial still period's"
+            )
+        else:
+            effect = (
+                "the gyroscope fit is less accurate (the interpolated gyro bias model avoids this)"
+            )
         out.append(
             quality.flag(
                 "gyro_bias_drift",
                 "warning",
                 f"the gyro bias changed during the recording (still poses read up to "
-                f"{np.degrees(drift):.3f} °/s, {math.sqrt(drift_chi2):.0f}× the noise): the "
-                "gyroscope fit is less accurate; let the device warm up before calibrating",
+                f"{np.degrees(drift):.3f} °/s, {math.sqrt(drift_chi2):.0f}× the noise): {effect}; "
+                "let the device warm up before calibrating",
             )
         )
     k_used = int((~af.outlier).sum())

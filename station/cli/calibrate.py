@@ -25,6 +25,7 @@ PROGRESS_MIN_BYTES = 50e6  # ... and on reading files at least this large
 
 
 DEFAULT_INIT_S = 30.0
+GYRO_BIAS_CHOICES = ("pooled", "interpolated", "auto")  # FitOptions.gyro_bias
 
 
 def _env_gravity() -> float | None:
@@ -110,6 +111,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="full",
         help="gyroscope model: full, scale_bias, or bias (T = I, scale from the units) "
         "(default: %(default)s)",
+    )
+    parser.add_argument(
+        "--gyro-bias",
+        choices=GYRO_BIAS_CHOICES,
+        default="pooled",
+        help="gyroscope bias over the session: pooled (one constant bias, measured by "
+        "all still poses together), interpolated (the bias may drift: during each "
+        "motion it is linear in time between the biases measured at the still poses "
+        "before and after it, so the drift does not leak into misalignment and scale; "
+        "the record's gyroscope bias is then the initial still period's and "
+        "gyroscope.bias_series holds every pose's), or auto (pooled, refitted as "
+        "interpolated when the gyro_bias_drift flag is raised) (default: %(default)s)",
     )
     parser.add_argument(
         "--json",
@@ -212,6 +225,21 @@ def _write_record(path: str, record: dict[str, Any]) -> None:
         ) from None
 
 
+def _gyro_bias_line(record: dict[str, Any]) -> str | None:
+    """One summary line on the interpolated gyro bias (None with the pooled one)."""
+    gyro = record.get("gyroscope") or {}
+    if gyro.get("bias_model") != "interpolated":
+        return None
+    poses = len((gyro.get("bias_series") or {}).get("bias") or [])
+    drift = gyro.get("bias_drift_range") or []
+    chosen = " (auto: drift seen)" if gyro.get("bias_model_requested") == "auto" else ""
+    rng = ", ".join(f"{x:.4g}" for x in drift)
+    return (
+        f"Gyro bias interpolated between {poses} still poses{chosen}; drift range "
+        f"(max − min, raw units) x/y/z: {rng}; bias shown is the initial still period's"
+    )
+
+
 def _check_args(args: argparse.Namespace) -> None:
     env = _env_gravity()
     if args.gravity is not None:
@@ -289,7 +317,11 @@ def run(args: argparse.Namespace) -> int:
             rec.gyro,
             gravity=gravity,
             init_s=init_s,
-            options=FitOptions(accel_model=args.accel_model, gyro_model=args.gyro_model),
+            options=FitOptions(
+                accel_model=args.accel_model,
+                gyro_model=args.gyro_model,
+                gyro_bias=args.gyro_bias,
+            ),
             progress=progress,
         )
         record = dict(result.to_record())
@@ -323,6 +355,9 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(record, indent=2, allow_nan=False))
     elif show:
         print(format_summary(record))
+        bias_line = _gyro_bias_line(record)
+        if bias_line:
+            print(bias_line)
         print(
             f"Record written to {args.output}"
             if args.output

@@ -1,4 +1,4 @@
-"""``station simulate mavlink``: a simulated ArduPilot/PX4 vehicle on TCP until Ctrl-C."""
+"""``station simulate mavlink``: a simulated ArduPilot/PX4 vehicle on TCP or UDP until Ctrl-C."""
 
 from __future__ import annotations
 
@@ -12,13 +12,32 @@ import time
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "mavlink",
-        help="a simulated ArduPilot or PX4 vehicle on TCP loopback",
+        help="a simulated ArduPilot or PX4 vehicle on TCP or UDP loopback",
         description="Run a simulated MAVLink vehicle (HEARTBEAT, AUTOPILOT_VERSION, "
         "HIGHRES_IMU/SCALED_IMU/RAW_IMU corrected with its calibration parameters, the "
-        "parameter protocol). Connect with mavlink:tcp:HOST:PORT. Runs until Ctrl-C.",
+        "parameter protocol). TCP by default: connect with mavlink:tcp:HOST:PORT. "
+        "--udp-out HOST:PORT sends to a listening station, like SITL's --out or "
+        "mavproxy --out (connect with mavlink:udpin:HOST:PORT); --udp listens on UDP "
+        "--host:--port for a station that sends first (mavlink:udpout:HOST:PORT). "
+        "Runs until Ctrl-C.",
     )
-    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
-    parser.add_argument("--port", type=int, default=5760, help="TCP port (5760; 0 = any free)")
+    parser.add_argument(
+        "--host", default="127.0.0.1", help="address to listen on (UDP: and send from) (127.0.0.1)"
+    )
+    parser.add_argument(
+        "--port", type=int, default=5760, help="TCP (or --udp) port (5760; 0 = any free)"
+    )
+    parser.add_argument(
+        "--udp-out",
+        metavar="HOST:PORT",
+        default=None,
+        help="speak UDP and send to a station listening at HOST:PORT (e.g. 127.0.0.1:14550)",
+    )
+    parser.add_argument(
+        "--udp",
+        action="store_true",
+        help="speak UDP and listen on --host:--port (with --udp-out: both)",
+    )
     parser.add_argument("--flavour", choices=("ardupilot", "px4"), default="ardupilot")
     parser.add_argument("--rate", type=float, default=200.0, help="IMU sample rate, Hz (200)")
     parser.add_argument("--speed", type=float, default=1.0, help="device clock / wall clock (1)")
@@ -34,7 +53,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--refuse", action="append", default=[], metavar="NAME", help="refuse writes of NAME"
     )
     parser.add_argument(
-        "--unplug-after", type=float, default=None, metavar="S", help="drop each client after S s"
+        "--unplug-after",
+        type=float,
+        default=None,
+        metavar="S",
+        help="drop each client after S s (UDP: fall silent after S s)",
     )
     parser.add_argument(
         "--lowpass", type=float, default=None, metavar="HZ", help="low-pass the stream (off)"
@@ -49,6 +72,14 @@ def run(args: argparse.Namespace) -> int:
 
     if args.rate <= 0 or args.speed <= 0:
         raise InputError("--rate and --speed must be positive")
+    udp_out = None
+    if args.udp_out is not None:
+        host, sep, port = args.udp_out.rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise InputError(
+                f"--udp-out {args.udp_out!r}: give HOST:PORT", hint="e.g. --udp-out 127.0.0.1:14550"
+            )
+        udp_out = (host, int(port))
     config = VehicleConfig(
         flavour=args.flavour,
         rate_hz=args.rate,
@@ -61,19 +92,35 @@ def run(args: argparse.Namespace) -> int:
         unplug_after_s=args.unplug_after,
         lowpass_hz=args.lowpass,
     )
-    vehicle = MavlinkVehicle(config, host=args.host, port=args.port)
+    try:
+        vehicle = MavlinkVehicle(
+            config, host=args.host, port=args.port, udp=args.udp, udp_out=udp_out
+        )
+    except OSError as exc:  # --udp-out host that does not resolve
+        raise InputError(f"--udp-out {args.udp_out!r}: {exc.strerror or exc}") from None
     try:
         vehicle.start()
     except OSError as exc:
+        proto = "UDP" if vehicle.transport == "udp" else "TCP"
         raise InputError(
-            f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}",
+            f"cannot listen on {proto} {args.host}:{args.port}: {exc.strerror or exc}",
             hint="pick another --port (0 = any free port)",
         ) from None
     if args.truth:
         with open(args.truth, "w", encoding="utf-8") as fh:
             json.dump({"flavour": args.flavour, "imus": vehicle.truth()}, fh, indent=2)
+    if vehicle.transport == "tcp":
+        where = f"on {vehicle.url}"
+    elif vehicle.udp_out is not None:
+        where = (
+            f"on UDP, sending to {vehicle.udp_out[0]}:{vehicle.udp_out[1]} from port {vehicle.port}"
+        )
+        if vehicle.listen_url:
+            where += f" (also listening: mavlink:{vehicle.listen_url}?profile={args.flavour})"
+    else:
+        where = f"on UDP, listening on {args.host}:{vehicle.port}"
     print(
-        f"simulated {args.flavour} vehicle on {vehicle.url} ({args.imus} IMU, {args.rate:g} Hz, "
+        f"simulated {args.flavour} vehicle {where} ({args.imus} IMU, {args.rate:g} Hz, "
         f"speed {args.speed:g}); device string: mavlink:{vehicle.url}?profile={args.flavour}",
         flush=True,
     )

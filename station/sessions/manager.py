@@ -25,6 +25,7 @@ from urllib.parse import urlencode
 from drivers.base import Driver
 from drivers.device_string import BadDeviceString, parse_device_string
 from drivers.registry import open_driver
+from station.calibration.engine import GYRO_BIAS_OPTIONS
 from station.sessions.errors import (
     BadRequest,
     ConfirmRequired,
@@ -55,6 +56,8 @@ class CreateSession:
     operator: str = ""
     serial: str = ""
     plan: str | None = None
+    #: FitOptions.gyro_bias (pooled | interpolated | auto); None: the profile's, else pooled
+    gyro_bias: str | None = None
 
 
 def _get(obj: Any, key: str, default: Any = None) -> Any:
@@ -214,6 +217,11 @@ class SessionManager:
                 raise BadRequest(f"{field_name} must be text of at most 200 characters")
         device, prof_name, profile = self.resolve_device(req.device)
         plan = self._plan_for(req, profile)
+        gyro_bias = req.gyro_bias or _get(profile, "gyro_bias", None) or "pooled"
+        if gyro_bias not in GYRO_BIAS_OPTIONS:
+            raise BadRequest(
+                f"gyro_bias must be one of {', '.join(GYRO_BIAS_OPTIONS)}, not {gyro_bias!r}"
+            )
         key = self.device_key(device)
         session_id = f"s-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}-{secrets.token_hex(3)}"
         rec_dir = self.recordings_dir
@@ -231,6 +239,7 @@ class SessionManager:
             gravity=self.gravity,
             station_id=str(_get(self.settings, "station_id", "") or ""),
             recording_path=None if rec_dir is None else rec_dir / f"{session_id}.imurec",
+            gyro_bias=gyro_bias,
         )
         with self._lock:
             other = self._live_by_device.get(key)

@@ -88,6 +88,7 @@ class SessionConfig:
     verify_timeout_s: float = 60.0  # device s
     no_data_timeout_s: float = 10.0  # wall s without a sample: the device is silent
     detector: Any = None  # a station.calibration.static_detection.DetectorConfig
+    gyro_bias: str = "pooled"  # FitOptions.gyro_bias: interpolated for a drifting gyro bias
 
 
 @dataclass
@@ -897,7 +898,12 @@ class Session:
             rec.gyro,
             gravity=self.cfg.gravity,
             init_s=init_s,
-            options=FitOptions(accel_model=full_accel, gyro_model="full", detector=det_cfg),
+            options=FitOptions(
+                accel_model=full_accel,
+                gyro_model="full",
+                detector=det_cfg,
+                gyro_bias=self.cfg.gyro_bias,
+            ),
             progress=progress,
         ).to_record()
         if (accel_model, gyro_model) == (full_accel, "full"):
@@ -910,7 +916,10 @@ class Session:
                 gravity=self.cfg.gravity,
                 init_s=init_s,
                 options=FitOptions(
-                    accel_model=accel_model, gyro_model=gyro_model, detector=det_cfg
+                    accel_model=accel_model,
+                    gyro_model=gyro_model,
+                    detector=det_cfg,
+                    gyro_bias=self.cfg.gyro_bias,
                 ),
                 progress=progress,
             ).to_record()
@@ -936,6 +945,7 @@ class Session:
             "operator": self.cfg.operator,
             "station_id": self.cfg.station_id,
             "plan": self.plan.name,
+            "gyro_bias": self.cfg.gyro_bias,
             "poses": len(self._poses),
             "warmup": self.warmup_info,
         }
@@ -1008,6 +1018,7 @@ class Session:
                 "writes": writes,
                 "rolled_back": False,
                 "reason": None,
+                "rollback": [],  # filled by _rollback: a reloaded page can still list them
             }
         written: list[Any] = []
         failure: tuple[str, str, str | None] | None = None
@@ -1102,17 +1113,24 @@ class Session:
             if change.old is None:
                 continue
             read_back: float | None = None
+            message: str | None = None
             try:
                 read_back = float(self.driver.set_param(change.name, change.old))
                 ok = read_back_matches(change.old, read_back)
+                if not ok:
+                    message = (
+                        f"{change.name}: wrote {change.old!r} but the device holds {read_back!r}"
+                    )
             except WriteMismatch as exc:
-                read_back, ok = float(exc.read_back), False
-            except DriverError:
-                ok = False
+                read_back, ok, message = float(exc.read_back), False, exc.message
+            except DriverError as exc:
+                ok, message = False, exc.message
             all_ok &= ok
-            self.events.publish(
-                "rollback", {"name": change.name, "value": change.old, "ok": ok}, self._t_device
-            )
+            entry = {"name": change.name, "value": change.old, "ok": bool(ok), "message": message}
+            with self._lock:
+                if self.write_result is not None:
+                    self.write_result.setdefault("rollback", []).append(dict(entry))
+            self.events.publish("rollback", entry, self._t_device)
             self._store_call(
                 "record_param_write",
                 self.id,

@@ -192,6 +192,24 @@ def test_stored_sessions_survive_in_the_api(api) -> None:
     _err(client.get("/api/sessions/s-old/result"), 409, "no_result")
 
 
+def test_stored_session_keeps_its_writes_and_rollback(api) -> None:
+    """After a restart a failed write is still explained: what went out, what came back."""
+    client, _, store = api
+    store.create_session("s-rb", None, "bob", "bench-1", "sim:", "default", "", state="writing")
+    store.record_param_write("s-rb", "ACC_OFF_X", 0.0, 0.12, 0.12, True)
+    store.record_param_write("s-rb", "ACC_OFF_Y", 0.0, 0.5, None, False)
+    store.record_param_write("s-rb", "ACC_OFF_X", 0.12, 0.0, 0.0, True, kind="rollback")
+    store.update_session("s-rb", state="failed", error={"code": "write_refused", "message": "m"})
+    write = client.get("/api/sessions/s-rb").json()["write"]
+    assert [w["name"] for w in write["writes"]] == ["ACC_OFF_X", "ACC_OFF_Y"]
+    assert write["writes"][1]["ok"] is False and write["ok"] is False
+    assert write["rollback"] == [{"name": "ACC_OFF_X", "value": 0.0, "ok": True, "message": None}]
+    assert write["rolled_back"] is True
+    # a session that wrote nothing has no write part
+    store.create_session("s-none", None, "bob", "bench-1", "sim:", "default", "", state="failed")
+    assert "write" not in client.get("/api/sessions/s-none").json()
+
+
 def test_token_required_for_mutations(tmp_path: Path) -> None:
     settings = load_settings(env={"STATION_TOKEN": TOKEN}, data_dir=tmp_path)
     client, manager, store = _client(settings)

@@ -70,6 +70,7 @@ function sessionState(id = null) {
     warmupRestartText: "",
     writeEvents: [],
     rollbackEvents: [],
+    rejection: null, // the last pose refused: {title, text, sawZero}, shown over the hold ring
     lastActiveView: null,
     reviewDrawn: null,
     showResults: false,
@@ -169,9 +170,19 @@ function detach() {
   invalidate();
 }
 
+/** True when `snap` is an older picture of the session than `than` (by its last state change). */
+function isOlder(snap, than) {
+  const a = Date.parse(snap.updated_at);
+  const b = Date.parse(than.updated_at);
+  return Number.isFinite(a) && Number.isFinite(b) && a < b;
+}
+
 function setSnapshot(snap) {
   if (!snap || (state.sessionId && snap.id && snap.id !== state.sessionId)) return;
   const before = state.snap;
+  // a poll and the event stream's snapshot can cross under load: an older
+  // picture (e.g. from before the device was identified) must not replace a newer one
+  if (before && before.id === snap.id && isOlder(snap, before)) return;
   const had = before ? (before.poses || []).length : 0;
   if (before && (snap.poses || []).length > had && state.live && state.live.mode !== "live") {
     message(`Pose ${(snap.poses || []).length} accepted.`, "ok"); // polling: no events to say it
@@ -179,6 +190,7 @@ function setSnapshot(snap) {
   for (const w of snap.warnings || []) {
     if (!state.messages.some((m) => m.text === w)) message(w, "warn");
   }
+  if (state.rejection && (snap.poses || []).length > had) state.rejection = null; // a pose came since
   state.snap = snap;
   if (state.request && state.request.network) state.request = null; // back in touch
   if (snap.write && Array.isArray(snap.write.writes)) state.writeEvents = [];
@@ -222,6 +234,7 @@ async function handleEvent(type, data) {
       return;
     case "state":
       snap.state = data.to;
+      if (data.to !== "collecting") state.rejection = null;
       noteState(data.to);
       if (data.reason) message(data.reason, data.to === "failed" ? "bad" : "");
       state.live.refresh(); // the full picture of the new state
@@ -232,6 +245,7 @@ async function handleEvent(type, data) {
       break;
     case "progress":
       snap.progress = { ...(snap.progress || {}), ...strip(data) };
+      noteHold(data.hold);
       break;
     case "live":
       snap.live = strip(data);
@@ -248,11 +262,16 @@ async function handleEvent(type, data) {
       const poses = snap.poses || (snap.poses = []);
       if (!poses.some((p) => p.index === data.index)) poses.push({ index: data.index, gravity: data.gravity, t: data.t });
       message(data.text || `Pose ${(data.index ?? poses.length - 1) + 1} accepted.`, "ok");
+      state.rejection = null;
       break;
     }
-    case "pose_rejected":
-      message(data.text || (data.reason === "too_close" ? "Too close to an earlier pose: turn the device further." : "The device moved before the pose was held long enough: hold it still."), "warn");
+    case "pose_rejected": {
+      const tooClose = data.reason === "too_close";
+      const text = data.text || (tooClose ? "Turn the device further from every earlier pose." : "The device moved before the pose was held long enough: hold it still.");
+      message(text, "warn");
+      state.rejection = { title: tooClose ? "Too close to an earlier pose" : "Moved too early", text, sawZero: false };
       break;
+    }
     case "review":
       snap.review = strip(data);
       maybeFetchResult();
@@ -263,7 +282,7 @@ async function handleEvent(type, data) {
       break;
     case "rollback":
       state.rollbackEvents.push(strip(data));
-      message(`Rolled back ${data.name} to ${data.value}${data.ok === false ? " — FAILED" : ""}.`, data.ok === false ? "bad" : "warn");
+      message(`Rolled back ${data.name} to ${data.value}${data.ok === false ? ` — FAILED${data.message ? `: ${data.message}` : ""}` : ""}.`, data.ok === false ? "bad" : "warn");
       break;
     case "verify":
       snap.verify = strip(data);
@@ -277,6 +296,18 @@ async function handleEvent(type, data) {
       return;
   }
   invalidate();
+}
+
+/**
+ * The refused-pose notice stays while the operator stays at that pose: it goes
+ * once the hold ring has been empty and starts filling again (a new still pose).
+ * Only `progress` events count: a slow snapshot poll could carry a stale hold.
+ */
+function noteHold(hold) {
+  const rej = state.rejection;
+  if (!rej || hold === undefined || hold === null) return;
+  if (!(Number(hold) > 0)) rej.sawZero = true;
+  else if (rej.sawZero) state.rejection = null;
 }
 
 /** An event's data without its envelope fields. */

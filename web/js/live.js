@@ -35,6 +35,7 @@ export class LiveSession {
     this.closed = false;
     this.lastState = null;
     this.failures = 0;
+    this.polling = false; // a snapshot request is on its way
   }
 
   start() {
@@ -125,6 +126,11 @@ export class LiveSession {
 
   async poll() {
     if (this.closed) return;
+    if (this.polling) {
+      this.schedulePoll(100); // one request at a time: answers then come in order
+      return;
+    }
+    this.polling = true;
     try {
       const snap = await get(`/api/sessions/${encodeURIComponent(this.id)}`);
       if (this.closed) return;
@@ -141,6 +147,8 @@ export class LiveSession {
     } catch (err) {
       if (this.h.onPollError) this.h.onPollError(err);
       this.setMode("offline"); // an event arriving puts it back to live
+    } finally {
+      this.polling = false;
     }
     this.schedulePoll(this.mode === "live" ? SLOW_POLL_MS : FAST_POLL_MS);
   }

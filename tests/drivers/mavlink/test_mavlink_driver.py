@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from mavlink_helpers import collect
 
 from drivers.base import SampleBatch
 from drivers.errors import (
@@ -18,22 +19,10 @@ from drivers.errors import (
     WriteMismatch,
     WriteRefused,
 )
-from drivers.mavlink import ArdupilotConvention, MavlinkDriver, Px4Convention
+from drivers.mavlink import ArdupilotConvention, Px4Convention
 from drivers.registry import open_driver
 from drivers.simulated.mavlink_vehicle import PX4_ACC_IDS
 from drivers.simulated.physics import NoiseModel
-
-
-def collect(driver: MavlinkDriver, n: int, timeout: float = 10.0) -> SampleBatch:
-    """At least n samples (fails after timeout s)."""
-    batches, total, deadline = [], 0, time.monotonic() + timeout
-    while total < n:
-        assert time.monotonic() < deadline, f"only {total} of {n} samples"
-        b = driver.read(timeout=0.5)
-        if b is not None:
-            batches.append(b)
-            total += len(b)
-    return SampleBatch.concat(batches)
 
 
 def match_raw(vehicle, batch: SampleBatch, imu: int = 0):
@@ -231,7 +220,8 @@ def test_unknown_parameter(make_vehicle, connect) -> None:
     t0 = time.monotonic()
     with pytest.raises(UnknownParameter, match="not in its list"):
         driver.get_param("ALSO_MISSING")
-    assert time.monotonic() - t0 < 0.1  # known from the list, no waiting
+    # known from the list: no request sent (3 tries × 0.15 s would take ≥ 0.45 s)
+    assert time.monotonic() - t0 < 0.3
 
 
 def test_unplug_mid_stream_drains_then_disconnects(make_vehicle, connect) -> None:

@@ -77,6 +77,14 @@ export function renderCollect(state) {
   drawDevice($("cv-now"), gravity, { label: "waiting for samples", glow: near ? COLORS.ok : null });
   drawDevice($("cv-target"), target, { label: "any new orientation", glow: COLORS.target });
   drawHold($("cv-hold"), progress.hold, still);
+  // a refused pose is said where the operator looks while holding, not only in the list
+  const rejection = snap.state === "collecting" ? state.rejection : null;
+  const notice = $("pose-notice");
+  notice.hidden = !rejection;
+  if (rejection && notice.dataset.text !== rejection.title + rejection.text) {
+    notice.dataset.text = rejection.title + rejection.text;
+    fill(notice, h("strong", {}, rejection.title), h("span", {}, rejection.text));
+  }
 
   $("angle-to-go").textContent = off === null ? "—" : `${Math.round(off)}°`;
   $("angle-to-go").className = `v ${near ? "still" : ""}`;

@@ -11,6 +11,26 @@ function writesOf(state) {
   return [...list, ...state.writeEvents.filter((w) => !seen.has(w.name))];
 }
 
+/**
+ * Parameters put back after a failed write: the snapshot's `write.rollback` (all a
+ * reloaded page has), completed by live `rollback` events the snapshot did not have yet.
+ */
+function rollbacksOf(state) {
+  const write = (state.snap && state.snap.write) || {};
+  const list = Array.isArray(write.rollback) ? write.rollback : [];
+  const seen = new Set(list.map((r) => r.name));
+  return [...list, ...state.rollbackEvents.filter((r) => !seen.has(r.name))];
+}
+
+function rollbackItem(r) {
+  const failed = r.ok === false;
+  return h(
+    "li",
+    { class: failed ? "bad" : "ok", "data-rollback": r.name, title: r.message || null },
+    failed ? `${r.name}: NOT restored to ${num(r.value, 6)}${r.message ? ` (${r.message})` : ""}` : `${r.name} = ${num(r.value, 6)}`,
+  );
+}
+
 export function renderWrite(state) {
   const snap = state.snap || {};
   const verdict = $("write-verdict");
@@ -48,20 +68,23 @@ export function renderWrite(state) {
   );
 
   const rb = $("rollback-note");
-  const rollbacks = state.rollbackEvents;
+  const rollbacks = rollbacksOf(state);
   if ((write && write.rolled_back) || rollbacks.length) {
     rb.hidden = false;
     const okCount = rollbacks.filter((r) => r.ok !== false).length;
     const failed = rollbacks.filter((r) => r.ok === false).map((r) => r.name);
+    // rolled_back false at the end with every value back: saving them failed
+    const unsure = failed.length > 0 || (snap.state === "failed" && write && write.rolled_back === false);
     const parts = [
       "Rollback: the station put the old values back",
       rollbacks.length ? ` on ${okCount} parameter${okCount === 1 ? "" : "s"}` : "",
       write && write.reason ? ` because ${write.reason}` : "",
-      ". The device is as it was before this write.",
+      unsure ? "." : ". The device is as it was before this write.",
     ];
     if (failed.length) parts.push(` Could NOT restore: ${failed.join(", ")} — set them by hand or run the calibration again.`);
-    rb.textContent = parts.join("");
-    rb.className = `rollback${failed.length ? " bad" : ""}`;
+    else if (unsure) parts.push(" Keeping them on the device failed: check its parameters by hand.");
+    fill(rb, h("p", {}, parts.join("")), rollbacks.length ? h("ul", { class: "rollback-list", "aria-label": "parameters put back" }, rollbacks.map(rollbackItem)) : null);
+    rb.className = `rollback${unsure ? " bad" : ""}`;
   } else rb.hidden = true;
 
   const box = $("verify-box");
