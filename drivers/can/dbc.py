@@ -210,7 +210,10 @@ def extract_signal(
     raw = (words >> np.uint64(signal.start)) & mask
     if signal.is_float:
         if length == 32:
-            value = raw.astype(np.uint32).view(np.float32).astype(np.float64)
+            # random payloads hold signalling NaNs, which warn when widened; they
+            # stay NaN and are counted as bad samples downstream
+            with np.errstate(invalid="ignore"):
+                value = raw.astype(np.uint32).view(np.float32).astype(np.float64)
         else:
             value = raw.view(np.float64).copy()
     elif signal.is_signed:
