@@ -320,29 +320,30 @@ class MavlinkDriver(Driver):
                 if link.datagram
                 else "; add reconnect=N to the device string to reconnect by itself"
             )
+        if not link.datagram:
+            return DeviceDisconnected(
+                f"nothing from the vehicle on {self.spec.target} for {silent:.1f} s, not even a "
+                f"HEARTBEAT{again}: the link is lost",
+                hint=f"check the cable, power and link{wait_hint}",
+            )
+        # UDP: say where the vehicle should be sending (udpin) or listening (udpout)
         if link.udp == "in":
             host, port = link.local or ("?", 0)
-            return DeviceDisconnected(
-                f"nothing from the vehicle on {self.spec.target} for {silent:.1f} s, not even "
-                f"a HEARTBEAT{again}: the link is lost (UDP has no connection, so silence is "
-                "how a lost vehicle shows)",
-                hint=f"check that the vehicle is powered and still sends to {host}:{port} "
-                "(its --out / mavproxy --out / the companion computer's router, and the "
-                f"network between){wait_hint}",
+            where, check = (
+                f"on {self.spec.target}",
+                f"still sends to {host}:{port} (its --out / mavproxy --out / the companion "
+                "computer's router, and the network between)",
             )
-        if link.udp == "out":
+        else:
             host, port = link.peer or ("?", 0)
-            return DeviceDisconnected(
-                f"nothing from the vehicle at UDP {host}:{port} for {silent:.1f} s, not even "
-                f"a HEARTBEAT{again}: the link is lost (UDP has no connection, so silence is "
-                "how a lost vehicle shows)",
-                hint=f"check that the vehicle is powered and still listens at {host}:{port}, "
-                f"and the network between{wait_hint}",
+            where, check = (
+                f"at UDP {host}:{port}",
+                f"still listens at {host}:{port}, and the network between",
             )
         return DeviceDisconnected(
-            f"nothing from the vehicle on {self.spec.target} for {silent:.1f} s, not even a "
-            f"HEARTBEAT{again}: the link is lost",
-            hint=f"check the cable, power and link{wait_hint}",
+            f"nothing from the vehicle {where} for {silent:.1f} s, not even a HEARTBEAT{again}: "
+            "the link is lost (UDP has no connection, so silence is how a lost vehicle shows)",
+            hint=f"check that the vehicle is powered and {check}{wait_hint}",
         )
 
     def _make_convention(self) -> CalibrationConvention:
