@@ -31,12 +31,17 @@ def make_vehicle() -> Iterator[Any]:
 
 @pytest.fixture
 def connect() -> Iterator[Any]:
-    """connect(vehicle, **options) → an opened MavlinkDriver."""
+    """connect(vehicle or device string, **options) → an opened MavlinkDriver."""
     opened: list[MavlinkDriver] = []
 
-    def make(vehicle: MavlinkVehicle, **options: Any) -> MavlinkDriver:
+    def make(vehicle: MavlinkVehicle | str, **options: Any) -> MavlinkDriver:
         options.setdefault("param_timeout", 0.3)
-        driver = open_driver(vehicle.device_string(**options))
+        if isinstance(vehicle, str):  # e.g. udpin: before any vehicle exists
+            query = "&".join(f"{k}={v}" for k, v in options.items())
+            device = vehicle + (f"?{query}" if query else "")
+        else:
+            device = vehicle.device_string(**options)
+        driver = open_driver(device)
         assert isinstance(driver, MavlinkDriver)
         driver.open()
         opened.append(driver)

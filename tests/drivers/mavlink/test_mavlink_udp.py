@@ -79,30 +79,6 @@ def udp_vehicle() -> Iterator[Any]:
         vehicle.stop()
 
 
-@pytest.fixture
-def connect() -> Iterator[Any]:
-    """connect(vehicle_or_device_string, **options) → an opened MavlinkDriver."""
-    opened: list[MavlinkDriver] = []
-
-    def make(vehicle: MavlinkVehicle | str, **options: Any) -> MavlinkDriver:
-        options.setdefault("param_timeout", 0.3)
-        if isinstance(vehicle, str):
-            query = "&".join(f"{k}={v}" for k, v in options.items())
-            device = vehicle + (f"?{query}" if query else "")
-        else:
-            device = vehicle.device_string(**options)
-        driver = open_driver(device)
-        assert isinstance(driver, MavlinkDriver)
-        opened.append(driver)
-        driver.open()
-        return driver
-
-    yield make
-    for driver in opened:
-        driver.stop()
-        driver.close()
-
-
 # ------------------------------------------------------------------ identify
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_identify_over_udpin(udp_vehicle, connect, flavour) -> None:
