@@ -39,21 +39,29 @@ class SampleBatch:
             driver was asked for the device's corrected output.
         gyro: shape (n, 3), float64 rad/s, likewise.
         temp: shape (n,), float64 °C, or None when the device sends none.
+        imu: the IMU instance the samples come from (the firmware's instance
+            number, 0-based; see :class:`ImuInfo`). A device with several IMUs
+            yields one batch per IMU and message; consumers demultiplex by it.
     """
 
     t: np.ndarray
     accel: np.ndarray
     gyro: np.ndarray
     temp: np.ndarray | None = None
+    imu: int = 0
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
 
     @staticmethod
     def concat(batches: list[SampleBatch]) -> SampleBatch:
+        """One batch of consecutive batches of *one* IMU (ValueError if they mix IMUs)."""
         if not batches:
             empty = np.empty((0, 3))
             return SampleBatch(np.empty(0), empty, empty.copy(), None)
+        imu = batches[0].imu
+        if any(b.imu != imu for b in batches):
+            raise ValueError("SampleBatch.concat: batches of different IMUs (split by .imu first)")
         temps = [b.temp for b in batches]
         temp = None if any(t is None for t in temps) else np.concatenate(temps)
         return SampleBatch(
@@ -61,7 +69,45 @@ class SampleBatch:
             np.concatenate([b.accel for b in batches]),
             np.concatenate([b.gyro for b in batches]),
             temp,
+            imu,
         )
+
+    def part(self, index: slice | np.ndarray) -> SampleBatch:
+        """The samples selected by ``index`` (a slice or a boolean/integer array)."""
+        return SampleBatch(
+            self.t[index],
+            self.accel[index],
+            self.gyro[index],
+            None if self.temp is None else self.temp[index],
+            self.imu,
+        )
+
+
+def split_by_imu(batch: SampleBatch | None) -> dict[int, SampleBatch]:
+    """``{imu: batch}`` of one batch (a convenience for consumers of several IMUs)."""
+    return {} if batch is None or len(batch) == 0 else {batch.imu: batch}
+
+
+@dataclass
+class ImuInfo:
+    """One IMU of a device (DESIGN section 9).
+
+    ``instance``: the firmware's instance number (ArduPilot INS_*n*, PX4 sensor
+    instance, MAVLink HIGHRES_IMU ``id`` / SCALED_IMU, _IMU2, _IMU3), 0-based.
+    ``accel_id`` / ``gyro_id``: the device's own ids of its sensors (ArduPilot
+    INS_ACCn_ID / INS_GYRn_ID, PX4 CAL_ACCn_ID / CAL_GYROn_ID; the PX4 slot is
+    the one whose id matches, not the instance). ``source``: which message or
+    frame carries its samples (for the operator and the record).
+    """
+
+    instance: int = 0
+    accel_id: int | None = None
+    gyro_id: int | None = None
+    name: str = ""
+    source: str = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
 
 
 @dataclass
@@ -78,6 +124,19 @@ class DeviceInfo:
     firmware: str = ""
     name: str = ""
     details: dict[str, Any] = field(default_factory=dict)
+    #: the IMUs this connection streams (after any ``imu=`` selection); empty = one IMU, 0
+    imus: list[ImuInfo] = field(default_factory=list)
+
+    def imu_instances(self) -> list[int]:
+        return [i.instance for i in self.imus] or [0]
+
+    def identity(self) -> dict[str, Any]:
+        """What makes this the same device after a reconnect: its id and its IMUs' ids."""
+        return {
+            "kind": self.kind,
+            "unique_id": self.unique_id,
+            "imus": [[i.instance, i.accel_id, i.gyro_id] for i in self.imus],
+        }
 
 
 @dataclass
@@ -258,9 +317,35 @@ class Driver(ABC):
         apply no correction ignore it.
         """
 
-    def convention(self) -> CalibrationConvention | None:
-        """How this device stores calibration (None: it stores none)."""
+    def convention(self, imu: int = 0) -> CalibrationConvention | None:
+        """How this device stores the calibration of IMU ``imu`` (None: it stores none)."""
         return None
+
+    def board_rotation(self) -> np.ndarray | None:
+        """(3, 3) rotation from the frame the calibration is stored in to the vehicle frame
+        (``v_vehicle = R @ v_stored``; ArduPilot AHRS_ORIENTATION, PX4 SENS_BOARD_ROT with
+        its trims), or None for none. Streamed samples are in the stored frame: the driver
+        un-applies the rotation exactly as the firmware applies it."""
+        return None
+
+    def reboot(self, timeout_s: float = 60.0) -> DeviceInfo:
+        """Reboot the device and reconnect to it (for parameters that take effect at boot).
+
+        Returns the device's identity after the reboot. Raises UnsupportedOperation
+        when the device cannot be rebooted remotely, DeviceTimeout when it does not
+        come back within ``timeout_s``."""
+        raise UnsupportedOperation(f"{self.scheme} device cannot be rebooted by the station")
+
+    def device_checks(self) -> list[dict[str, Any]]:
+        """The device's own verdict on its calibration, asked for now: a list of
+        ``{"name", "pass", "message"}`` (ArduPilot's pre-arm accelerometer checks, PX4's
+        calibration state); [] when the device has no such check."""
+        return []
+
+    def firmware_overrides(self) -> list[dict[str, Any]]:
+        """Firmware settings that will override or bypass written calibration values:
+        ``{"param", "value", "effect", "keep"}`` (``keep``: the value that keeps them)."""
+        return []
 
     def follow_prompt(self, target_gravity: np.ndarray | None) -> None:
         """Hint that the operator was asked to put gravity along ``target_gravity``

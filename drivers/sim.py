@@ -317,7 +317,7 @@ class SimDriver(Driver):
         with self._lock:
             self._corrected = bool(corrected)
 
-    def convention(self) -> StationConvention:
+    def convention(self, imu: int = 0) -> StationConvention:
         return self.firmware.convention
 
     def follow_prompt(self, target_gravity: np.ndarray | None) -> None:

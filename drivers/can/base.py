@@ -165,7 +165,7 @@ class CanDriver(Driver):
         self._sim = None  # a shared simulated node stays plugged in (see SimulatedCanNode.shared)
 
     # ----------------------------------------------------------- calibration
-    def convention(self) -> CanImuConvention | None:
+    def convention(self, imu: int = 0) -> CanImuConvention | None:
         return self._convention
 
     def set_corrected_output(self, corrected: bool) -> None:

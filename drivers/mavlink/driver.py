@@ -955,7 +955,7 @@ class MavlinkDriver(Driver):
     def set_corrected_output(self, corrected: bool) -> None:
         self._corrected_output = bool(corrected)
 
-    def convention(self) -> CalibrationConvention | None:
+    def convention(self, imu: int = 0) -> CalibrationConvention | None:
         return self._conv
 
     @property

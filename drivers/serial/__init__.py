@@ -430,7 +430,7 @@ class SerialDriver(Driver):
     def set_corrected_output(self, corrected: bool) -> None:
         self._corrected = bool(corrected)
 
-    def convention(self):
+    def convention(self, imu: int = 0):
         return self._convention
 
     def follow_prompt(self, target_gravity: np.ndarray | None) -> None:
