@@ -14,7 +14,8 @@ Device string options (all optional)::
   (the still start at first) and holds it again (the station refuses it as too
   close), then takes the next prompted pose.
 * ``noise`` (1): multiplies the default white noise (0.01 m/s², 0.002 rad/s).
-* fault injection: ``unplug_after`` device seconds; ``refuse`` (writes of these
+* fault injection: ``unplug_after`` device seconds (``replug_s`` wall s until it can be
+  opened again: a cable pulled and put back); ``refuse`` (writes of these
   parameters are refused with a reason); ``mismatch`` (the device stores a
   different value than written); ``silent`` (writes get no answer: DeviceTimeout).
 
@@ -39,6 +40,7 @@ from drivers.convention import Correction, MatrixOffsetConvention, SensorName
 from drivers.device_string import BadDeviceString, DeviceSpec
 from drivers.errors import (
     DeviceDisconnected,
+    DeviceNotFound,
     DeviceTimeout,
     UnknownParameter,
     WriteMismatch,
@@ -164,6 +166,9 @@ class SimDriver(Driver):
         self.speed = o.opt_float("speed", 1.0)
         self.batch_s = o.opt_float("batch_ms", 10.0) / 1000.0
         self.unplug_after = o.opt_float("unplug_after", float("inf"))
+        #: wall s the device stays away after ``unplug_after`` before it can be opened again
+        self.replug_s = o.opt_float("replug_s", 0.0)
+        self._unplugged_wall = 0.0
         if self.rate_hz <= 0 or self.speed <= 0 or self.batch_s <= 0:
             raise BadDeviceString(
                 f"rate, speed and batch_ms must be positive in {spec.text!r}",
@@ -213,6 +218,12 @@ class SimDriver(Driver):
                 self.firmware.reboot()  # re-plugged: unsaved params are gone
                 self._known_correction = self.firmware.correction
             if self._unplugged:
+                away = time.monotonic() - self._unplugged_wall
+                if away < self.replug_s:
+                    raise DeviceNotFound(
+                        f"sim device still unplugged ({away:.1f} of {self.replug_s:g} s)",
+                        hint="plug it back in",
+                    )
                 self.unplug_after = float("inf")  # plugged back in: the fault happened once
             self._open = True
             self._unplugged = False
@@ -268,6 +279,7 @@ class SimDriver(Driver):
                 cut = t < self.unplug_after
                 if not cut.all():
                     self._unplugged = True
+                    self._unplugged_wall = time.monotonic()
                 acc, gyr = self.firmware.output(s["accel"][cut], s["gyro"][cut])
                 if not self._corrected:
                     acc, gyr = self._known_correction.unapply(acc, gyr)

@@ -8,8 +8,11 @@ STATES = (
     "review",
     "writing",
     "verifying",
+    "reconnecting",
     "done",
     "failed",
     "cancelled",
 )
 TERMINAL = frozenset({"done", "failed", "cancelled"})
+#: states in which the device streams and a lost link is waited for (DESIGN section 6)
+RECONNECTABLE = frozenset({"warmup", "collecting", "review"})

@@ -77,6 +77,16 @@ class CreateSessionBody(BaseModel):
         "interpolated (drifts linearly between still poses: for gyros that warm up), "
         "auto (interpolated when the drift flag fires); default: the profile's, else pooled",
     )
+    reconnect_s: float | None = Field(
+        default=None,
+        ge=0,
+        le=3600,
+        description="wall s to wait for the device when it goes away (state reconnecting); "
+        "0 fails at once; default: the profile's, else 60",
+    )
+    product: str | None = Field(
+        default=None, pattern=NAME_PATTERN, description="configs/products NAME (pass criteria)"
+    )
 
     def device_text(self) -> str:
         if isinstance(self.device, DeviceRef):
@@ -106,6 +116,11 @@ class WriteBody(BaseModel):
     confirm: Literal[True] = Field(description="must be true: parameters are written to the device")
     force: bool = Field(
         default=False, description="write even though the review failed the profile's limits"
+    )
+    reboot: bool = Field(
+        default=True,
+        description="reboot the device after writing where its parameters need it, to verify "
+        "what the device itself says (false: the session ends done but unverified)",
     )
 
 

@@ -64,6 +64,8 @@ def _create_request(body: CreateSessionBody) -> Any:
         "serial": body.serial,
         "plan": body.plan,
         "gyro_bias": body.gyro_bias,
+        "reconnect_s": body.reconnect_s,
+        "product": body.product,
     }
     try:
         from station.sessions import CreateSession
@@ -146,7 +148,7 @@ def write_session(session_id: str, body: WriteBody, svc: Svc) -> dict[str, Any]:
     ``done``, or ``failed`` with the reason (parameters already written are rolled back)."""
     # body.confirm is True here: anything else was refused as confirm_required (422)
     _live_or_error(svc, session_id, "write")
-    svc.manager.write(session_id, confirm=True, force=body.force)
+    svc.manager.write(session_id, confirm=True, force=body.force, reboot=body.reboot)
     return _snapshot(svc, session_id)
 
 

@@ -58,6 +58,10 @@ class CreateSession:
     plan: str | None = None
     #: FitOptions.gyro_bias (pooled | interpolated | auto); None: the profile's, else pooled
     gyro_bias: str | None = None
+    #: wall s to wait for a lost device (state ``reconnecting``); None: the profile's, else 60
+    reconnect_s: float | None = None
+    #: a product spec (configs/products/NAME.toml); None: the profile's, else none
+    product: str | None = None
 
 
 def _get(obj: Any, key: str, default: Any = None) -> Any:
@@ -82,6 +86,7 @@ class SessionManager:
         driver_factory: Callable[[str], Driver] = open_driver,
         recording_factory: Callable[[Path, dict[str, Any]], Any] | None = None,
         keep_ended: int = 200,
+        notifier: Any = None,
     ) -> None:
         self.settings = settings
         self.store = store
@@ -96,6 +101,7 @@ class SessionManager:
             recording_factory = RecordingWriter
         self._recording_factory = recording_factory
         self.keep_ended = keep_ended
+        self.notifier = notifier
         self._lock = threading.Lock()
         self._sessions: dict[str, Session] = {}
         self._live_by_device: dict[str, str] = {}
@@ -114,6 +120,18 @@ class SessionManager:
         except Exception as exc:  # a broken profile folder must not stop the service
             log.warning("device profiles not loaded from %s: %s", devices_dir, exc)
             return {}
+
+    def _product_for(self, name: Any) -> Any:
+        """The product spec named by the request or the profile (None: none named)."""
+        if name is None or name == "":
+            return None
+        if not isinstance(name, str):
+            raise BadRequest("product must be the name of a spec in configs/products/")
+        try:
+            from station import products
+        except ImportError:  # pragma: no cover - products arrive with the production-line work
+            raise BadRequest(f"no product specs on this station (asked for {name!r})") from None
+        return products.load_product(name, _get(self.settings, "products_dir", None))
 
     @property
     def gravity(self) -> float:
@@ -164,6 +182,13 @@ class SessionManager:
                 hint=f"profiles: {', '.join(sorted(self.profiles)) or 'none'}; or e.g. 'sim:'",
             )
         name = device.strip()
+        if ":" in name:
+            spec = parse_device_string(name)
+            named = spec.opt("profile")
+            if named and named in self.profiles:
+                # one set of pass criteria per device: a device string naming a profile gets
+                # that profile's limits, as if the profile had been picked by name
+                return spec.text, named, self.profiles[named]
         if name in self.profiles:
             profile = self.profiles[name]
             text = _get(profile, "device")
@@ -222,6 +247,19 @@ class SessionManager:
             raise BadRequest(
                 f"gyro_bias must be one of {', '.join(GYRO_BIAS_OPTIONS)}, not {gyro_bias!r}"
             )
+        reconnect_s = req.reconnect_s
+        if reconnect_s is None:
+            reconnect_s = _get(profile, "reconnect_s", None)
+        if reconnect_s is None:
+            reconnect_s = _get(self.settings, "reconnect_s", None)
+        reconnect_s = 60.0 if reconnect_s is None else reconnect_s
+        if (
+            isinstance(reconnect_s, bool)
+            or not isinstance(reconnect_s, int | float)
+            or not (0 <= reconnect_s <= 3600)
+        ):
+            raise BadRequest(f"reconnect_s must be 0..3600 s (wall clock), not {reconnect_s!r}")
+        product = self._product_for(req.product or _get(profile, "product", None))
         key = self.device_key(device)
         session_id = f"s-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}-{secrets.token_hex(3)}"
         rec_dir = self.recordings_dir
@@ -240,6 +278,8 @@ class SessionManager:
             station_id=str(_get(self.settings, "station_id", "") or ""),
             recording_path=None if rec_dir is None else rec_dir / f"{session_id}.imurec",
             gyro_bias=gyro_bias,
+            reconnect_s=float(reconnect_s),
+            product=product,
         )
         with self._lock:
             other = self._live_by_device.get(key)
@@ -251,6 +291,7 @@ class SessionManager:
                 driver_factory=self._driver_factory,
                 recording_factory=self._recording_factory if rec_dir is not None else None,
                 on_end=self._ended,
+                notifier=self.notifier,
             )
             self._sessions[session_id] = session
             self._live_by_device[key] = session_id
@@ -289,7 +330,9 @@ class SessionManager:
         session.request_finish()
         return session
 
-    def write(self, session_id: str, confirm: bool = False, *, force: bool = False) -> Session:
+    def write(
+        self, session_id: str, confirm: bool = False, *, force: bool = False, reboot: bool = True
+    ) -> Session:
         """Confirm the write (state ``review``). Returns at once; the session goes on to
         ``writing``, ``verifying`` and ends ``done`` or ``failed``
         (:meth:`Session.wait_for` / the events tell when). ``force`` writes even
@@ -305,7 +348,7 @@ class SessionManager:
         if not review.get("pass", False) and not force:
             failed = [c["name"] for c in review.get("checks", []) if not c.get("pass")]
             raise ReviewFailed(failed)
-        session.request_write(force=force)
+        session.request_write(force=force, reboot=reboot)
         return session
 
     def cancel(self, session_id: str) -> Session:

@@ -203,7 +203,9 @@ class FakeManager:
         s.move("review")
         self.store.save_calibration(s.id, s.serial, {**s.record, "params": {"ACC_OFF_X": 0.1}})
 
-    def write(self, session_id: str, confirm: bool = False, *, force: bool = False) -> None:
+    def write(
+        self, session_id: str, confirm: bool = False, *, force: bool = False, reboot: bool = True
+    ) -> None:
         if not confirm:
             raise ConfirmRequired()
         s = self.get(session_id)

@@ -59,7 +59,8 @@ def test_refused_write_rolls_back_and_fails(client: TestClient) -> None:
 
 def test_unplug_mid_session_is_reported(client: TestClient) -> None:
     sid = client.post(
-        "/api/sessions", json={"device": f"sim:?{FAST}&seed=22&unplug_after=20", **BODY}
+        "/api/sessions",
+        json={"device": f"sim:?{FAST}&seed=22&unplug_after=20", "reconnect_s": 0, **BODY},
     ).json()["id"]
     snap = _until(client, sid, {"done"})
     assert snap["state"] == "failed"

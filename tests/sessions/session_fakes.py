@@ -145,7 +145,7 @@ class FakeDriver(Driver):
     def set_corrected_output(self, corrected: bool) -> None:
         self.corrected = bool(corrected)
 
-    def convention(self) -> CalibrationConvention | None:
+    def convention(self, imu: int = 0) -> CalibrationConvention | None:
         return self._convention
 
     def follow_prompt(self, target_gravity: np.ndarray | None) -> None:

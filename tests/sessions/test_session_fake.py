@@ -99,7 +99,7 @@ def test_device_without_parameters_reviews_but_cannot_write(make_manager):
 def test_disconnect_during_warmup(make_manager, store):
     drv = FakeDriver(fake_device(seed=5), convention=ScaleBiasConvention(), unplug_at=5.0)
     m = _manager(make_manager, drv)
-    s = m.create(CreateSession(device="sim:?fake=unplug", warmup_s=10))
+    s = m.create(CreateSession(device="sim:?fake=unplug", warmup_s=10, reconnect_s=0))
     assert wait_state(s, "failed") == "failed"
     err = s.snapshot()["error"]
     assert err["code"] == "device_disconnected"

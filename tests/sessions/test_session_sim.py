@@ -137,13 +137,15 @@ def test_failed_write_rolls_back(make_manager, store, fault, code):
 def test_unplug_mid_session_fails_and_keeps_recording(make_manager, store):
     m = make_manager()
     s = m.create(
-        CreateSession(device="sim:?speed=100&seed=2&unplug_after=70", poses=24, warmup_s=15)
+        CreateSession(
+            device="sim:?speed=100&seed=2&unplug_after=70", poses=24, warmup_s=15, reconnect_s=0
+        )
     )
     assert wait_state(s, "failed") == "failed"
     snap = s.snapshot()
     assert snap["error"]["code"] == "device_disconnected"
     assert "collecting" in snap["error"]["message"]
-    assert "station calibrate" in snap["error"]["hint"]
+    assert "kept" in snap["error"]["hint"]
     rec = load_recording(snap["recording"]["path"])
     assert len(rec) == snap["recording"]["samples"] > 5000
     assert rec.t[-1] < 70.0 and rec.t[-1] > 60.0

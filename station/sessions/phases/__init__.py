@@ -1,0 +1,31 @@
+"""The phases of a session, one module each, run in this order by Session._main:
+
+connect → warmup → collect → fit → review → write → verify, then ``outcome`` settles
+what the stored records say happened. ``reconnect`` is entered from any live phase
+when the device goes away. Each phase is a function ``run(session)`` working on the
+session's streams (one per IMU) and its pose sequencer.
+"""
+
+from station.sessions.phases import (
+    collect,
+    connect,
+    fit,
+    outcome,
+    reconnect,
+    review,
+    verify,
+    warmup,
+    write,
+)
+
+__all__ = [
+    "collect",
+    "connect",
+    "fit",
+    "outcome",
+    "reconnect",
+    "review",
+    "verify",
+    "warmup",
+    "write",
+]

@@ -1,0 +1,106 @@
+"""Collect: prompt poses, see when every stream is still, hand still runs to the sequencer.
+
+Each stream's live detector decides still/moving per sample by the offline
+rule (moving variance below the stream's threshold); the session reacts per
+still/moving *run*, never per sample. The sequencer accepts a pose when every
+participant (every IMU of this device, and of the other devices of a fixture
+run) has held still long enough at the same pose.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from drivers.base import SampleBatch
+from station.sessions.stream import SensorStream, StillRun
+
+if TYPE_CHECKING:
+    from station.sessions.session import Session
+
+
+def run(s: Session) -> None:
+    s.set_state("collecting", "warmup done")
+    seq = s.sequencer
+    for stream in s.streams:
+        t = stream.t_device or 0.0
+        stream.run = StillRun(t, t, evaluated=True)  # the warm-up run goes on
+    if seq.collecting:
+        s.set_prompt(seq.prompt_text, seq.prompt_target)
+    else:
+        s.set_prompt("Waiting for the other devices of the fixture to finish warming up…", None)
+    hold = s.plan.hold_s
+    early = max(0.5, 0.3 * hold)
+    stop_at: float | None = None
+    prim = s.streams[0]
+    while True:
+        if s.finish_requested.is_set() and stop_at is None:
+            stop_at = -math.inf
+        if stop_at is None and seq.finished:
+            stop_at = -math.inf  # a fixture run was told to finish
+        got = s.link.pump()  # type: ignore[union-attr]
+        if got is None:
+            continue
+        s.update_live(got)
+        if stop_at is not None and (prim.t_device or -math.inf) >= stop_at:
+            break
+        for inst, batch in got.items():
+            _advance(s, s.link.streams[inst], batch, early)  # type: ignore[union-attr]
+        s.set_still(all(st.still for st in s.streams))
+        h = seq.hold_fraction()
+        with s.lock:
+            changed = abs(h - s.progress["hold"]) >= 0.1 or (h == 0) != (s.progress["hold"] == 0)
+            s.progress["hold"] = round(h, 3)
+        if changed:
+            s.publish_progress()
+        if stop_at is None and seq.complete():
+            # record a little more so the last interval ends cleanly offline
+            stop_at = (prim.t_device or 0.0) + prim.window / prim.rate
+    s.finish_recordings()
+
+
+def _advance(s: Session, stream: SensorStream, batch: SampleBatch, early: float) -> None:
+    """One batch of a stream: extend or end its still run; offer it to the sequencer."""
+    det = stream.detector
+    dec = det.push(batch.t, batch.accel, batch.gyro)  # type: ignore[union-attr]
+    if not len(dec):
+        return
+    pid = s.pid(stream)
+    mask = dec.variance < stream.threshold  # the offline rule: still below the threshold
+    cuts = np.flatnonzero(np.diff(mask.view(np.int8))) + 1
+    bounds = np.concatenate([[0], cuts, [mask.size]])
+    for a, b in itertools.pairwise(bounds):
+        run = stream.run
+        if not mask[a]:
+            if run is not None:
+                if not run.evaluated and run.duration >= early:
+                    s.sequencer.moved_early(pid, run.duration)
+                _close_pose(s, stream, run)
+                stream.run = None
+                s.sequencer.offer(pid, None)
+            continue
+        if run is None:
+            run = stream.run = StillRun(float(dec.t[a]), float(dec.t[a]))
+        run.add(dec.t[a:b], dec.accel[a:b], dec.gyro[a:b])
+        stream.last_gravity = run.gravity
+        if not run.evaluated:
+            s.sequencer.offer(pid, run)
+    stream.still = bool(mask[-1])
+
+
+def _close_pose(s: Session, stream: SensorStream, run: StillRun) -> None:
+    """The hold of an accepted pose ended: its final end time on this stream's clock."""
+    if run.pose_index is None:
+        return
+    end = round(run.t1, 4)
+    for pose in stream.poses:
+        if pose["index"] == run.pose_index:
+            pose["t"][1] = end
+    if stream.primary:
+        with s.lock:
+            for pose in s.poses:
+                if pose["index"] == run.pose_index and pose.get("t"):
+                    pose["t"][1] = end

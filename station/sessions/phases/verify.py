@@ -1,0 +1,220 @@
+"""Verify: reboot where the written parameters need it, read every value back, check each
+IMU's corrected output while still, and ask the device for its own verdict.
+
+The session is ``done`` and verified only when every check passes; when the
+operator chose not to reboot a device that needs it, it ends ``done`` with
+``verify.ok`` false and ``verify.unverified`` saying why (outcome ``written``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from drivers.errors import DriverError, UnsupportedOperation
+from station.sessions import detector as live
+from station.sessions.failures import Failure
+from station.sessions.session import copy_json
+from station.targets import read_back_matches, verify_checks
+
+if TYPE_CHECKING:
+    from station.sessions.session import Session
+    from station.sessions.stream import SensorStream
+
+
+def run(s: Session) -> None:
+    driver = s.driver
+    assert driver is not None
+    s.set_state("verifying", "written")
+    result: dict[str, Any] = {"ok": False, "imus": [], "message": ""}
+    needs_reboot = any(
+        st.write_plan is not None and st.write_plan.reboot_required for st in s.streams
+    )
+    if needs_reboot and s.cfg.reboot:
+        result["reboot"] = _reboot_and_read_back(s)
+    elif needs_reboot:
+        result["unverified"] = (
+            "the device needs a reboot for the new values to take effect and the operator "
+            "chose not to reboot: reboot it, then check it"
+        )
+    current = s.live_view.get("gravity")
+    tgt = None if current is None else np.asarray(current, float)
+    s.set_prompt(f"Verifying: keep the device still for {s.cfg.verify_s:g} s", tgt)
+    driver.set_corrected_output(True)
+    try:
+        per_imu = _corrected_still(s)
+    finally:
+        with contextlib.suppress(DriverError):
+            driver.set_corrected_output(False)
+    for stream in s.streams:
+        stream.verify = per_imu[stream.instance]
+    result["imus"] = [
+        {"instance": st.instance, "label": st.label, **(st.verify or {})} for st in s.streams
+    ]
+    checks = []
+    with contextlib.suppress(DriverError):
+        checks = list(driver.device_checks())
+    result["device_checks"] = checks
+    ok = all((st.verify or {}).get("ok") for st in s.streams)
+    ok = ok and all(c.get("pass") for c in checks)
+    reboot = result.get("reboot")
+    ok = ok and (reboot is None or reboot.get("ok", False))
+    first = s.streams[0].verify or {}
+    messages = [str(first.get("message", ""))]
+    if len(s.streams) > 1:
+        messages = [f"{st.label}: {(st.verify or {}).get('message', '')}" for st in s.streams]
+    messages += [f"{c.get('name')}: {c.get('message')}" for c in checks if not c.get("pass")]
+    if reboot is not None and not reboot.get("ok", False):
+        messages.append(str(reboot.get("message")))
+    result.update(
+        {
+            "ok": bool(ok and "unverified" not in result),
+            "accel_norm_error": first.get("accel_norm_error"),
+            "gyro_norm": first.get("gyro_norm"),
+            "samples": first.get("samples"),
+            "checks": first.get("checks"),
+            "t": first.get("t"),
+            "message": "; ".join(m for m in messages if m),
+        }
+    )
+    if "unverified" in result:
+        result["message"] = result["unverified"] + (
+            "; " + result["message"] if result["message"] else ""
+        )
+    with s.lock:
+        s.verify = result
+    s.events.publish("verify", copy_json(result), s.t_device)
+    if not ok:
+        raise Failure(
+            "verify_failed",
+            f"the new calibration did not verify: {result['message']}",
+            "the parameters stay written; check the fixture and the pose, then calibrate again",
+        )
+    s.set_prompt(
+        "Done: the device is calibrated"
+        if "unverified" not in result
+        else "Done: written, not verified (reboot the device to apply and check it)",
+        None,
+    )
+
+
+def _reboot_and_read_back(s: Session) -> dict[str, Any]:
+    """Reboot the device, reconnect, and read every written value back."""
+    driver = s.driver
+    assert driver is not None
+    s.set_prompt("Rebooting the device so that the new values take effect: keep it still", None)
+    t0 = time.monotonic()
+    try:
+        driver.stop()
+        driver.reboot()
+        driver.set_corrected_output(False)
+        driver.start(s.cfg.rate_hz)
+    except UnsupportedOperation as exc:
+        return {
+            "ok": False,
+            "message": f"the device needs a reboot the station cannot do: {exc.message}",
+        }
+    except DriverError as exc:
+        written = [w["name"] for w in (s.write_result or {}).get("writes", []) if w.get("ok")]
+        raise Failure(
+            "reboot_failed",
+            f"the device did not come back after the reboot: {exc.message}",
+            "the parameters were written and saved before the reboot ("
+            + ", ".join(written)
+            + "); power-cycle the device and check them",
+        ) from None
+    for stream in s.streams:  # the clock restarted: new runs, new detectors
+        stream.t_device = None
+        stream.detector = live.LiveDetector(stream.window)
+    mismatches = []
+    for w in (s.write_result or {}).get("writes", []):
+        try:
+            value = float(driver.get_param(w["name"]))
+        except DriverError as exc:
+            mismatches.append(f"{w['name']}: unreadable after the reboot ({exc.message})")
+            continue
+        if not read_back_matches(w["new"], value):
+            mismatches.append(f"{w['name']}: {value!r} after the reboot, {w['new']!r} written")
+    return {
+        "ok": not mismatches,
+        "wall_s": round(time.monotonic() - t0, 3),
+        "read_back": len((s.write_result or {}).get("writes", [])),
+        "message": "every written value read back after the reboot"
+        if not mismatches
+        else "values changed by the reboot: " + "; ".join(mismatches),
+    }
+
+
+def _corrected_still(s: Session) -> dict[int, dict[str, Any]]:
+    """A still stretch of ``verify_s`` of each stream's corrected output, checked."""
+    s.link.pump(record=False)  # type: ignore[union-attr]  # drop what was queued before the switch
+    state: dict[int, dict[str, Any]] = {}
+    for st in s.streams:
+        t_switch = st.t_device if st.t_device is not None else -math.inf
+        state[st.instance] = {
+            "skip": t_switch + 0.25,
+            "deadline": t_switch + s.cfg.verify_timeout_s,
+            "det": live.LiveDetector(st.window),
+            "a": [],
+            "g": [],
+            "t0": None,
+            "t1": None,
+        }
+    results: dict[int, dict[str, Any]] = {}
+    while len(results) < len(s.streams):
+        got = s.link.pump(record=False)  # type: ignore[union-attr]
+        if got is None:
+            continue
+        for inst, batch in got.items():
+            if inst in results:
+                continue
+            stream = s.link.streams[inst]  # type: ignore[union-attr]
+            res = _advance(s, stream, state[inst], batch)
+            if res is not None:
+                results[inst] = res
+    return results
+
+
+def _advance(
+    s: Session, stream: SensorStream, st: dict[str, Any], batch: Any
+) -> dict[str, Any] | None:
+    if math.isfinite(st["deadline"]) and float(batch.t[-1]) > st["deadline"]:
+        return {
+            "ok": False,
+            "accel_norm_error": None,
+            "gyro_norm": None,
+            "message": f"the device did not hold still for {s.cfg.verify_s:g} s "
+            f"within {s.cfg.verify_timeout_s:g} s",
+        }
+    if not math.isfinite(st["deadline"]):
+        st["deadline"] = float(batch.t[0]) + s.cfg.verify_timeout_s
+        st["skip"] = float(batch.t[0]) + 0.25
+    keep = batch.t > st["skip"]
+    if not keep.any():
+        return None
+    dec = st["det"].push(batch.t[keep], batch.accel[keep], batch.gyro[keep])
+    if not len(dec):
+        return None
+    mask = dec.variance < stream.threshold
+    if not mask.all():
+        last_moving = int(np.flatnonzero(~mask)[-1])
+        st["a"], st["g"], st["t0"] = [], [], None
+        sl = slice(last_moving + 1, None)
+    else:
+        sl = slice(0, None)
+    if dec.t[sl].size:
+        st["a"].append(dec.accel[sl])
+        st["g"].append(dec.gyro[sl])
+        st["t0"] = float(dec.t[sl][0]) if st["t0"] is None else st["t0"]
+        st["t1"] = float(dec.t[sl][-1])
+    if st["t0"] is not None and st["t1"] - st["t0"] >= s.cfg.verify_s:
+        res = verify_checks(
+            np.concatenate(st["a"]), np.concatenate(st["g"]), s.cfg.gravity, s.cfg.limits
+        )
+        res["t"] = [round(st["t0"], 4), round(st["t1"], 4)]
+        return res
+    return None

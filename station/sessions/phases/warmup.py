@@ -1,0 +1,252 @@
+"""Warm-up: the initial still period of every stream (noise level, gyro bias, threshold).
+
+Before a stream's threshold is known, each moving variance is compared with
+k × the quietest 0.5 s block of moving variance seen so far (the noise floor).
+An attempt whose largest variance exceeds that restarts the stream's warm-up
+(``warmup_restart``) and its recording, which always begins with the still
+start so that ``station calibrate --init-s warmup_s`` on it sees the same
+initial period. The phase ends when every stream has been still ``warmup_s``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from drivers.base import SampleBatch
+from station.sessions import detector as live
+from station.sessions.failures import Failure
+from station.sessions.stream import SensorStream, WarmupState
+
+if TYPE_CHECKING:
+    from station.sessions.session import Session
+
+FIRST_SAMPLES = 32  # per stream, to measure its rate
+
+
+def detector_config(s: Session) -> Any:
+    """The static detector's settings: the session's, with the plan's ``min_intervals``."""
+    from station.calibration import static_detection as sd
+
+    cfg = s.cfg.detector or sd.DetectorConfig()
+    if s.plan.min_intervals is not None:
+        cfg = dataclasses.replace(cfg, min_intervals=s.plan.min_intervals)
+    return cfg
+
+
+def recording_meta(s: Session, stream: SensorStream) -> dict[str, Any]:
+    info = s.info
+    return {
+        "schema": "station.session-recording/1",
+        "session": s.id,
+        "device": s.cfg.device,
+        "kind": getattr(info, "kind", ""),
+        "unique_id": getattr(info, "unique_id", ""),
+        "serial": s.cfg.serial,
+        "plan": s.plan.name,
+        "warmup_s": s.plan.warmup_s,
+        "init_s": s.plan.warmup_s,
+        "gravity": s.cfg.gravity,
+        "units": {"accelerometer": "m/s^2", "gyroscope": "rad/s"},
+        "rate_hz": s.cfg.rate_hz,
+        "sensor": stream.sensor(),
+        "note": "fit with: station calibrate FILE --init-s <init_s> --gravity <gravity>",
+    }
+
+
+def run(s: Session) -> None:
+    s.set_state("warmup", "connected")
+    info = s.info
+    warm = s.plan.warmup_s
+    s.set_prompt(
+        f"Put the device down and keep it completely still for {warm:g} s "
+        f"({getattr(info, 'name', '') or getattr(info, 'kind', 'device')})",
+        None,
+    )
+    cfg = detector_config(s)
+    k = live.live_k(cfg)
+    first = _first_samples(s)
+    for stream in s.streams:
+        rate = stream.rate
+        stream.window = live.window_for(rate, cfg)
+        stream.k = k
+        stream.detector = live.LiveDetector(stream.window)
+        stream.warm = WarmupState(block=max(1, round(0.5 * rate)))
+        stream.open_recording(
+            s.recording_factory, recording_meta(s, stream), first[stream.instance]
+        )
+        stream.warm.chunks = [first[stream.instance]]
+    pending: dict[int, SampleBatch] | None = first
+    last_progress = -1.0
+    while True:
+        if pending is None:
+            pending = s.link.pump()  # type: ignore[union-attr]
+            if pending is None:
+                continue
+            s.update_live(pending)
+            for inst, batch in pending.items():
+                s.link.streams[inst].warm.chunks.append(batch)  # type: ignore[union-attr]
+        for inst, batch in pending.items():
+            _advance(s, s.link.streams[inst], batch)  # type: ignore[union-attr]
+        pending = None
+        done = min(_fraction(st, warm) for st in s.streams)
+        s.set_still(all(st.still for st in s.streams))
+        with s.lock:
+            s.progress["warmup"] = round(min(1.0, max(0.0, done)), 4)
+        if done - last_progress >= 0.05 or done >= 1.0 or done < last_progress:
+            last_progress = done
+            s.publish_progress()
+        if all(st.warm.done for st in s.streams):
+            break
+    for stream in s.streams:
+        _finish(s, stream)
+
+
+def _fraction(stream: SensorStream, warm: float) -> float:
+    if stream.warm.done:
+        return 1.0
+    att = stream.warm.attempt
+    return 0.0 if att is None else (att["t1"] - att["t0"]) / warm
+
+
+def _first_samples(s: Session) -> dict[int, SampleBatch]:
+    """The first samples of every stream; sets each stream's rate from its timestamps."""
+    parts: dict[int, list[SampleBatch]] = {st.instance: [] for st in s.streams}
+    counts = dict.fromkeys(parts, 0)
+    while min(counts.values()) < FIRST_SAMPLES:
+        got = s.link.pump()  # type: ignore[union-attr]
+        if got is None:
+            continue
+        s.update_live(got)
+        for inst, batch in got.items():
+            parts[inst].append(batch)
+            counts[inst] += len(batch)
+    first = {inst: SampleBatch.concat(bs) for inst, bs in parts.items()}
+    for stream in s.streams:
+        dt = np.diff(first[stream.instance].t)
+        dt = dt[dt > 0]
+        if dt.size == 0:
+            raise Failure(
+                "bad_timestamps",
+                f"the device timestamps of {stream.label} do not advance",
+                "check the device clock / the driver's timestamp source",
+            )
+        stream.rate = 1.0 / float(np.median(dt))
+    s.cfg.rate_hz = s.cfg.rate_hz or s.streams[0].rate
+    return first
+
+
+def _advance(s: Session, stream: SensorStream, batch: SampleBatch) -> None:
+    """One batch of the stream's warm-up attempt."""
+    w = stream.warm
+    if w.done:
+        return
+    dec = stream.detector.push(batch.t, batch.accel, batch.gyro)  # type: ignore[union-attr]
+    if not len(dec):
+        return
+    v = dec.variance
+    # noise floor: the quietest whole block of moving variance so far
+    w.leftover = np.concatenate([w.leftover, v])
+    nblocks = w.leftover.size // w.block
+    if nblocks:
+        means = w.leftover[: nblocks * w.block].reshape(nblocks, w.block).mean(axis=1)
+        w.floor = min(w.floor, float(means.min()))
+        w.leftover = w.leftover[nblocks * w.block :]
+    if not math.isfinite(w.floor):
+        return
+    limit = stream.k * max(w.floor, live.VARIANCE_FLOOR)
+    if w.attempt is not None and w.attempt["max_var"] > limit:
+        _restart(s, stream)  # the floor dropped: the attempt was not still
+    if w.attempt is None:
+        still = np.flatnonzero(v <= limit)
+        if still.size == 0:
+            stream.still = False
+            return
+        dec = dec.part(slice(int(still[0]), None))
+        v = dec.variance
+        w.attempt = {"t0": float(dec.t[0]), "t1": float(dec.t[0]), "max_var": 0.0}
+        _restart_recording_at(s, stream, float(dec.t[0]) - (stream.window - 1) / stream.rate)
+    att = w.attempt
+    moved = bool(np.any(v > limit))
+    upto = int(np.argmax(v > limit)) if moved else v.size  # the still prefix
+    if upto:
+        att["max_var"] = max(att["max_var"], float(v[:upto].max()))
+        att["t1"] = float(dec.t[upto - 1])
+    if moved and att["t1"] - att["t0"] < s.plan.warmup_s:
+        att["t1"] = float(dec.t[upto])
+        _restart(s, stream)
+        stream.still = False
+        return
+    stream.still = True
+    if att["t1"] - att["t0"] >= s.plan.warmup_s:
+        w.done = True
+
+
+def _restart_recording_at(s: Session, stream: SensorStream, t_start: float) -> None:
+    """Re-create the stream's recording so that it starts at ``t_start`` (the still start)."""
+    chunks = [c for c in stream.warm.chunks if len(c)]
+    if not chunks:
+        return
+    if float(chunks[0].t[0]) >= t_start - 1e-9:
+        return  # the recording already starts there
+    allb = SampleBatch.concat(chunks)
+    first = allb.part(allb.t >= t_start - 1e-9)
+    stream.warm.chunks = [first]
+    stream.open_recording(s.recording_factory, recording_meta(s, stream), first)
+
+
+def _restart(s: Session, stream: SensorStream) -> None:
+    att = stream.warm.attempt or {"t0": 0.0, "t1": 0.0}
+    held = att["t1"] - att["t0"]
+    stream.warm.attempt = None
+    stream.warm.restarts += 1
+    text = (
+        f"The device moved after {held:.1f} s still: the warmup starts again. "
+        f"Keep it completely still for {s.plan.warmup_s:g} s."
+    )
+    with s.lock:
+        s.progress["warmup"] = 0.0
+        s.progress["warmup_restarts"] = max(st.warm.restarts for st in s.streams)
+    if stream.primary or len(s.streams) == 1:
+        s.events.publish("warmup_restart", {"text": text}, s.t_device)
+        s.publish_progress()
+    # keep only what the next attempt can start from (the last windows)
+    recent = SampleBatch.concat(stream.warm.chunks)
+    keep = 4 * stream.window + 10_000
+    stream.warm.chunks = [recent.part(slice(max(0, len(recent) - keep), None))]
+
+
+def _finish(s: Session, stream: SensorStream) -> None:
+    rec = SampleBatch.concat(stream.warm.chunks)
+    stream.warm.chunks = []
+    att = stream.warm.attempt
+    init = rec.t - rec.t[0] < s.plan.warmup_s  # the offline fit's initial period
+    acc, gyr = rec.accel[init], rec.gyro[init]
+    noise = acc.std(axis=0)
+    gyro_bias = gyr.mean(axis=0)
+    stream.threshold = live.threshold_from_still(acc, stream.k)
+    stream.noise_std = float(max(np.mean(noise), 1e-5))
+    info = {
+        "noise_std": [float(x) for x in noise],
+        "gyro_bias": [float(x) for x in gyro_bias],
+        "threshold": stream.threshold,
+        "k": stream.k,
+        "window": stream.window,
+        "rate_hz": stream.rate,
+    }
+    stream.warmup_info = info
+    if stream.primary:
+        s.sequencer.guide.noise_std = stream.noise_std
+        s.sequencer.guide.samples_per_pose = max(10.0, s.plan.hold_s * stream.rate)
+        with s.lock:
+            s.progress["warmup"] = 1.0
+            s.warmup_info = dict(info)
+    gravity = acc.mean(axis=0)
+    gravity = gravity / (np.linalg.norm(gravity) or 1.0)
+    stream.last_gravity = gravity
+    # the warm-up run goes on into collecting: it is the first pose
+    stream.run = None
+    s.sequencer.warm_done(s.pid(stream), gravity, (float(att["t0"]), float(att["t1"])))  # type: ignore[index]

@@ -1,0 +1,270 @@
+"""One pose sequence for many sensor streams (DESIGN sections 9 and 12).
+
+The IMUs of one board and the devices of one fixture are moved together, so
+they share one sequence of poses: one prompt at a time, and a pose is accepted
+only when *every* participant is still at it, each measured on its own device
+clock. Participants are streams (``"<session>/<imu>"``); each has a fixed
+rotation ``R`` from its own (stored) frame to the sequence's frame — the board
+rotation for a flight controller (prompts in the vehicle frame), the slot
+rotation of a fixture plan (prompts in the fixture frame).
+
+Thread-safe: session threads :meth:`offer` their current still runs after each
+read; the last offer that makes every participant still long enough decides.
+Listeners (one per session) hear accepted and rejected poses and prompts; they
+are called with the sequencer's lock held and must not call back into it.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from station.sessions.guidance import Guide, describe_direction, pose_prompt
+from station.sessions.plans import Plan
+from station.sessions.stream import StillRun
+
+#: participants must agree on the pose within this angle (IMUs of one board differ by
+#: their raw misalignment, a few degrees at most; a wrong fixture slot by far more)
+AGREEMENT_DEG = 12.0
+#: one "moved too early" notice per this many wall seconds, whoever moved
+REJECT_REPEAT_S = 1.0
+
+
+class Listener(Protocol):
+    def on_pose_accepted(self, pose: dict[str, Any], runs: dict[str, StillRun]) -> None: ...
+    def on_pose_rejected(self, reason: str, text: str) -> None: ...
+    def on_prompt(self, text: str, target: np.ndarray | None) -> None: ...
+
+
+@dataclass
+class _Participant:
+    pid: str
+    rotation: np.ndarray  # (3, 3) own frame → sequence frame
+    run: StillRun | None = None
+    warm: dict[str, Any] | None = None
+    active: bool = True
+
+
+@dataclass
+class _Listener:
+    key: str
+    target: Listener
+    pids: set[str] = field(default_factory=set)
+
+
+class PoseSequencer:
+    """The shared pose sequence. ``plan`` gives hold, separation, targets and pose count."""
+
+    def __init__(self, plan: Plan, gravity: float = 9.80665) -> None:
+        self.plan = plan
+        self.guide = Guide(plan, gravity)
+        self._lock = threading.RLock()
+        self._participants: dict[str, _Participant] = {}
+        self._listeners: dict[str, _Listener] = {}
+        self.poses: list[dict[str, Any]] = []
+        self._dirs = np.empty((0, 3))
+        self.collecting = False
+        self.prompt_target: np.ndarray | None = None
+        self.prompt_text = ""
+        self._last_reject_wall = -math.inf
+        self.finished = False
+
+    # ----------------------------------------------------------- membership
+    def join(self, listener_key: str, listener: Listener, pid: str, rotation: Any = None) -> None:
+        """Add participant ``pid`` (frame rotation (3, 3), default identity) heard by ``listener``."""
+        rot = np.eye(3) if rotation is None else np.asarray(rotation, float).reshape(3, 3)
+        with self._lock:
+            self._participants[pid] = _Participant(pid, rot)
+            entry = self._listeners.setdefault(listener_key, _Listener(listener_key, listener))
+            entry.pids.add(pid)
+
+    def leave(self, listener_key: str) -> None:
+        """A session failed or ended: its participants no longer hold the others up."""
+        with self._lock:
+            entry = self._listeners.pop(listener_key, None)
+            if entry is None:
+                return
+            for pid in entry.pids:
+                part = self._participants.get(pid)
+                if part is not None:
+                    part.active = False
+            self._maybe_start()
+
+    def rotation(self, pid: str) -> np.ndarray:
+        with self._lock:
+            return self._participants[pid].rotation.copy()
+
+    def _active(self) -> list[_Participant]:
+        return [p for p in self._participants.values() if p.active]
+
+    # -------------------------------------------------------------- warm-up
+    def warm_done(self, pid: str, gravity: np.ndarray, t: tuple[float, float]) -> None:
+        """``pid`` finished its warm-up still at ``gravity`` (own frame)."""
+        with self._lock:
+            self._participants[pid].warm = {"gravity": np.asarray(gravity, float), "t": t}
+            self._maybe_start()
+
+    def _maybe_start(self) -> None:
+        if self.collecting:
+            return
+        active = self._active()
+        if not active or any(p.warm is None for p in active):
+            return
+        self.collecting = True
+        dirs = np.array([p.rotation @ p.warm["gravity"] for p in active])  # type: ignore[index]
+        g = _unit(dirs.mean(axis=0))
+        pose = {
+            "index": 0,
+            "gravity": [round(float(x), 6) for x in g],
+            "kind": "warmup",
+            "text": "Warmup done: the still start counts as the first pose",
+            "t": {p.pid: [round(p.warm["t"][0], 4), round(p.warm["t"][1], 4)] for p in active},  # type: ignore[index]
+        }
+        self._append(pose, {})
+        self._prompt_next()
+
+    # ------------------------------------------------------------ collecting
+    @property
+    def dirs(self) -> np.ndarray:
+        with self._lock:
+            return self._dirs.copy()
+
+    def progress(self) -> dict[str, Any]:
+        with self._lock:
+            dirs = self._dirs.copy()
+            return {
+                "poses_done": self.guide.poses_done(dirs),
+                "poses_needed": self.guide.poses_needed,
+                "coverage": self.guide.coverage(dirs),
+            }
+
+    def complete(self) -> bool:
+        with self._lock:
+            return self.finished or (self.collecting and self.guide.complete(self._dirs))
+
+    def hold_fraction(self) -> float:
+        """How far the slowest participant is into the hold (0 when any is moving)."""
+        with self._lock:
+            runs = [p.run for p in self._active()]
+            if not runs or any(r is None or r.evaluated for r in runs):
+                return 0.0
+            return min(1.0, min(r.duration for r in runs) / self.plan.hold_s)  # type: ignore[union-attr]
+
+    def offer(self, pid: str, run: StillRun | None) -> None:
+        """``pid``'s current still run (None: moving); decides when everyone is still."""
+        with self._lock:
+            part = self._participants.get(pid)
+            if part is None:
+                return
+            part.run = run
+            if not self.collecting or self.finished:
+                return
+            active = self._active()
+            runs = [p.run for p in active]
+            if any(r is None or r.evaluated or r.duration < self.plan.hold_s for r in runs):
+                return
+            self._evaluate(active)
+
+    def moved_early(self, pid: str, held_s: float) -> None:
+        """``pid``'s run ended after ``held_s`` still but before the pose was accepted."""
+        with self._lock:
+            now = time.monotonic()
+            if now - self._last_reject_wall < REJECT_REPEAT_S:
+                return
+            self._last_reject_wall = now
+            self._reject(
+                "moved_too_early",
+                f"Moved after {held_s:.1f} s: hold each pose still for "
+                f"{self.plan.hold_s:g} s until it is accepted",
+            )
+
+    def _evaluate(self, active: list[_Participant]) -> None:
+        runs = {p.pid: p.run for p in active}
+        for r in runs.values():
+            r.evaluated = True  # type: ignore[union-attr]
+        dirs_now = np.array([p.rotation @ p.run.gravity for p in active])  # type: ignore[union-attr]
+        g = _unit(dirs_now.mean(axis=0))
+        spread = float(np.degrees(np.arccos(np.clip(dirs_now @ g, -1.0, 1.0))).max())
+        if spread > AGREEMENT_DEG:
+            self._reject(
+                "disagree",
+                f"The sensors disagree on this pose by {spread:.0f}°: check that every device "
+                "sits in its slot as the plan says, then hold the pose again",
+            )
+            return
+        dirs = self._dirs
+        on_target = False
+        if not self.plan.guided:
+            # a pose on a target not yet covered counts, however near an extra pose it is
+            open_targets = self.plan.targets[~self.guide.covered_targets(dirs)]  # type: ignore[index]
+            if len(open_targets):
+                ang_t = np.degrees(np.arccos(np.clip(open_targets @ g, -1.0, 1.0)))
+                on_target = bool(ang_t.min() <= self.plan.target_tolerance_deg)
+        if len(dirs) and not on_target:
+            ang = np.degrees(np.arccos(np.clip(dirs @ g, -1.0, 1.0)))
+            nearest = int(np.argmin(ang))
+            if ang[nearest] < self.plan.min_separation_deg:
+                self._reject(
+                    "too_close",
+                    f"This pose is {ang[nearest]:.0f}° from pose {nearest + 1}; "
+                    f"turn at least {self.plan.min_separation_deg:g}° away from every earlier pose",
+                )
+                return
+        index = len(self.poses)
+        pose = {
+            "index": index,
+            "gravity": [round(float(x), 6) for x in g],
+            "t": {pid: [round(r.t0, 4), round(r.t1, 4)] for pid, r in runs.items()},  # type: ignore[union-attr]
+            "text": f"Pose {index + 1} accepted ({describe_direction(g)})",
+        }
+        for r in runs.values():
+            r.pose_index = index  # type: ignore[union-attr]
+        self._append(pose, runs)  # type: ignore[arg-type]
+        if not self.guide.complete(self._dirs):
+            self._prompt_next()
+        else:
+            self._prompt("All poses done: keep the device still while the station fits", None)
+
+    def _append(self, pose: dict[str, Any], runs: dict[str, StillRun]) -> None:
+        self.poses.append(pose)
+        self._dirs = np.vstack([self._dirs, pose["gravity"]])
+        for entry in list(self._listeners.values()):
+            mine = {pid: r for pid, r in runs.items() if pid in entry.pids}
+            entry.target.on_pose_accepted(pose, mine)
+
+    def _reject(self, reason: str, text: str) -> None:
+        for entry in list(self._listeners.values()):
+            entry.target.on_pose_rejected(reason, text)
+
+    def _prompt_next(self) -> None:
+        dirs = self._dirs
+        target = self.guide.next_target(dirs, dirs[-1] if len(dirs) else None)
+        if target is None:
+            return
+        done = self.guide.poses_done(dirs)
+        self._prompt(pose_prompt(target, done, self.guide.poses_needed), target)
+
+    def _prompt(self, text: str, target: np.ndarray | None) -> None:
+        self.prompt_text = text
+        self.prompt_target = None if target is None else np.asarray(target, float)
+        for entry in list(self._listeners.values()):
+            entry.target.on_prompt(text, self.prompt_target)
+
+    def finish(self) -> None:
+        """Stop collecting now (finish requested)."""
+        with self._lock:
+            self.finished = True
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    return v / n if n > 0 else v
+
+
+Callback = Callable[..., None]
