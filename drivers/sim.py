@@ -35,7 +35,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from drivers.base import DeviceInfo, Driver, SampleBatch
+from drivers.base import DeviceInfo, Driver, ImuInfo, SampleBatch
 from drivers.convention import Correction, MatrixOffsetConvention, SensorName
 from drivers.device_string import BadDeviceString, DeviceSpec
 from drivers.errors import (
@@ -67,12 +67,20 @@ class StationConvention(MatrixOffsetConvention):
     reboot_required = False
     PREFIX: ClassVar[dict[str, str]] = {"accel": "ACC", "gyro": "GYR"}
 
+    def __init__(self, instance: int = 0) -> None:
+        #: IMU instance: 0 holds ACC_*/GYR_*, instance n ≥ 1 ACC{n+1}_*/GYR{n+1}_*
+        self.instance = int(instance)
+
+    def _prefix(self, sensor: SensorName) -> str:
+        base = self.PREFIX[sensor]
+        return base if self.instance == 0 else f"{base}{self.instance + 1}"
+
     def matrix_names(self, sensor: SensorName) -> list[str]:
-        prefix = self.PREFIX[sensor]
+        prefix = self._prefix(sensor)
         return [f"{prefix}_M{i}{j}" for i in range(1, 4) for j in range(1, 4)]
 
     def offset_names(self, sensor: SensorName) -> list[str]:
-        return [f"{self.PREFIX[sensor]}_OFF_{a}" for a in AXES]
+        return [f"{self._prefix(sensor)}_OFF_{a}" for a in AXES]
 
 
 def same_float32(a: float, b: float) -> bool:
@@ -94,8 +102,9 @@ class StationFirmware:
         refuse: Iterable[str] = (),
         mismatch: Iterable[str] = (),
         silent: Iterable[str] = (),
+        instance: int = 0,
     ) -> None:
-        self.convention = StationConvention()
+        self.convention = StationConvention(instance)
         self._limits = self.convention.limits()
         self.saved = {k: float(np.float32(v)) for k, v in self.convention.defaults().items()}
         self.params = dict(self.saved)
@@ -174,9 +183,18 @@ class SimDriver(Driver):
                 f"rate, speed and batch_ms must be positive in {spec.text!r}",
                 hint="e.g. sim:?rate=200&speed=5",
             )
-        self.firmware = StationFirmware(
-            name_list(o.opt("refuse")), name_list(o.opt("mismatch")), name_list(o.opt("silent"))
+        self.n_imus = o.opt_int("imus", 1)
+        if not 1 <= self.n_imus <= 4:
+            raise BadDeviceString(f"imus={self.n_imus}: the sim device has 1 to 4 IMUs")
+        faults = (
+            name_list(o.opt("refuse")),
+            name_list(o.opt("mismatch")),
+            name_list(o.opt("silent")),
         )
+        #: one firmware parameter set per IMU (instance n ≥ 1: ACC{n+1}_*, GYR{n+1}_*)
+        self.firmwares = [StationFirmware(*faults, instance=i) for i in range(self.n_imus)]
+        self.firmware = self.firmwares[0]
+        self.extra_imus: list = []  # SimulatedImu of instances 1.. (same motion, own errors)
         self.param_timeout = o.opt_float("param_timeout", 0.05)
         self._corrected = False
         self._lock = threading.RLock()  # params vs. the stream
@@ -184,6 +202,7 @@ class SimDriver(Driver):
         self._open = False
         self._unplugged = False
         self._known_correction = self.firmware.correction
+        self._known = [fw.correction for fw in self.firmwares]
 
     # ---------------------------------------------------------------- lifecycle
     def _build_device(self, rate_hz: float) -> None:
@@ -209,14 +228,36 @@ class SimDriver(Driver):
             operator=operator,
         )
         self.rate_hz = rate_hz
+        self._build_extra_imus(rate_hz, NoiseModel(acc_std=0.01 * noise, gyro_std=0.002 * noise))
+
+    def _build_extra_imus(self, rate_hz: float, noise_model) -> None:
+        """IMUs 1.. of a board: the same motion as IMU 0, their own errors and noise."""
+        from drivers.simulated.physics import ImuIntrinsics, SimulatedImu
+
+        dev = self._device
+        self.extra_imus = []
+        for i in range(1, self.n_imus):
+            rng = np.random.default_rng([self.seed, i])
+            self.extra_imus.append(
+                SimulatedImu(
+                    ImuIntrinsics.random(rng),
+                    dev.schedule,
+                    rate_hz,
+                    noise_model,
+                    dev.gravity,
+                    seed=int(rng.integers(2**31)),
+                )
+            )
 
     def open(self) -> DeviceInfo:
         with self._lock:
             if self._device is None:
                 self._build_device(self.rate_hz)
             elif not self._open:
-                self.firmware.reboot()  # re-plugged: unsaved params are gone
+                for fw in self.firmwares:
+                    fw.reboot()  # re-plugged: unsaved params are gone
                 self._known_correction = self.firmware.correction
+                self._known = [fw.correction for fw in self.firmwares]
             if self._unplugged:
                 away = time.monotonic() - self._unplugged_wall
                 if away < self.replug_s:
@@ -233,6 +274,18 @@ class SimDriver(Driver):
             firmware=FIRMWARE,
             name="simulated IMU (station firmware)",
             details={"rate_hz": self.rate_hz, "speed": self.speed, "simulated": True},
+            imus=[]
+            if self.n_imus == 1
+            else [
+                ImuInfo(
+                    i,
+                    accel_id=0x10000 + 17 * (self.seed + 1) + i,
+                    gyro_id=0x20000 + i,
+                    name=f"sim IMU {i + 1}",
+                    source=f"sim stream {i}",
+                )
+                for i in range(self.n_imus)
+            ],
         )
         return self.info
 
@@ -283,8 +336,18 @@ class SimDriver(Driver):
                 acc, gyr = self.firmware.output(s["accel"][cut], s["gyro"][cut])
                 if not self._corrected:
                     acc, gyr = self._known_correction.unapply(acc, gyr)
+                extra = []
+                for i, imu in enumerate(self.extra_imus, start=1):
+                    e = imu.sample(len(t))  # same instants as IMU 0 (same rate and schedule)
+                    fw = self.firmwares[i]
+                    ea, eg = fw.output(e["accel"][cut], e["gyro"][cut])
+                    if not self._corrected:
+                        ea, eg = self._known[i].unapply(ea, eg)
+                    extra.append(SampleBatch(e["t"][cut], ea, eg, e["temp"][cut], i))
             if cut.any():
                 yield SampleBatch(t[cut], acc, gyr, s["temp"][cut])
+                for batch in extra:
+                    self._emit(batch)
             if self._unplugged:
                 raise DeviceDisconnected(
                     f"sim device unplugged at t={self.unplug_after:.2f} s (device clock)",
@@ -296,9 +359,15 @@ class SimDriver(Driver):
         if not self._open or self._unplugged:
             raise DeviceDisconnected("sim device is not connected", hint="reconnect the device")
 
+    def _firmware_of(self, name: str) -> StationFirmware:
+        for fw in self.firmwares:
+            if name in fw.params:
+                return fw
+        return self.firmware  # raises UnknownParameter on use
+
     def get_param(self, name: str) -> float:
         self._check_link()
-        return self.firmware.get(name)
+        return self._firmware_of(name).get(name)
 
     def set_param(self, name: str, value: float) -> float:
         self._check_link()
@@ -310,19 +379,25 @@ class SimDriver(Driver):
                 hint="check the connection; the value on the device is unchanged or unknown",
             )
         with self._lock:
-            stored = self.firmware.set(name, value)
+            fw = self._firmware_of(name)
+            stored = fw.set(name, value)
             self._known_correction = self.firmware.correction
+            self._known = [f.correction for f in self.firmwares]
         if not same_float32(stored, value):
             raise WriteMismatch(name, value, stored)
         return stored
 
     def save_params(self) -> None:
         self._check_link()
-        self.firmware.save()
+        for fw in self.firmwares:
+            fw.save()
 
     def list_params(self) -> dict[str, float]:
         self._check_link()
-        return dict(self.firmware.params)
+        out: dict[str, float] = {}
+        for fw in self.firmwares:
+            out.update(fw.params)
+        return out
 
     # ------------------------------------------------------------------- extras
     def set_corrected_output(self, corrected: bool) -> None:
@@ -330,7 +405,7 @@ class SimDriver(Driver):
             self._corrected = bool(corrected)
 
     def convention(self, imu: int = 0) -> StationConvention:
-        return self.firmware.convention
+        return self.firmwares[imu].convention
 
     def follow_prompt(self, target_gravity: np.ndarray | None) -> None:
         self.device.request_pose(target_gravity)

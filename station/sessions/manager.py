@@ -234,14 +234,29 @@ class SessionManager:
         return plan.with_overrides(poses, warmup)
 
     # ----------------------------------------------------------------- API
-    def create(self, req: CreateSession) -> Session:
-        """Start a session; raises BadRequest, UnknownProfile, UnknownPlan, DeviceBusy."""
+    def create(
+        self,
+        req: CreateSession,
+        *,
+        sequencer: Any = None,
+        plan: Plan | None = None,
+        run_id: str | None = None,
+        slot: int | None = None,
+        slot_rotation: Any = None,
+        start: bool = True,
+    ) -> Session:
+        """Start a session; raises BadRequest, UnknownProfile, UnknownPlan, DeviceBusy.
+
+        A fixture run (station.sessions.runs) passes its shared ``sequencer`` and
+        ``plan``, the session's ``run_id`` and ``slot``, the slot's rotation
+        (3, 3) from the device's body frame to the fixture frame, and
+        ``start=False`` to start every session of the run once all are created."""
         for field_name in ("operator", "serial"):
             value = getattr(req, field_name)
             if not isinstance(value, str) or not _TEXT.match(value):
                 raise BadRequest(f"{field_name} must be text of at most 200 characters")
         device, prof_name, profile = self.resolve_device(req.device)
-        plan = self._plan_for(req, profile)
+        plan = plan if plan is not None else self._plan_for(req, profile)
         gyro_bias = req.gyro_bias or _get(profile, "gyro_bias", None) or "pooled"
         if gyro_bias not in GYRO_BIAS_OPTIONS:
             raise BadRequest(
@@ -280,6 +295,9 @@ class SessionManager:
             gyro_bias=gyro_bias,
             reconnect_s=float(reconnect_s),
             product=product,
+            run_id=run_id,
+            slot=slot,
+            slot_rotation=slot_rotation,
         )
         with self._lock:
             other = self._live_by_device.get(key)
@@ -292,11 +310,13 @@ class SessionManager:
                 recording_factory=self._recording_factory if rec_dir is not None else None,
                 on_end=self._ended,
                 notifier=self.notifier,
+                sequencer=sequencer,
             )
             self._sessions[session_id] = session
             self._live_by_device[key] = session_id
             self._prune()
-        session.start()
+        if start:
+            session.start()
         return session
 
     def _ended(self, session: Session) -> None:
