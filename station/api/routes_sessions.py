@@ -137,6 +137,31 @@ def finish_session(session_id: str, svc: Svc) -> dict[str, Any]:
 
 
 @router.post(
+    "/{session_id}/fit",
+    response_model=SessionResult,
+    responses=responses(401, 403, 404, 409, 422, 503),
+    summary="fit what an ended session collected (interrupted, failed: nothing is written)",
+)
+def fit_recorded(session_id: str, svc: Svc) -> dict[str, Any]:
+    """For a session that ended without a result (interrupted by a restart, device lost):
+    its recording is fitted offline and stored with outcome ``not_written``."""
+    svc.require_manager()
+    return svc.manager.fit_recorded(session_id)
+
+
+@router.post(
+    "/{session_id}/discard",
+    response_model=SessionSnapshot,
+    responses=responses(401, 403, 404, 409, 503),
+    summary="discard an interrupted or failed session (its recording is kept)",
+)
+def discard_session(session_id: str, svc: Svc) -> dict[str, Any]:
+    svc.require_manager()
+    svc.manager.discard(session_id)
+    return _snapshot(svc, session_id)
+
+
+@router.post(
     "/{session_id}/write",
     status_code=202,
     response_model=SessionSnapshot,

@@ -70,6 +70,7 @@ class Services:
         self._own_store = store is None
         self._own_manager = manager is None
         self.interrupted: list[str] = []
+        self.resumed: list[str] = []
         self.started = False
         #: set when the server begins to shut down: event streams end at once, so the
         #: server's connection draining does not wait for them
@@ -94,6 +95,9 @@ class Services:
                     ", ".join(self.interrupted),
                 )
             self._manager = build_manager(s, self.store)
+            # sessions that were live are started again where their device is reachable
+            # (else they end failed/interrupted and can still be fitted or discarded)
+            self.resumed = [sid for sid in self.interrupted if self._manager.resume(sid)]
 
     async def start(self) -> None:
         if self.started:

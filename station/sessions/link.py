@@ -53,6 +53,7 @@ class DeviceLink:
         self.foreign = 0  # samples of IMUs the session does not calibrate (not selected)
         #: device-clock gaps the link bridged by reconnecting: [(t_before, t_after), ...]
         self.breaks: list[tuple[float, float]] = []
+        self.resumed = False
 
     def pump(self, record: bool = True) -> dict[int, SampleBatch] | None:
         """Everything queued now (waiting up to 0.2 s wall), per IMU instance; None if nothing."""
@@ -90,6 +91,7 @@ class DeviceLink:
             if stream is None:
                 self.foreign += len(batch)
                 continue
+            batch = self._continue_clock(stream, batch)
             self._check_clock(stream, batch)
             if record:
                 stream.append(batch)
@@ -112,6 +114,22 @@ class DeviceLink:
                 break
             batches.append(nxt)
         return batches
+
+    def _continue_clock(self, stream: SensorStream, batch: SampleBatch) -> SampleBatch:
+        """After a resume, the first samples decide whether the device clock went on or
+        restarted (a power cycle): a restarted clock is shifted to continue after the
+        recording. Either way the seam is a break between poses."""
+        if stream.resume_t is not None:
+            last = stream.resume_t
+            stream.resume_t = None
+            if batch.t[0] <= last:
+                stream.t_offset = last + 1.0 / max(stream.rate, 1e-9) - float(batch.t[0])
+            self.breaks.append((last, float("nan")))
+        if stream.t_offset:
+            batch = SampleBatch(
+                batch.t + stream.t_offset, batch.accel, batch.gyro, batch.temp, batch.imu
+            )
+        return batch
 
     def _check_clock(self, stream: SensorStream, batch: SampleBatch) -> None:
         last = stream.t_device

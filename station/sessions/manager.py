@@ -244,6 +244,8 @@ class SessionManager:
         slot: int | None = None,
         slot_rotation: Any = None,
         start: bool = True,
+        resume_id: str | None = None,
+        recording_path: Path | None = None,
     ) -> Session:
         """Start a session; raises BadRequest, UnknownProfile, UnknownPlan, DeviceBusy.
 
@@ -276,7 +278,9 @@ class SessionManager:
             raise BadRequest(f"reconnect_s must be 0..3600 s (wall clock), not {reconnect_s!r}")
         product = self._product_for(req.product or _get(profile, "product", None))
         key = self.device_key(device)
-        session_id = f"s-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}-{secrets.token_hex(3)}"
+        session_id = resume_id or (
+            f"s-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}-{secrets.token_hex(3)}"
+        )
         rec_dir = self.recordings_dir
         limits = _get(profile, "limits", None) or {}
         rate = _get(profile, "rate_hz", None)
@@ -291,13 +295,26 @@ class SessionManager:
             serial=req.serial,
             gravity=self.gravity,
             station_id=str(_get(self.settings, "station_id", "") or ""),
-            recording_path=None if rec_dir is None else rec_dir / f"{session_id}.imurec",
+            recording_path=recording_path
+            or (None if rec_dir is None else rec_dir / f"{session_id}.imurec"),
             gyro_bias=gyro_bias,
             reconnect_s=float(reconnect_s),
             product=product,
             run_id=run_id,
             slot=slot,
             slot_rotation=slot_rotation,
+            resume=resume_id is not None,
+            request={
+                "device": req.device if isinstance(req.device, str) else dict(req.device),
+                "poses": req.poses,
+                "warmup_s": req.warmup_s,
+                "plan": req.plan,
+                "gyro_bias": req.gyro_bias,
+                "reconnect_s": req.reconnect_s,
+                "product": req.product,
+                "operator": req.operator,
+                "serial": req.serial,
+            },
         )
         with self._lock:
             other = self._live_by_device.get(key)
@@ -318,6 +335,100 @@ class SessionManager:
         if start:
             session.start()
         return session
+
+    def resume(self, session_id: str) -> Session | None:
+        """Start again a session that was live when the station stopped (DESIGN section 6).
+
+        Its request is read back from its recording's header; the session reconnects
+        to its device (the same one), rebuilds its poses from the recording and goes
+        on collecting. When that is impossible it ends ``failed`` with
+        ``error.code = "interrupted"`` and can be fitted from what it collected
+        (:meth:`fit_recorded`). Returns None when there is nothing to resume from.
+        """
+        if self.store is None:
+            return None
+        row = self.store.get_session(session_id)
+        path = Path(row["recording_path"]) if row and row.get("recording_path") else None
+        if path is None or not path.exists():
+            return None
+        from station.recordings.imurec import read_imurec
+
+        try:
+            meta = read_imurec(path).metadata
+        except Exception as exc:  # unreadable: it stays interrupted, with the reason logged
+            log.warning("session %s cannot be resumed: %s", session_id, exc)
+            return None
+        asked = meta.get("request") or {}
+        req = CreateSession(
+            device=asked.get("device") or row.get("device_string") or meta.get("device"),
+            poses=asked.get("poses"),
+            warmup_s=asked.get("warmup_s"),
+            operator=asked.get("operator") or row.get("operator") or "",
+            serial=asked.get("serial") or row.get("serial") or "",
+            plan=asked.get("plan") or row.get("plan"),
+            gyro_bias=asked.get("gyro_bias"),
+            reconnect_s=asked.get("reconnect_s"),
+            product=asked.get("product"),
+        )
+        try:
+            return self.create(req, resume_id=session_id, recording_path=path)
+        except Exception as exc:  # a config that changed since: stays interrupted
+            log.warning("session %s cannot be resumed: %s", session_id, exc)
+            return None
+
+    def fit_recorded(self, session_id: str) -> dict[str, Any]:
+        """Fit what an ended session collected (not written: outcome ``not_written``).
+
+        For a session that failed or was interrupted, offline, from its recording."""
+        from station.sessions.offline import fit_recording
+
+        path: Path | None = None
+        with self._lock:
+            live = self._sessions.get(session_id)
+        if live is not None:
+            if live.live:
+                raise InvalidState("fit", live.state, ("failed", "cancelled"))
+            path = live.cfg.recording_path
+            gravity, serial = live.cfg.gravity, live.cfg.serial
+        else:
+            row = self.store.get_session(session_id) if self.store is not None else None
+            if row is None:
+                raise SessionNotFound(session_id)
+            if row.get("state") not in ("failed", "cancelled"):
+                raise InvalidState("fit", str(row.get("state")), ("failed", "cancelled"))
+            path = Path(row["recording_path"]) if row.get("recording_path") else None
+            gravity, serial = self.gravity, row.get("serial") or ""
+        if path is None or not path.exists():
+            raise BadRequest("this session has no recording to fit", hint="start a new session")
+        record = fit_recording(path, gravity)
+        record.setdefault("session", {})["id"] = session_id
+        record["outcome"] = "not_written"
+        cid = None
+        if self.store is not None:
+            cid = self.store.save_calibration(session_id, serial, record, passed=None)
+        record["calibration_id"] = cid
+        return record
+
+    def discard(self, session_id: str) -> None:
+        """The operator gives up an ended session without a result (its recording stays)."""
+        with self._lock:
+            live = self._sessions.get(session_id)
+        if live is not None and live.live:
+            raise InvalidState("discard", live.state, ("failed",))
+        error = {"code": "discarded", "message": "discarded by the operator", "hint": None}
+        if live is not None:
+            if live.state != "failed":
+                raise InvalidState("discard", live.state, ("failed",))
+            live.mark_discarded(error)
+            return
+        if self.store is None:
+            raise SessionNotFound(session_id)
+        row = self.store.get_session(session_id)
+        if row is None:
+            raise SessionNotFound(session_id)
+        if row.get("state") != "failed":
+            raise InvalidState("discard", str(row.get("state")), ("failed",))
+        self.store.update_session(session_id, state="cancelled", error=error)
 
     def _ended(self, session: Session) -> None:
         with self._lock:

@@ -74,6 +74,10 @@ class SessionConfig:
     slot_rotation: Any = None
     #: reboot the device after writing when its parameters need it (the operator may say no)
     reboot: bool = True
+    #: resumed after a station restart: rebuild from the recordings instead of warming up
+    resume: bool = False
+    #: what the session was asked for (kept in the recordings so a restart can resume it)
+    request: dict[str, Any] = field(default_factory=dict)
 
 
 class Session:
@@ -145,6 +149,13 @@ class Session:
         self.warmup_info: dict[str, Any] | None = None
         self.store_errors = 0
         self.state_before_reconnect: str | None = None
+        if cfg.resume:
+            self.store_call("update_session", self.id, state="connecting", error=None)
+        else:
+            self._create_stored()
+
+    def _create_stored(self) -> None:
+        cfg = self.cfg
         self.store_call(
             "create_session",
             self.id,
@@ -245,6 +256,14 @@ class Session:
     def request_cancel(self, reason: str = "cancelled by request") -> None:
         self.cancel_reason = reason
         self.cancel_requested.set()
+
+    def mark_discarded(self, error: dict[str, Any]) -> None:
+        """An ended (failed) session given up by the operator: ``cancelled``, recording kept."""
+        with self.lock:
+            self.state = self._settled = "cancelled"
+            self.error = dict(error)
+            self.updated_at = utc_now_iso()
+        self.store_call("update_session", self.id, state="cancelled", error=dict(error))
 
     def wait_for(self, states: Iterable[str], timeout: float | None = None) -> bool:
         """Block until the session is in one of ``states`` (or ended); True if it is."""
@@ -415,7 +434,10 @@ class Session:
         final = ("failed", "")
         try:
             phases.connect.run(self)
-            phases.warmup.run(self)
+            if self.cfg.resume:
+                phases.resume.run(self)
+            else:
+                phases.warmup.run(self)
             phases.collect.run(self)
             phases.fit.run(self)
             phases.review.run(self)
@@ -427,7 +449,16 @@ class Session:
         except Failure as exc:
             final = self.fail(exc.code, exc.message, exc.hint)
         except DriverError as exc:
-            final = self.fail(exc.code, self.driver_message(exc), self.driver_hint(exc))
+            if self.cfg.resume and self.state == "connecting":
+                final = self.fail(
+                    "interrupted",
+                    "the session was interrupted by a station restart and its device is not "
+                    f"reachable now ({exc.message})",
+                    "fit what it collected (POST /api/sessions/{id}/fit) or discard it "
+                    "(POST /api/sessions/{id}/discard)",
+                )
+            else:
+                final = self.fail(exc.code, self.driver_message(exc), self.driver_hint(exc))
         except CalibrationError as exc:
             final = self.fail(
                 exc.code,

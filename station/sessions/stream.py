@@ -88,6 +88,10 @@ class SensorStream:
         self.warm = WarmupState()
         self.warmup_info: dict[str, Any] | None = None
         self.t_device: float | None = None
+        #: resumed after a restart: the last recorded device time (the clock may restart)
+        self.resume_t: float | None = None
+        #: added to this stream's device times (a device clock that restarted during a resume)
+        self.t_offset = 0.0
         self.run: StillRun | None = None
         self.still = False
         self.last_gravity: np.ndarray | None = None

@@ -224,32 +224,96 @@ def test_token_server_and_graceful_shutdown(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_kill_and_restart_marks_interrupted(tmp_path: Path) -> None:
-    from station.recordings import load_recording
+def test_kill_and_restart_resumes_the_session_with_its_poses(tmp_path: Path) -> None:
+    from station.recordings.imurec import read_imurec
 
     data = tmp_path / "data"
     first = serve(data)
+    device = "sim:?speed=20&seed=6"
     with httpx.Client(base_url=first.base, timeout=10) as http:
         sid = http.post(
-            "/api/sessions", json={"device": "sim:?speed=20&seed=6", "warmup_s": 5}
+            "/api/sessions", json={"device": device, "warmup_s": 5, "poses": 14}
         ).json()["id"]
-        _wait_state(http, sid, {"collecting"}, 60)
-        time.sleep(1.0)  # some poses' worth of samples on the recording
-        path = Path(http.get(f"/api/sessions/{sid}").json()["recording"]["path"])
+        snap = _wait_state(http, sid, {"collecting"}, 60)
+        deadline = time.monotonic() + 60
+        while snap["progress"]["poses_done"] < 4 and time.monotonic() < deadline:
+            time.sleep(0.2)
+            snap = http.get(f"/api/sessions/{sid}").json()
+        before = snap["progress"]["poses_done"]
+        assert before >= 4, snap["progress"]
+        path = Path(snap["recording"]["path"])
+        time.sleep(1.0)  # the recording reaches the disk every 0.5 s wall (20 device s here)
     first.stop(signal.SIGKILL)  # a hard kill: no shutdown code runs
+    rows_before = read_imurec(path).rows.shape[0]
+    assert rows_before > 1000
 
-    assert path.is_file() and path.stat().st_size > 0
+    t_restart = time.monotonic()
     second = serve(data)
     try:
         with httpx.Client(base_url=second.base, timeout=10) as http:
-            snap = http.get(f"/api/sessions/{sid}").json()
-            assert snap["state"] == "failed" and snap["error"]["code"] == "interrupted"
-            assert snap["stored"] is True
-            assert sid in [s["id"] for s in http.get("/api/sessions").json()]
-            assert http.get(f"/api/sessions/{sid}/recording").status_code == 200
-            assert http.post(f"/api/sessions/{sid}/finish").status_code == 409
+            snap = _wait_state(http, sid, {"collecting"}, 60)
+            resumed_in = time.monotonic() - t_restart
+            # every pose held before the kill is accepted again from the recording
+            assert snap["progress"]["poses_done"] >= before, (snap["progress"], before)
+            assert snap["warmup"]["resumed"] is True
+            snap = _wait_state(http, sid, {"review"}, 120)
+            assert snap["progress"]["poses_done"] >= 14
         assert "interrupted by the last shutdown" in second.log.read_text()
     finally:
         second.stop()
-    rec = load_recording(path)  # intact: readable back for an offline fit
-    assert len(rec.t) > 1000 and np.all(np.diff(rec.t) > 0)
+    rows = read_imurec(path).rows
+    assert rows.shape[0] > rows_before  # one file, appended across the restart
+    assert np.all(np.diff(rows[:, 0]) > 0), "one monotonic device clock across the restart"
+    assert resumed_in < 30
+
+
+@pytest.mark.slow
+def test_kill_and_restart_with_the_device_gone_offers_fit_or_discard(tmp_path: Path) -> None:
+    from drivers.simulated.mavlink_vehicle import MavlinkVehicle
+
+    data = tmp_path / "data"
+    from drivers.simulated.device import OperatorConfig
+
+    vehicle = MavlinkVehicle(
+        flavour="ardupilot",
+        rate_hz=100.0,
+        speed=25.0,
+        seed=7,
+        imus=1,
+        operator=OperatorConfig(warmup_s=25.0, hold_s=(5.0, 5.5), move_s=(1.5, 2.0)),
+    ).start()
+    vehicle.device.hold_still(3000.0)  # still while the station starts and warms up
+    first = serve(data)
+    try:
+        with httpx.Client(base_url=first.base, timeout=10) as http:
+            sid = http.post(
+                "/api/sessions",
+                json={
+                    "device": vehicle.device_string(profile="ardupilot"),
+                    "warmup_s": 20,
+                    "poses": 14,
+                },
+            ).json()["id"]
+            _wait_state(http, sid, {"collecting"}, 60)
+            time.sleep(3.0)
+        first.stop(signal.SIGKILL)
+    finally:
+        vehicle.stop()  # the device is gone when the station comes back
+    second = serve(data)
+    try:
+        with httpx.Client(base_url=second.base, timeout=20) as http:
+            deadline = time.monotonic() + 60
+            snap = http.get(f"/api/sessions/{sid}").json()
+            while snap["state"] != "failed" and time.monotonic() < deadline:
+                time.sleep(0.3)
+                snap = http.get(f"/api/sessions/{sid}").json()
+            assert snap["state"] == "failed" and snap["error"]["code"] == "interrupted"
+            assert "/fit" in snap["error"]["hint"] and "/discard" in snap["error"]["hint"]
+            r = http.post(f"/api/sessions/{sid}/fit")
+            assert r.status_code in (200, 422), r.text
+            if r.status_code == 200:
+                assert r.json()["outcome"] == "not_written"
+            r = http.post(f"/api/sessions/{sid}/discard")
+            assert r.status_code == 200 and r.json()["state"] == "cancelled", r.text
+    finally:
+        second.stop()

@@ -26,8 +26,9 @@ def run(s: Session) -> None:
     s.set_state("collecting", "warmup done")
     seq = s.sequencer
     for stream in s.streams:
-        t = stream.t_device or 0.0
-        stream.run = StillRun(t, t, evaluated=True)  # the warm-up run goes on
+        if not s.cfg.resume:
+            t = stream.t_device or 0.0
+            stream.run = StillRun(t, t, evaluated=True)  # the warm-up run goes on
     if seq.collecting:
         s.set_prompt(seq.prompt_text, seq.prompt_target)
     else:
@@ -48,7 +49,7 @@ def run(s: Session) -> None:
         if stop_at is not None and (prim.t_device or -math.inf) >= stop_at:
             break
         for inst, batch in got.items():
-            _advance(s, s.link.streams[inst], batch, early)  # type: ignore[union-attr]
+            advance(s, s.link.streams[inst], batch, early)  # type: ignore[union-attr]
         s.set_still(all(st.still for st in s.streams))
         h = seq.hold_fraction()
         with s.lock:
@@ -62,7 +63,7 @@ def run(s: Session) -> None:
     s.finish_recordings()
 
 
-def _advance(s: Session, stream: SensorStream, batch: SampleBatch, early: float) -> None:
+def advance(s: Session, stream: SensorStream, batch: SampleBatch, early: float) -> None:
     """One batch of a stream: extend or end its still run; offer it to the sequencer."""
     det = stream.detector
     dec = det.push(batch.t, batch.accel, batch.gyro)  # type: ignore[union-attr]

@@ -53,6 +53,7 @@ def recording_meta(s: Session, stream: SensorStream) -> dict[str, Any]:
         "units": {"accelerometer": "m/s^2", "gyroscope": "rad/s"},
         "rate_hz": s.cfg.rate_hz,
         "sensor": stream.sensor(),
+        "request": s.cfg.request,
         "note": "fit with: station calibrate FILE --init-s <init_s> --gravity <gravity>",
     }
 
