@@ -18,6 +18,7 @@ from station.sessions.errors import (
     ReviewFailed,
     SessionError,
     SessionNotFound,
+    TooFewPosesToFinish,
     UnknownPlan,
     UnknownProfile,
 )
@@ -41,6 +42,7 @@ __all__ = [
     "SessionError",
     "SessionManager",
     "SessionNotFound",
+    "TooFewPosesToFinish",
     "UnknownPlan",
     "UnknownProfile",
     "list_plans",

@@ -36,6 +36,20 @@ class InvalidState(SessionError):
         self.state = state
 
 
+class TooFewPosesToFinish(SessionError):
+    """Finish asked for before the fit can work: the session keeps collecting."""
+
+    code = "too_few_poses"
+    status = 409
+
+    def __init__(self, done: int, needed: int) -> None:
+        super().__init__(
+            f"{done} poses so far: a fit needs at least {needed}, so the session keeps collecting",
+            hint=f"hold {needed - done} more pose(s) as prompted, then finish (or cancel)",
+        )
+        self.done, self.needed = done, needed
+
+
 class DeviceBusy(SessionError):
     """A live session already owns this device."""
 

@@ -33,6 +33,7 @@ from station.sessions.errors import (
     InvalidState,
     ReviewFailed,
     SessionNotFound,
+    TooFewPosesToFinish,
     UnknownProfile,
 )
 from station.sessions.plans import Plan, load_plan
@@ -458,6 +459,9 @@ class SessionManager:
         session = self.get(session_id)
         if session.state != "collecting":
             raise InvalidState("finish", session.state, ("collecting",))
+        done, needed = session.poses_for_fit()
+        if done < needed:
+            raise TooFewPosesToFinish(done, needed)  # nothing is lost: it keeps collecting
         session.request_finish()
         return session
 

@@ -244,6 +244,14 @@ class Session:
         with self.lock:
             return None if self.record is None else copy_json(self.record)
 
+    def poses_for_fit(self) -> tuple[int, int]:
+        """(still poses so far, the fewest the fit takes): finishing below it would fail."""
+        from station.sessions.phases.warmup import detector_config
+
+        with self.lock:
+            done = len(self.poses)
+        return done, int(detector_config(self).min_intervals)
+
     def request_finish(self) -> None:
         self.finish_requested.set()
 

@@ -37,6 +37,7 @@ def run(s: Session) -> None:
     early = max(0.5, 0.3 * hold)
     stop_at: float | None = None
     prim = s.streams[0]
+    pace = _Pace(prim.t_device or 0.0, len(s.poses))
     while True:
         if s.finish_requested.is_set() and stop_at is None:
             stop_at = -math.inf
@@ -55,12 +56,86 @@ def run(s: Session) -> None:
         with s.lock:
             changed = abs(h - s.progress["hold"]) >= 0.1 or (h == 0) != (s.progress["hold"] == 0)
             s.progress["hold"] = round(h, 3)
-        if changed:
+        if pace.update(s, prim.t_device or 0.0) or changed:
             s.publish_progress()
+        if stop_at is None:
+            _check_stuck(s, pace, prim.t_device or 0.0)
         if stop_at is None and seq.complete():
             # record a little more so the last interval ends cleanly offline
             stop_at = (prim.t_device or 0.0) + prim.window / prim.rate
     s.finish_recordings()
+
+
+#: device s without an accepted pose before the operator is told why and what to do
+STUCK_S = 30.0
+
+
+class _Pace:
+    """Time per pose so far (device clock) → time remaining; and when the last pose came."""
+
+    def __init__(self, t0: float, poses: int) -> None:
+        self.t0, self.poses0 = t0, poses
+        self.last_pose_t, self.last_poses = t0, poses
+        self.notified_at: float | None = None
+
+    def update(self, s: Session, t: float) -> bool:
+        with s.lock:
+            done, needed = s.progress.get("poses_done", 0), s.progress.get("poses_needed", 0)
+            n = len(s.poses)
+        if n != self.last_poses:
+            self.last_poses, self.last_pose_t, self.notified_at = n, t, None
+        got = n - self.poses0
+        per_pose = (t - self.t0) / got if got > 0 else s.plan.hold_s + 5.0
+        remaining = max(0, int(needed) - int(done)) * per_pose
+        with s.lock:
+            old = s.progress.get("remaining_s")
+            s.progress["remaining_s"] = round(remaining, 1)
+            s.progress["per_pose_s"] = round(per_pose, 2)
+            s.progress["collecting_s"] = round(t - self.t0, 1)
+        return old is None or abs(old - remaining) >= 1.0
+
+
+def _check_stuck(s: Session, pace: _Pace, t: float) -> None:
+    """No pose accepted for STUCK_S device s: say the likely cause and the way out."""
+    since = t - pace.last_pose_t
+    if since < STUCK_S or (pace.notified_at is not None and t - pace.notified_at < STUCK_S):
+        return
+    pace.notified_at = t
+    seq = s.sequencer
+    still = all(st.still for st in s.streams)
+    target = seq.prompt_target
+    live_g = s.live_view.get("gravity")
+    if still and target is not None and live_g is not None:
+        ang = float(np.degrees(np.arccos(np.clip(np.dot(target, live_g), -1.0, 1.0))))
+        if ang > s.plan.min_separation_deg:
+            reason = "wrong_orientation"
+            text = (
+                f"The device is still but {ang:.0f}° away from the asked pose: turn it as the "
+                "prompt says until the target lights up"
+            )
+        else:
+            reason = "too_close"
+            text = (
+                "The device is still at the asked pose but it is too close to an earlier one: "
+                f"turn at least {s.plan.min_separation_deg:g}° further"
+            )
+    else:
+        reason = "not_still"
+        text = (
+            f"The device does not stay still for {s.plan.hold_s:g} s: rest it on a firm surface "
+            "or hold it steadier, and let go of the cable"
+        )
+    done, needed = s.poses_for_fit()
+    way_out = (
+        f"; or finish now to fit the {done} poses so far"
+        if done >= needed
+        else f"; {needed - done} more pose(s) are needed before a fit is possible (or cancel)"
+    )
+    notice = {"reason": reason, "text": text + way_out, "since_s": round(since, 1)}
+    with s.lock:
+        if s.prompt is not None:
+            s.prompt["notice"] = notice
+    s.events.publish("stuck", notice, s.t_device)
 
 
 def advance(s: Session, stream: SensorStream, batch: SampleBatch, early: float) -> None:

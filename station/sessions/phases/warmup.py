@@ -25,6 +25,8 @@ if TYPE_CHECKING:
     from station.sessions.session import Session
 
 FIRST_SAMPLES = 32  # per stream, to measure its rate
+#: after this many restarts the operator is told the likely cause and what to do
+WARMUP_STUCK_RESTARTS = 3
 
 
 def detector_config(s: Session) -> Any:
@@ -214,10 +216,27 @@ def _restart(s: Session, stream: SensorStream) -> None:
     if stream.primary or len(s.streams) == 1:
         s.events.publish("warmup_restart", {"text": text}, s.t_device)
         s.publish_progress()
+        if stream.warm.restarts % WARMUP_STUCK_RESTARTS == 0:
+            _warmup_stuck(s, stream, held)
     # keep only what the next attempt can start from (the last windows)
     recent = SampleBatch.concat(stream.warm.chunks)
     keep = 4 * stream.window + 10_000
     stream.warm.chunks = [recent.part(slice(max(0, len(recent) - keep), None))]
+
+
+def _warmup_stuck(s: Session, stream: SensorStream, held: float) -> None:
+    n = stream.warm.restarts
+    text = (
+        f"The warm-up restarted {n} times (the last still stretch lasted {held:.1f} s of "
+        f"{s.plan.warmup_s:g} s). Likely cause: the device is touched, on a vibrating bench, "
+        "or its cable pulls on it. Put it down on a firm surface and let go; or cancel and "
+        "start with a shorter warm-up."
+    )
+    notice = {"reason": "warmup_restarts", "text": text, "restarts": n}
+    with s.lock:
+        if s.prompt is not None:
+            s.prompt["notice"] = notice
+    s.events.publish("warmup_stuck", notice, s.t_device)
 
 
 def _finish(s: Session, stream: SensorStream) -> None:
