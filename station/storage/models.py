@@ -13,6 +13,11 @@ from typing import Any
 from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Integer, String, Text
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
+from station.storage.values import COLUMNS
+
+#: what happened to a calibration on the device (DESIGN section 7), in no particular order
+OUTCOMES = ("verified", "written", "rolled_back", "not_written")
+
 
 def utcnow() -> datetime:
     return datetime.now(UTC)
@@ -67,7 +72,23 @@ class Calibration(Base):
     serial: Mapped[str] = mapped_column(String(200), default="", index=True)
     passed: Mapped[bool | None] = mapped_column(Boolean, nullable=True)
     record: Mapped[dict[str, Any]] = mapped_column(JSON)
-    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    created_at: Mapped[datetime] = mapped_column(
+        DateTime(timezone=True), default=utcnow, index=True
+    )
+    # revision 0002: what reached the device, and what the line dashboard groups by
+    outcome: Mapped[str] = mapped_column(
+        String(16), default="not_written", server_default="not_written", index=True
+    )
+    outcome_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    product: Mapped[str] = mapped_column(String(100), default="", server_default="", index=True)
+    station_id: Mapped[str] = mapped_column(String(200), default="", server_default="", index=True)
+    imu: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    software_version: Mapped[str] = mapped_column(String(50), default="", server_default="")
+    # + one nullable float column per station.storage.values key (v_acc_scale_s_x, ...)
+
+
+for _column in COLUMNS.values():
+    setattr(Calibration, _column, mapped_column(_column, Float, nullable=True))
 
 
 class ParamWrite(Base):

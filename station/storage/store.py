@@ -25,7 +25,8 @@ from sqlalchemy.pool import StaticPool
 
 from station.errors import StationError
 from station.states import TERMINAL
-from station.storage.models import Calibration, Device, ParamWrite, SessionRow, utcnow
+from station.storage.models import OUTCOMES, Calibration, Device, ParamWrite, SessionRow, utcnow
+from station.storage.values import COLUMNS, record_values
 
 MIGRATIONS = Path(__file__).resolve().parent / "migrations"
 
@@ -344,34 +345,62 @@ class Store:
         *,
         passed: bool | None = None,
         device_id: int | None = None,
+        outcome: str = "not_written",
+        product: str | None = None,
+        station_id: str | None = None,
     ) -> int:
         """Store a record (DESIGN section 3); returns its id.
 
         ``passed`` defaults to the record's ``review.pass`` (or ``pass``) when present.
+        ``outcome`` (DESIGN section 7) starts ``not_written``: the session moves it on
+        with :meth:`set_outcome` / :meth:`set_session_outcome` as it writes and verifies.
+        ``product`` defaults to the record's ``product`` (or ``session.product``),
+        ``station_id`` to the session's station.
         """
+        from station import __version__
+
         if not isinstance(record, Mapping):
             raise StorageError("a calibration record must be a JSON object")
+        _check_outcome(outcome)
         safe = json_safe(record)
         json.dumps(safe, allow_nan=False)  # fail here, not inside the database driver
         if passed is None:
             review = safe.get("review") if isinstance(safe.get("review"), dict) else {}
             value = review.get("pass", safe.get("pass"))
             passed = value if isinstance(value, bool) else None
+        meta = safe.get("session") if isinstance(safe.get("session"), dict) else {}
+        sensor = safe.get("sensor") if isinstance(safe.get("sensor"), dict) else {}
+        if product is None:
+            product = str(safe.get("product") or meta.get("product") or "")
+        instance = sensor.get("instance")
+        values = {COLUMNS[k]: v for k, v in record_values(safe).items()}
 
         def fn(s: Session) -> int:
             dev = device_id
-            if dev is None and session_id is not None:
+            station = station_id
+            if session_id is not None:
                 row = s.get(SessionRow, session_id)
                 if row is None:
                     raise StorageError(f"no session {session_id!r} in the database")
-                dev = row.device_id
+                dev = row.device_id if dev is None else dev
+                station = row.station_id if station is None else station
+            now = utcnow()
             cal = Calibration(
                 session_id=session_id,
                 device_id=dev,
                 serial=serial or "",
                 passed=passed,
                 record=safe,
-                created_at=utcnow(),
+                created_at=now,
+                outcome=outcome,
+                outcome_at=now,
+                product=(product or "")[:100],
+                station_id=(station or str(meta.get("station_id") or ""))[:200],
+                imu=instance
+                if isinstance(instance, int) and not isinstance(instance, bool)
+                else None,
+                software_version=__version__,
+                **values,
             )
             s.add(cal)
             s.flush()
@@ -379,10 +408,50 @@ class Store:
 
         return self._run("store the calibration", fn)
 
+    def set_outcome(self, calibration_id: int, outcome: str) -> None:
+        """Set what happened on the device to one stored calibration (DESIGN section 7):
+        ``verified`` | ``written`` | ``rolled_back`` | ``not_written``."""
+        _check_outcome(outcome)
+
+        def fn(s: Session) -> None:
+            result = s.execute(
+                update(Calibration)
+                .where(Calibration.id == calibration_id)
+                .values(outcome=outcome, outcome_at=utcnow())
+            )
+            if result.rowcount == 0:
+                raise StorageError(f"no calibration {calibration_id!r} in the database")
+
+        self._run(f"set the outcome of calibration {calibration_id}", fn)
+
+    def set_session_outcome(self, session_id: str, outcome: str) -> int:
+        """Set the outcome of every calibration of a session (one per IMU: writes are
+        all-or-nothing, DESIGN section 9). Returns how many rows changed."""
+        _check_outcome(outcome)
+
+        def fn(s: Session) -> int:
+            result = s.execute(
+                update(Calibration)
+                .where(Calibration.session_id == session_id)
+                .values(outcome=outcome, outcome_at=utcnow())
+            )
+            return int(result.rowcount or 0)
+
+        return self._run(f"set the outcome of session {session_id}", fn)
+
     def list_calibrations(
-        self, serial: str | None = None, *, session_id: str | None = None, limit: int = 100
+        self,
+        serial: str | None = None,
+        *,
+        session_id: str | None = None,
+        limit: int = 100,
+        outcome: str | None = None,
+        product: str | None = None,
+        station_id: str | None = None,
     ) -> list[dict[str, Any]]:
-        """Summaries (no record body), newest first."""
+        """Summaries (no record body), newest first; each filter is an exact match."""
+        if outcome is not None:
+            _check_outcome(outcome)
 
         def fn(s: Session) -> list[dict[str, Any]]:
             q = select(Calibration).order_by(Calibration.created_at.desc(), Calibration.id.desc())
@@ -390,6 +459,12 @@ class Store:
                 q = q.where(Calibration.serial == serial)
             if session_id:
                 q = q.where(Calibration.session_id == session_id)
+            if outcome:
+                q = q.where(Calibration.outcome == outcome)
+            if product:
+                q = q.where(Calibration.product == product)
+            if station_id:
+                q = q.where(Calibration.station_id == station_id)
             return [_calibration_dict(r, with_record=False) for r in s.scalars(q.limit(limit))]
 
         return self._run("list calibrations", fn)
@@ -444,6 +519,13 @@ class Store:
         return self._run("list parameter writes", fn)
 
 
+def _check_outcome(outcome: str) -> None:
+    if outcome not in OUTCOMES:
+        raise StorageError(
+            f"unknown calibration outcome {outcome!r}", hint=f"one of {', '.join(OUTCOMES)}"
+        )
+
+
 def _one_line(exc: BaseException | None) -> str:
     return " ".join(str(exc).split())
 
@@ -495,6 +577,12 @@ def _calibration_dict(r: Calibration, *, with_record: bool) -> dict[str, Any]:
         "device_id": r.device_id,
         "serial": r.serial,
         "pass": r.passed,
+        "outcome": r.outcome,
+        "outcome_at": _iso(r.outcome_at),
+        "product": r.product,
+        "station_id": r.station_id,
+        "imu": r.imu,
+        "software_version": r.software_version,
         "created_at": _iso(r.created_at),
     }
     record = r.record or {}

@@ -11,11 +11,14 @@ from alembic.migration import MigrationContext
 from service_fakes import make_record
 
 from station.storage import INTERRUPTED_ERROR, StorageError, Store
-from station.storage.models import Base
+from station.storage.models import OUTCOMES, Base
+from station.storage.values import COLUMNS
+
+HEAD = "0002"
 
 
 def test_migrates_to_head_and_models_match_migrations(store: Store) -> None:
-    assert store.schema_revision() == "0001"
+    assert store.schema_revision() == HEAD
     with store.engine.connect() as conn:
         diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
     assert diff == [], f"models and migrations disagree: {diff}"
@@ -26,7 +29,7 @@ def test_reopen_is_idempotent(db_url: str) -> None:
     dev = a.upsert_device("SIM-1", "sim")
     a.close()
     b = Store(db_url)  # second migration run: nothing to do, data kept
-    assert b.schema_revision() == "0001"
+    assert b.schema_revision() == HEAD
     assert b.get_device(dev)["unique_id"] == "SIM-1"
     b.close()
 
@@ -155,3 +158,92 @@ def test_bad_urls_are_typed_errors(tmp_path: Path) -> None:
     with pytest.raises(StorageError, match="cannot open the database") as info:
         Store("postgresql+psycopg://nobody@127.0.0.1:1/none?connect_timeout=2")
     assert "STATION_DATABASE_URL" in (info.value.hint or "")
+
+
+def test_outcome_starts_not_written_and_is_set_and_filtered(store: Store) -> None:
+    dev = store.upsert_device("SIM-O", "sim")
+    store.create_session("s-o", dev, station_id="bench-7")
+    store.create_session("s-p", dev, station_id="bench-7")
+    rec = {**make_record(5), "sensor": {"instance": 1, "device_id": 77, "kind": "accel"}}
+    a = store.save_calibration("s-o", "DUT-O", {**rec, "product": "sim-imu"}, passed=True)
+    b = store.save_calibration("s-o", "DUT-O", rec, passed=True)
+    c = store.save_calibration("s-p", "DUT-P", rec, passed=False)
+    row = store.get_calibration(a)
+    assert row["outcome"] == "not_written", "a fit alone never reached the device"
+    assert row["product"] == "sim-imu" and row["station_id"] == "bench-7" and row["imu"] == 1
+    assert row["software_version"]
+    assert store.set_session_outcome("s-o", "written") == 2
+    store.set_outcome(a, "verified")
+    store.set_outcome(c, "rolled_back")
+    assert {r["id"]: r["outcome"] for r in store.list_calibrations()} == {
+        a: "verified",
+        b: "written",
+        c: "rolled_back",
+    }
+    assert [r["id"] for r in store.list_calibrations(outcome="verified")] == [a]
+    assert [r["id"] for r in store.list_calibrations(outcome="rolled_back")] == [c]
+    assert store.list_calibrations(outcome="not_written") == []
+    assert [r["id"] for r in store.list_calibrations(product="sim-imu")] == [a]
+    assert len(store.list_calibrations(station_id="bench-7")) == 3
+    with pytest.raises(StorageError, match="unknown calibration outcome"):
+        store.set_outcome(a, "PASS")
+    with pytest.raises(StorageError, match="no calibration"):
+        store.set_outcome(99999, "verified")
+    with pytest.raises(StorageError, match="unknown calibration outcome"):
+        store.list_calibrations(outcome="maybe")
+    assert set(OUTCOMES) == {"verified", "written", "rolled_back", "not_written"}
+
+
+def test_values_columns_hold_the_record_numbers(store: Store) -> None:
+    rec = make_record(8)
+    cid = store.save_calibration(None, "DUT-V", rec)
+    with store.engine.connect() as conn:
+        row = conn.exec_driver_sql(
+            f"SELECT {COLUMNS['accelerometer.scale.s_y']}, {COLUMNS['gyroscope.misalignment.g_yx']},"
+            f" {COLUMNS['gyroscope.std.bias.b_z']}, {COLUMNS['accelerometer.residual_rms']}"
+            f" FROM calibrations WHERE id = {cid}"
+        ).one()
+    assert row[0] == pytest.approx(rec["accelerometer"]["scale"][1])
+    assert row[1] == pytest.approx(rec["gyroscope"]["misalignment"][5])
+    assert row[2] == pytest.approx(rec["gyroscope"]["std"]["bias"][2])
+    assert row[3] == pytest.approx(rec["accelerometer"]["residual_rms"])
+
+
+def test_upgrade_from_0001_backfills(tmp_path: Path) -> None:
+    """A database of revision 0001 with a stored calibration migrates to head: the
+    row keeps its record, becomes not_written and gets its values and station."""
+    from alembic import command
+    from alembic.config import Config
+
+    from station.storage.store import MIGRATIONS
+
+    url = f"sqlite:///{tmp_path / 'old.db'}"
+    old = Store(url, migrate=False)
+    cfg = Config()
+    cfg.set_main_option("script_location", str(MIGRATIONS))
+    with old.engine.begin() as conn:
+        cfg.attributes["connection"] = conn
+        command.upgrade(cfg, "0001")
+        conn.exec_driver_sql(
+            "INSERT INTO sessions (id, state, operator, station_id, device_string, plan, serial,"
+            " recording_path, created_at, updated_at) VALUES ('s-old', 'done', '', 'bench-old',"
+            " '', '', 'DUT-OLD', '', '2026-01-01 00:00:00', '2026-01-01 00:00:00')"
+        )
+        import json
+
+        conn.exec_driver_sql(
+            "INSERT INTO calibrations (session_id, serial, passed, record, created_at)"
+            " VALUES ('s-old', 'DUT-OLD', 1, ?, '2026-01-01 00:00:00')",
+            (json.dumps(make_record(2)),),
+        )
+    old.close()
+    new = Store(url)
+    assert new.schema_revision() == HEAD
+    (row,) = new.list_calibrations()
+    assert row["outcome"] == "not_written" and row["station_id"] == "bench-old"
+    with new.engine.connect() as conn:
+        scale = conn.exec_driver_sql(
+            f"SELECT {COLUMNS['accelerometer.scale.s_x']} FROM calibrations"
+        ).scalar()
+    assert scale == pytest.approx(make_record(2)["accelerometer"]["scale"][0])
+    new.close()
