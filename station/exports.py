@@ -21,6 +21,13 @@ exported unchanged; else the session's fit of that restricted model
 (``target.stored_model``) when present; else values derived from the full
 model by dropping what the firmware cannot hold (misalignment, gyro scale).
 The file says which in a comment. The device's raw units must be SI for those two formats.
+
+Every export of a stored row says what happened on the device (its ``outcome``,
+DESIGN section 7) in its header: a comment block in ``.parm`` / ``.params``
+(a ``# WARNING`` line when the calibration was not verified on the device), an
+``export`` object first in the JSON, and — ``.calib`` holding numbers only —
+``-NOT-VERIFIED`` in its file name; ``Export.outcome`` lets the HTTP layer add
+an ``X-Calibration-Outcome`` header too.
 """
 
 from __future__ import annotations
@@ -58,6 +65,36 @@ class Export:
     content: str
     media_type: str
     filename: str
+    #: the stored row's outcome (None: the row did not say)
+    outcome: str | None = None
+
+
+#: what each outcome means, for the header of a file
+OUTCOME_TEXT = {
+    "verified": "written to the device, read back and verified",
+    "written": "written to the device and read back, NOT verified",
+    "rolled_back": "NOT on the device: the write failed and the old values were put back",
+    "not_written": "NOT on the device: fitted only (never written)",
+}
+
+
+def outcome_lines(meta: Mapping[str, Any]) -> list[str]:
+    """Header lines (without ``#``) saying what reached the device and the spec verdict."""
+    outcome = meta.get("outcome")
+    if outcome is None:
+        return []
+    passed = meta.get("pass")
+    verdict = "none" if passed is None else ("PASS" if passed else "FAIL")
+    lines = [
+        f"outcome: {outcome} ({OUTCOME_TEXT.get(str(outcome), 'unknown outcome')})",
+        f"spec verdict: {verdict} (the fit met the limits; says nothing about the device)",
+    ]
+    if outcome != "verified":
+        lines.append(
+            "WARNING: this calibration was NOT verified on the device; "
+            "do not treat these values as the device's"
+        )
+    return lines
 
 
 # ----------------------------------------------------------------- helpers
@@ -208,9 +245,10 @@ def _offset_scale_correction(model: Mapping[str, Any]) -> Correction:
 
 def _header(record: Mapping[str, Any], meta: Mapping[str, Any], notes: list[str]) -> list[str]:
     lines = ["# IMU calibration exported by the calibration station"]
-    for key in ("serial", "created_at", "session", "id"):
+    for key in ("serial", "created_at", "session", "id", "product"):
         if meta.get(key) not in (None, ""):
             lines.append(f"# {key}: {meta[key]}")
+    lines += [f"# {line}" for line in outcome_lines(meta)]
     acc = record.get("accelerometer") or {}
     if isinstance(acc, Mapping) and acc.get("residual_rms") is not None:
         lines.append(f"# accelerometer residual rms (full model): {acc['residual_rms']} m/s^2")
@@ -303,18 +341,30 @@ def export_calibration(
         "serial": stored.get("serial"),
         "created_at": stored.get("created_at"),
         "session": stored.get("session"),
+        "product": stored.get("product"),
+        "outcome": stored.get("outcome"),
+        "pass": stored.get("pass"),
     }
+    outcome = meta["outcome"]
     base = safe_filename(f"{stored.get('serial') or 'calibration'}-{stored.get('id', '')}")
     if fmt == "json":
-        body = json.dumps(record, indent=2, sort_keys=False, allow_nan=False) + "\n"
-        return Export(body, "application/json", f"{base}.json")
+        body_obj: Any = record
+        if outcome is not None:  # the header first, then the record unchanged
+            header = {"outcome": outcome, "pass": meta["pass"], "notes": outcome_lines(meta)}
+            body_obj = {"export": header, **{k: v for k, v in record.items() if k != "export"}}
+        body = json.dumps(body_obj, indent=2, sort_keys=False, allow_nan=False) + "\n"
+        return Export(body, "application/json", f"{base}.json", outcome)
     if fmt in ("ardupilot", "ardupilot-mavproxy"):
         body = render_ardupilot(record, meta, mavproxy=fmt.endswith("mavproxy"), imu=imu)
-        return Export(body, "text/plain; charset=utf-8", f"{base}.parm")
+        return Export(body, "text/plain; charset=utf-8", f"{base}.parm", outcome)
     if fmt == "px4":
         body = render_px4(record, meta, slot=imu - 1)
-        return Export(body, "text/plain; charset=utf-8", f"{base}.params")
+        return Export(body, "text/plain; charset=utf-8", f"{base}.params", outcome)
     short = "acc" if sensor == "accelerometer" else "gyro"
+    flag = "" if outcome in (None, "verified") else "-NOT-VERIFIED"
     return Export(
-        render_imutk(record, sensor), "text/plain; charset=utf-8", f"{base}-{short}.calib"
+        render_imutk(record, sensor),
+        "text/plain; charset=utf-8",
+        f"{base}-{short}{flag}.calib",
+        outcome,
     )
