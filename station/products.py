@@ -136,10 +136,7 @@ def check_name(key: str, kind: str) -> str:
     parts = key.split(".")
     if parts[-1] == "residual_rms":
         return f"{parts[0]} residual RMS"
-    if parts[1] == "std":
-        text = f"1σ of {parts[0]} {parts[2]} {parts[3]}"
-    else:
-        text = " ".join(parts)
+    text = f"1σ of {parts[0]} {parts[2]} {parts[3]}" if parts[1] == "std" else " ".join(parts)
     return f"IMU agreement: {text}" if kind == "agreement" else text
 
 
@@ -359,9 +356,7 @@ def _passes(value: float | None, low: float | None, high: float | None) -> bool:
         return False
     if low is not None and value < low - LIMIT_RTOL * max(1.0, abs(low)):
         return False
-    if high is not None and value > high + LIMIT_RTOL * max(1.0, abs(high)):
-        return False
-    return True
+    return not (high is not None and value > high + LIMIT_RTOL * max(1.0, abs(high)))
 
 
 def _instance(record: Mapping[str, Any], index: int) -> int:
