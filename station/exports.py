@@ -25,9 +25,9 @@ The file says which in a comment. The device's raw units must be SI for those tw
 Every export of a stored row says what happened on the device (its ``outcome``,
 DESIGN section 7) in its header: a comment block in ``.parm`` / ``.params``
 (a ``# WARNING`` line when the calibration was not verified on the device), an
-``export`` object first in the JSON, and — ``.calib`` holding numbers only —
-``-NOT-VERIFIED`` in its file name; ``Export.outcome`` lets the HTTP layer add
-an ``X-Calibration-Outcome`` header too.
+``export`` object first in the JSON; ``.calib`` holds numbers only (imu_tk reads
+21 numbers), so for it — and every format — ``Export.outcome`` lets the HTTP
+layer send an ``X-Calibration-Outcome`` header.
 """
 
 from __future__ import annotations
@@ -361,10 +361,6 @@ def export_calibration(
         body = render_px4(record, meta, slot=imu - 1)
         return Export(body, "text/plain; charset=utf-8", f"{base}.params", outcome)
     short = "acc" if sensor == "accelerometer" else "gyro"
-    flag = "" if outcome in (None, "verified") else "-NOT-VERIFIED"
     return Export(
-        render_imutk(record, sensor),
-        "text/plain; charset=utf-8",
-        f"{base}-{short}{flag}.calib",
-        outcome,
+        render_imutk(record, sensor), "text/plain; charset=utf-8", f"{base}-{short}.calib", outcome
     )

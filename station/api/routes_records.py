@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Path, Query, Request
-from fastapi.responses import JSONResponse, PlainTextResponse, Response
+from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from station import __version__
@@ -13,7 +13,8 @@ from station.api.catalog import discover_ports, load_device_profiles, load_plans
 from station.api.errors import ApiError, responses
 from station.api.models import CalibrationOut, CalibrationSummary, DevicesOut, Health, PlanOut
 from station.api.services import Services, get_services
-from station.exports import export_calibration
+from station.exports import export_calibration, safe_filename
+from station.reports import certificate_data, render_html, render_pdf
 from station.storage import TERMINAL_STATES
 
 router = APIRouter()
@@ -44,8 +45,22 @@ def list_calibrations(
     serial: Annotated[str | None, Query(max_length=200)] = None,
     session: Annotated[str | None, Query(max_length=64)] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    outcome: Annotated[
+        Literal["verified", "written", "rolled_back", "not_written"] | None,
+        Query(description="what reached the device (DESIGN section 7)"),
+    ] = None,
+    product: Annotated[str | None, Query(max_length=100)] = None,
+    station: Annotated[str | None, Query(max_length=200)] = None,
 ) -> list[dict[str, Any]]:
-    return svc.require_store().list_calibrations(serial or None, session_id=session, limit=limit)
+    """Each row has ``pass`` (the spec verdict) and ``outcome`` (what reached the device)."""
+    return svc.require_store().list_calibrations(
+        serial or None,
+        session_id=session,
+        limit=limit,
+        outcome=outcome,
+        product=product or None,
+        station_id=station or None,
+    )
 
 
 @router.get(
@@ -78,11 +93,36 @@ def export(
     """``ardupilot``: Mission Planner ``NAME,VALUE``; ``ardupilot-mavproxy``: ``NAME VALUE``;
     ``px4``: QGroundControl ``.params``; ``imutk``: ``.calib`` of one ``sensor``."""
     out = export_calibration(_calibration(svc, calibration_id), format, sensor=sensor, imu=imu)
-    return Response(
-        out.content,
-        media_type=out.media_type,
-        headers={"Content-Disposition": f'attachment; filename="{out.filename}"'},
+    headers = {"Content-Disposition": f'attachment; filename="{out.filename}"'}
+    if out.outcome:
+        headers["X-Calibration-Outcome"] = out.outcome
+    return Response(out.content, media_type=out.media_type, headers=headers)
+
+
+@router.get(
+    "/api/calibrations/{calibration_id}/report",
+    response_class=HTMLResponse,
+    responses={200: {"content": {"text/html": {}, "application/pdf": {}}}} | responses(404),
+    tags=["calibrations"],
+    summary="the unit's calibration certificate (printable HTML, or PDF)",
+)
+def report(
+    calibration_id: CalId,
+    svc: Svc,
+    format: Annotated[Literal["html", "pdf"], Query()] = "html",
+) -> Response:
+    """Serial, product, station, operator, firmware, software version, recording
+    SHA-256, parameters ± 1σ, the product's checks with both limits, the outcome,
+    residual plots and the date. ``format=pdf`` for the PDF (reportlab)."""
+    data = certificate_data(
+        svc.require_store(), calibration_id, products_dir=svc.settings.configs_dir / "products"
     )
+    headers = {"X-Calibration-Outcome": str(data["outcome"])}
+    if format == "pdf":
+        name = safe_filename(f"certificate-{data['serial'] or 'unit'}-{calibration_id}")
+        headers["Content-Disposition"] = f'inline; filename="{name}.pdf"'
+        return Response(render_pdf(data), media_type="application/pdf", headers=headers)
+    return HTMLResponse(render_html(data), headers=headers)
 
 
 @router.get("/api/devices", response_model=DevicesOut, tags=["devices"])
