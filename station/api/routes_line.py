@@ -1,0 +1,147 @@
+"""The line dashboard's JSON (``/api/line/...``) and its page (``/line``).
+
+Every query reads the station's database; on a shared PostgreSQL database that
+is every station of the line (``station`` filters one). Product limits come
+from ``configs/products`` so distributions and control charts can be drawn
+against the spec.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path as FsPath
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Depends, Query
+from fastapi.responses import FileResponse, HTMLResponse, Response
+
+from station.api.errors import responses
+from station.api.services import Services, get_services
+from station.products import ProductError, check_name, load_products
+from station.storage.line import (
+    LineFilter,
+    control_chart,
+    distribution,
+    line_summary,
+    line_yield,
+)
+from station.storage.values import unit_of
+
+router = APIRouter()
+Svc = Annotated[Services, Depends(get_services)]
+Days = Annotated[float, Query(gt=0, le=3660, description="the last N days")]
+Product = Annotated[str | None, Query(max_length=100)]
+Station = Annotated[str | None, Query(max_length=200)]
+Outcome = Annotated[Literal["verified", "written", "rolled_back", "not_written"] | None, Query()]
+Key = Annotated[str, Query(max_length=80, description="e.g. accelerometer.scale.s_x")]
+
+
+def _filter(
+    days: float, product: str | None, station: str | None, outcome: str | None
+) -> LineFilter:
+    return LineFilter(days=days, product=product or None, station=station or None, outcome=outcome)
+
+
+def _products(svc: Services) -> dict[str, Any]:
+    try:
+        return load_products(svc.settings.configs_dir / "products")
+    except ProductError:
+        return {}
+
+
+def _spec(
+    svc: Services, key: str, product: str | None, products_seen: list[str]
+) -> dict[str, Any] | None:
+    """The product's limit on ``key`` (the filter's product, else the only one seen)."""
+    name = product or (products_seen[0] if len(products_seen) == 1 else None)
+    prod = _products(svc).get(name) if name else None
+    lim = prod.limit_of(key) if prod is not None else None
+    if lim is None:
+        return None
+    return {"product": name, "low": lim.low, "high": lim.high}
+
+
+@router.get("/api/line/summary", tags=["line"], summary="products, stations and keys on the line")
+def summary(
+    svc: Svc, days: Days = 30, product: Product = None, station: Station = None
+) -> dict[str, Any]:
+    out = line_summary(svc.require_store(), _filter(days, product, station, None))
+    out["names"] = {k: check_name(k, "parameter") for k in out["keys"]}
+    out["spec_products"] = sorted(_products(svc))
+    return out
+
+
+@router.get(
+    "/api/line/yield",
+    tags=["line"],
+    responses=responses(422),
+    summary="yield by day, product and/or station",
+)
+def yield_(
+    svc: Svc,
+    by: Annotated[
+        str, Query(max_length=40, description="comma list of day, product, station")
+    ] = "day",
+    days: Days = 30,
+    product: Product = None,
+    station: Station = None,
+) -> dict[str, Any]:
+    """yield = calibrations verified on the device AND passing the spec / all calibrations."""
+    dims = [d.strip() for d in by.split(",") if d.strip()]
+    rows = line_yield(svc.require_store(), dims, _filter(days, product, station, None))
+    return {"by": dims, "rows": rows}
+
+
+@router.get(
+    "/api/line/distribution",
+    tags=["line"],
+    responses=responses(422),
+    summary="distribution of one parameter across units, with the spec limits",
+)
+def dist(
+    svc: Svc,
+    key: Key,
+    days: Days = 30,
+    product: Product = None,
+    station: Station = None,
+    outcome: Outcome = None,
+    bins: Annotated[int, Query(ge=1, le=500)] = 30,
+) -> dict[str, Any]:
+    store = svc.require_store()
+    flt = _filter(days, product, station, outcome)
+    out = distribution(store, key, flt, bins)
+    out["name"], out["unit"] = check_name(key, "parameter"), unit_of(key)
+    seen = line_summary(store, flt)["products"] if not product else [product]
+    out["spec"] = _spec(svc, key, product, seen)
+    return out
+
+
+@router.get(
+    "/api/line/control",
+    tags=["line"],
+    responses=responses(422),
+    summary="control chart (x̄, 3σ limits, drift) of one parameter",
+)
+def control(
+    svc: Svc,
+    key: Key,
+    days: Days = 30,
+    product: Product = None,
+    station: Station = None,
+    outcome: Outcome = None,
+    by: Literal["day", "station", "product"] = "day",
+) -> dict[str, Any]:
+    store = svc.require_store()
+    flt = _filter(days, product, station, outcome)
+    out = control_chart(store, key, flt, by)
+    out["name"], out["unit"] = check_name(key, "parameter"), unit_of(key)
+    seen = line_summary(store, flt)["products"] if not product else [product]
+    out["spec"] = _spec(svc, key, product, seen)
+    return out
+
+
+@router.get("/line", include_in_schema=False)
+def page(svc: Svc) -> Response:
+    index = FsPath(svc.settings.web_dir) / "line.html"
+    if index.is_file():
+        return FileResponse(index, media_type="text/html; charset=utf-8")
+    return HTMLResponse("<!doctype html><title>Line</title><p>web/line.html is not installed.</p>")
