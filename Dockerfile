@@ -9,7 +9,9 @@
 # shared database and finds its interrupted sessions after a restart (the
 # container's hostname changes on every run). STATION_DATABASE_URL may point
 # at PostgreSQL (postgresql+psycopg://user:pass@host/db); the default is SQLite
-# in the /data volume, beside the session recordings.
+# in the /data volume, beside the session recordings. Line events: set
+# STATION_WEBHOOK_URL (signed with STATION_TOKEN) and/or STATION_MQTT_URL; their
+# queues live in /data/outbox, so events survive a container restart.
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -26,11 +28,19 @@ RUN useradd --system --create-home --uid 10001 --user-group station \
     && mkdir -p /data /app \
     && chown station:station /data
 
-# the package first (cached while only configs/web change)
+# dependencies first, at the exact versions and hashes of requirements.lock (the
+# set CI tests; see docs/line.md to update it): cached while only the code changes.
+# The lock is universal (uv pip compile --universal): its markers pick Linux wheels.
+COPY requirements.lock /tmp/requirements.lock
+RUN pip install --quiet "pip==26.3.1" \
+    && pip install --quiet --require-hashes -r /tmp/requirements.lock \
+    && rm /tmp/requirements.lock
+
+# then the station itself, resolving nothing again (everything is pinned above)
 COPY pyproject.toml README.md /src/
 COPY station /src/station
 COPY drivers /src/drivers
-RUN pip install /src && rm -rf /src
+RUN pip install --quiet --no-deps /src && rm -rf /src
 
 COPY configs /app/configs
 COPY web /app/web

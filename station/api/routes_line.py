@@ -23,6 +23,7 @@ from station.storage.line import (
     distribution,
     line_summary,
     line_yield,
+    products_seen,
 )
 from station.storage.values import unit_of
 
@@ -110,7 +111,7 @@ def dist(
     flt = _filter(days, product, station, outcome)
     out = distribution(store, key, flt, bins)
     out["name"], out["unit"] = check_name(key, "parameter"), unit_of(key)
-    seen = line_summary(store, flt)["products"] if not product else [product]
+    seen = products_seen(store, flt) if not product else [product]
     out["spec"] = _spec(svc, key, product, seen)
     return out
 
@@ -134,7 +135,7 @@ def control(
     flt = _filter(days, product, station, outcome)
     out = control_chart(store, key, flt, by)
     out["name"], out["unit"] = check_name(key, "parameter"), unit_of(key)
-    seen = line_summary(store, flt)["products"] if not product else [product]
+    seen = products_seen(store, flt) if not product else [product]
     out["spec"] = _spec(svc, key, product, seen)
     return out
 

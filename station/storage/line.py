@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import Date, Integer, and_, case, cast, distinct, func, select
+from sqlalchemy import Date, Integer, and_, case, cast, func, select
 from sqlalchemy.sql import ColumnElement
 
 from station.errors import InputError
@@ -116,6 +116,7 @@ def line_yield(
     one = lambda cond: func.sum(case((cond, 1), else_=0))  # noqa: E731
     verified = c.outcome == "verified"
     labels = [col.label(name) for name, col in dims]
+    group = [col for _, col in dims]
     q = select(
         *labels,
         func.count(c.id).label("total"),
@@ -123,17 +124,23 @@ def line_yield(
         one(verified).label("verified"),
         one(and_(verified, c.passed.is_(True))).label("verified_passed"),
         one(c.outcome == "rolled_back").label("rolled_back"),
-        func.count(distinct(c.serial)).label("units"),
     ).where(*flt.where())
+    # distinct serials per group from a DISTINCT subquery: both hash-aggregate, where a
+    # count(DISTINCT ...) would sort every row (seconds over 100 000 rows)
+    pairs = select(*labels, c.serial.label("serial")).where(*flt.where()).distinct().subquery()
+    q_units = select(*[pairs.c[name] for name, _ in dims], func.count().label("units"))
     if labels:
-        q = q.group_by(*[col for _, col in dims]).order_by(*[col for _, col in dims])
+        q = q.group_by(*group).order_by(*group)
+        q_units = q_units.group_by(*[pairs.c[name] for name, _ in dims])
 
     def fn(s: Any) -> list[dict[str, Any]]:
+        units = {tuple(r[:-1]): int(r[-1]) for r in s.execute(q_units)}
         rows = []
         for r in s.execute(q):
             m = r._mapping
             total = int(m["total"] or 0)
             row = {name: _text(m[name]) for name, _ in dims}
+            m = {**m, "units": units.get(tuple(m[name] for name, _ in dims), 0)}
             row.update(
                 total=total,
                 passed=int(m["passed"] or 0),
@@ -292,29 +299,43 @@ def control_chart(
 
 
 def line_summary(store: Any, flt: LineFilter | None = None) -> dict[str, Any]:
-    """What the dashboard can filter on: products, stations, keys, count, time span."""
+    """What the dashboard can filter on: products, stations, keys, count, time span
+    (one grouped scan)."""
     flt = flt or LineFilter()
     c = Calibration
-    where = flt.where()
+    q = (
+        select(
+            c.product,
+            c.station_id,
+            func.count(c.id),
+            func.min(c.created_at),
+            func.max(c.created_at),
+        )
+        .where(*flt.where())
+        .group_by(c.product, c.station_id)
+    )
 
     def fn(s: Any) -> dict[str, Any]:
-        products = list(s.scalars(select(c.product).where(*where).distinct().order_by(c.product)))
-        stations = list(
-            s.scalars(select(c.station_id).where(*where).distinct().order_by(c.station_id))
-        )
-        n, first, last = s.execute(
-            select(func.count(c.id), func.min(c.created_at), func.max(c.created_at)).where(*where)
-        ).one()
+        rows = s.execute(q).all()
+        firsts = [r[3] for r in rows if r[3] is not None]
+        lasts = [r[4] for r in rows if r[4] is not None]
         return {
-            "count": int(n or 0),
-            "first": None if first is None else _text(first),
-            "last": None if last is None else _text(last),
-            "products": products,
-            "stations": stations,
+            "count": int(sum(r[2] for r in rows)),
+            "first": _text(min(firsts)) if firsts else None,
+            "last": _text(max(lasts)) if lasts else None,
+            "products": sorted({r[0] for r in rows}),
+            "stations": sorted({r[1] for r in rows}),
             "keys": list(VALUE_KEYS),
         }
 
     return store._run("summarise the line", fn)
+
+
+def products_seen(store: Any, flt: LineFilter | None = None) -> list[str]:
+    """The products of the calibrations a filter selects."""
+    flt = flt or LineFilter()
+    q = select(Calibration.product).where(*flt.where()).distinct()
+    return store._run("list the line's products", lambda s: sorted(s.scalars(q)))
 
 
 __all__ = [
@@ -325,6 +346,7 @@ __all__ = [
     "distribution",
     "line_summary",
     "line_yield",
+    "products_seen",
 ]
 
 
