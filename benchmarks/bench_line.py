@@ -33,6 +33,7 @@ from station.storage.line import (
     line_summary,
     line_yield,
 )
+from station.storage.rollup import rebuild
 
 PG = os.environ.get("STATION_TEST_PG", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
 
@@ -79,9 +80,7 @@ def _template() -> dict:
         "poses": poses,
         "motions": [{"from": k, "to": k + 1, "gyro_residual_rad": 0.002} for k in range(7)],
         "noise": {
-            s: {
-                "allan": {"tau_s": taus.tolist(), "adev": rng.uniform(1e-4, 1e-2, (8, 3)).tolist()}
-            }
+            s: {"allan": {"tau_s": taus.tolist(), "adev": rng.uniform(1e-4, 1e-2, (8, 3)).tolist()}}
             for s in ("accelerometer", "gyroscope")
         },
         "review": {
@@ -153,6 +152,10 @@ def main() -> None:
         t0 = time.perf_counter()
         _fill(store, args.n, _template())
         fill_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        with store.engine.begin() as conn:  # what the stations keep in step on every save
+            rebuild(conn)
+        rollup_s = time.perf_counter() - t0
         with store.engine.begin() as conn:
             conn.execute(text("ANALYZE calibrations"))
             size = conn.execute(text("SELECT pg_total_relation_size('calibrations')")).scalar()

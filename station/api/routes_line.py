@@ -85,10 +85,14 @@ def yield_(
     days: Days = 30,
     product: Product = None,
     station: Station = None,
+    units: Annotated[
+        bool, Query(description="also count distinct serials (scans every row)")
+    ] = False,
 ) -> dict[str, Any]:
-    """yield = calibrations verified on the device AND passing the spec / all calibrations."""
+    """yield = calibrations verified on the device AND passing the spec / all calibrations
+    (whole UTC days)."""
     dims = [d.strip() for d in by.split(",") if d.strip()]
-    rows = line_yield(svc.require_store(), dims, _filter(days, product, station, None))
+    rows = line_yield(svc.require_store(), dims, _filter(days, product, station, None), units=units)
     return {"by": dims, "rows": rows}
 
 

@@ -8,7 +8,11 @@ query over 100 000 calibrations never loads a record.
 
 - :func:`line_yield`: per day / product / station (any combination): total,
   passed (spec verdict), verified (outcome), verified and passed, yield =
-  verified-and-passed / total, distinct serials.
+  verified-and-passed / total (distinct serials on request).
+
+Yield, control charts and the summary read the ``line_daily`` rollup
+(``station.storage.rollup``; whole UTC days); distributions read the value
+columns of the calibrations (a histogram needs every value).
 - :func:`distribution`: count, mean, σ, min, max and a histogram of one key.
 - :func:`control_chart`: x̄ chart of one key per day (or per station): each
   subgroup's mean and n, the centre line (grand mean), the pooled within-day σ,
@@ -28,7 +32,8 @@ from sqlalchemy import Date, Integer, and_, case, cast, func, select
 from sqlalchemy.sql import ColumnElement
 
 from station.errors import InputError
-from station.storage.models import OUTCOMES, Calibration
+from station.storage.models import OUTCOMES, Calibration, LineDaily, rollup_columns
+from station.storage.rollup import day_of
 from station.storage.values import COLUMNS, VALUE_KEYS
 
 DIMENSIONS = ("day", "product", "station")
@@ -72,6 +77,29 @@ class LineFilter:
             out.append(c.outcome == self.outcome)
         return out
 
+    def where_daily(self) -> list[ColumnElement[bool]]:
+        """The same filter on the ``line_daily`` rollup (whole UTC days)."""
+        d = LineDaily
+        out: list[ColumnElement[bool]] = []
+        until = self.until or datetime.now(UTC)
+        if self.days is not None:
+            if not self.days > 0:
+                raise LineQueryError(f"days must be > 0, not {self.days}")
+            out.append(d.day >= day_of(until - timedelta(days=self.days)))
+        if self.until is not None:
+            out.append(d.day <= day_of(self.until))
+        if self.product:
+            out.append(d.product == self.product)
+        if self.station:
+            out.append(d.station_id == self.station)
+        if self.outcome:
+            if self.outcome not in OUTCOMES:
+                raise LineQueryError(
+                    f"unknown outcome {self.outcome!r}", hint=f"one of {', '.join(OUTCOMES)}"
+                )
+            out.append(d.outcome == self.outcome)
+        return out
+
 
 def _column(key: str) -> Any:
     if key not in COLUMNS:
@@ -106,51 +134,86 @@ def _text(value: Any) -> str:
     return value.isoformat() if hasattr(value, "isoformat") else str(value)
 
 
+def _daily_dims(by: Sequence[str]) -> list[tuple[str, Any]]:
+    out = []
+    for d in by:
+        if d not in DIMENSIONS:
+            raise LineQueryError(f"cannot group by {d!r}", hint=f"one of {', '.join(DIMENSIONS)}")
+        out.append(
+            (
+                d,
+                {
+                    "day": LineDaily.day,
+                    "product": LineDaily.product,
+                    "station": LineDaily.station_id,
+                }[d],
+            )
+        )
+    return out
+
+
 def line_yield(
-    store: Any, by: Sequence[str] = ("day",), flt: LineFilter | None = None
+    store: Any,
+    by: Sequence[str] = ("day",),
+    flt: LineFilter | None = None,
+    *,
+    units: bool = False,
 ) -> list[dict[str, Any]]:
-    """Yield per group (``by`` ⊆ day, product, station), groups sorted."""
+    """Yield per group (``by`` ⊆ day, product, station), groups sorted, from the
+    ``line_daily`` rollup (whole UTC days). ``units=True`` also counts distinct
+    serials per group — from the calibrations themselves, so it scans them."""
     flt = flt or LineFilter()
-    dims = _dims(store.dialect, by)
-    c = Calibration
-    one = lambda cond: func.sum(case((cond, 1), else_=0))  # noqa: E731
-    verified = c.outcome == "verified"
+    dims = _daily_dims(by)
+    d = LineDaily
+    total = lambda cond: func.sum(case((cond, d.n), else_=0))  # noqa: E731
+    verified = d.outcome == "verified"
     labels = [col.label(name) for name, col in dims]
     group = [col for _, col in dims]
     q = select(
         *labels,
-        func.count(c.id).label("total"),
-        one(c.passed.is_(True)).label("passed"),
-        one(verified).label("verified"),
-        one(and_(verified, c.passed.is_(True))).label("verified_passed"),
-        one(c.outcome == "rolled_back").label("rolled_back"),
-    ).where(*flt.where())
-    # distinct serials per group from a DISTINCT subquery: both hash-aggregate, where a
-    # count(DISTINCT ...) would sort every row (seconds over 100 000 rows)
-    pairs = select(*labels, c.serial.label("serial")).where(*flt.where()).distinct().subquery()
-    q_units = select(*[pairs.c[name] for name, _ in dims], func.count().label("units"))
+        func.sum(d.n).label("total"),
+        total(d.passed == 1).label("passed"),
+        total(verified).label("verified"),
+        total(and_(verified, d.passed == 1)).label("verified_passed"),
+        total(d.outcome == "rolled_back").label("rolled_back"),
+    ).where(*flt.where_daily())
     if labels:
         q = q.group_by(*group).order_by(*group)
-        q_units = q_units.group_by(*[pairs.c[name] for name, _ in dims])
+    q_units = None
+    if units:
+        raw = _dims(store.dialect, by)
+        rlabels = [col.label(name) for name, col in raw]
+        pairs = (
+            select(*rlabels, Calibration.serial.label("serial"))
+            .where(*flt.where())
+            .distinct()
+            .subquery()
+        )
+        q_units = select(*[pairs.c[name] for name, _ in raw], func.count().label("units"))
+        if rlabels:
+            q_units = q_units.group_by(*[pairs.c[name] for name, _ in raw])
 
     def fn(s: Any) -> list[dict[str, Any]]:
-        units = {tuple(r[:-1]): int(r[-1]) for r in s.execute(q_units)}
+        counted = {}
+        if q_units is not None:
+            counted = {tuple(_text(v) for v in r[:-1]): int(r[-1]) for r in s.execute(q_units)}
         rows = []
         for r in s.execute(q):
             m = r._mapping
-            total = int(m["total"] or 0)
-            row = {name: _text(m[name]) for name, _ in dims}
-            m = {**m, "units": units.get(tuple(m[name] for name, _ in dims), 0)}
+            n = int(m["total"] or 0)
+            if n <= 0:
+                continue  # every calibration of the group moved to another bucket
+            row: dict[str, Any] = {name: _text(m[name]) for name, _ in dims}
             row.update(
-                total=total,
+                total=n,
                 passed=int(m["passed"] or 0),
                 verified=int(m["verified"] or 0),
                 verified_passed=int(m["verified_passed"] or 0),
                 rolled_back=int(m["rolled_back"] or 0),
-                units=int(m["units"] or 0),
-                yield_=(int(m["verified_passed"] or 0) / total) if total else None,
             )
-            row["yield"] = row.pop("yield_")
+            row["yield"] = row["verified_passed"] / n
+            if q_units is not None:
+                row["units"] = counted.get(tuple(row[name] for name, _ in dims), 0)
             rows.append(row)
         return rows
 
@@ -230,31 +293,38 @@ def distribution(
 def control_chart(
     store: Any, key: str, flt: LineFilter | None = None, by: str = "day"
 ) -> dict[str, Any]:
-    """x̄ chart of one key, one subgroup per day (or per station / product)."""
+    """x̄ chart of one key, one subgroup per day (or per station / product), from
+    the ``line_daily`` rollup."""
     flt = flt or LineFilter()
-    col = _column(key)
-    ((name, group),) = _dims(store.dialect, [by])
-    where = [*flt.where(), col.is_not(None)]
-    dialect = store.dialect
+    _column(key)  # a typed error for an unknown key
+    ((name, group),) = _daily_dims([by])
+    where = flt.where_daily()
 
-    def fn(s: Any) -> dict[str, Any]:
+    def fn(s: Any) -> list[dict[str, Any]]:
+        n_col, s_col, q_col = (LineDaily.__table__.c[c] for c in rollup_columns(COLUMNS[key]))
         q = (
-            select(group.label("g"), *_moments(dialect, col))
+            select(
+                group.label("g"),
+                func.sum(n_col).label("n"),
+                func.sum(s_col).label("s"),
+                func.sum(q_col).label("q"),
+            )
             .where(*where)
             .group_by(group)
             .order_by(group)
         )
         points = []
         for r in s.execute(q):
-            m = r._mapping
-            points.append(
-                {
-                    "group": _text(m["g"]),
-                    "n": int(m["n"]),
-                    "mean": float(m["mean"]),
-                    "std": _sd(m, dialect),
-                }
-            )
+            n = int(r.n or 0)
+            if n <= 0:
+                continue
+            mean = float(r.s) / n
+            sd = None
+            if n > 1:
+                # Σv² − (Σv)²/n: exact enough in float64 for these magnitudes; clamp the
+                # rounding below zero of a constant subgroup
+                sd = math.sqrt(max(float(r.q) - float(r.s) * mean, 0.0) / (n - 1))
+            points.append({"group": _text(r.g), "n": n, "mean": mean, "std": sd})
         return points
 
     points = store._run("compute the control chart", fn)
@@ -299,24 +369,18 @@ def control_chart(
 
 
 def line_summary(store: Any, flt: LineFilter | None = None) -> dict[str, Any]:
-    """What the dashboard can filter on: products, stations, keys, count, time span
-    (one grouped scan)."""
+    """What the dashboard can filter on: products, stations, keys, count, first and
+    last day (from the rollup)."""
     flt = flt or LineFilter()
-    c = Calibration
+    d = LineDaily
     q = (
-        select(
-            c.product,
-            c.station_id,
-            func.count(c.id),
-            func.min(c.created_at),
-            func.max(c.created_at),
-        )
-        .where(*flt.where())
-        .group_by(c.product, c.station_id)
+        select(d.product, d.station_id, func.sum(d.n), func.min(d.day), func.max(d.day))
+        .where(*flt.where_daily())
+        .group_by(d.product, d.station_id)
     )
 
     def fn(s: Any) -> dict[str, Any]:
-        rows = s.execute(q).all()
+        rows = [r for r in s.execute(q).all() if (r[2] or 0) > 0]
         firsts = [r[3] for r in rows if r[3] is not None]
         lasts = [r[4] for r in rows if r[4] is not None]
         return {
@@ -334,7 +398,12 @@ def line_summary(store: Any, flt: LineFilter | None = None) -> dict[str, Any]:
 def products_seen(store: Any, flt: LineFilter | None = None) -> list[str]:
     """The products of the calibrations a filter selects."""
     flt = flt or LineFilter()
-    q = select(Calibration.product).where(*flt.where()).distinct()
+    q = (
+        select(LineDaily.product)
+        .where(*flt.where_daily())
+        .group_by(LineDaily.product)
+        .having(func.sum(LineDaily.n) > 0)
+    )
     return store._run("list the line's products", lambda s: sorted(s.scalars(q)))
 
 
@@ -357,6 +426,7 @@ def bulk_insert_calibrations(store: Any, rows: Sequence[dict[str, Any]], chunk: 
     from sqlalchemy import insert
 
     from station import __version__
+    from station.storage.rollup import rebuild
     from station.storage.store import json_safe
     from station.storage.values import record_values
 
@@ -390,6 +460,7 @@ def bulk_insert_calibrations(store: Any, rows: Sequence[dict[str, Any]], chunk: 
     def fn(s: Any) -> int:
         for i in range(0, len(values), chunk):
             s.execute(insert(table), values[i : i + chunk])
+        rebuild(s.connection())  # whole-table: for imports, not beside live stations
         return len(values)
 
     return store._run("import calibrations", fn)

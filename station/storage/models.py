@@ -10,7 +10,18 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Any
 
-from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Integer, String, Text
+from sqlalchemy import (
+    JSON,
+    Boolean,
+    Date,
+    DateTime,
+    Float,
+    ForeignKey,
+    Integer,
+    String,
+    Text,
+    UniqueConstraint,
+)
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 from station.storage.values import COLUMNS
@@ -89,6 +100,41 @@ class Calibration(Base):
 
 for _column in COLUMNS.values():
     setattr(Calibration, _column, mapped_column(_column, Float, nullable=True))
+
+
+def rollup_columns(value_column: str) -> tuple[str, str, str]:
+    """(count, sum, sum of squares) columns of ``line_daily`` for a value column."""
+    base = value_column[2:]  # v_acc_scale_s_x -> acc_scale_s_x
+    return f"n_{base}", f"s_{base}", f"q_{base}"
+
+
+class LineDaily(Base):
+    """Per UTC day, product, station, outcome and verdict: how many calibrations and,
+    per value column, count / sum / sum of squares — what the line dashboard reads
+    (kept in step by the store on every save and outcome change; revision 0002)."""
+
+    __tablename__ = "line_daily"
+    __table_args__ = (
+        UniqueConstraint(
+            "day", "product", "station_id", "outcome", "passed", name="uq_line_daily_bucket"
+        ),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    day: Mapped[Any] = mapped_column(Date, index=True)
+    product: Mapped[str] = mapped_column(String(100))
+    station_id: Mapped[str] = mapped_column(String(200))
+    outcome: Mapped[str] = mapped_column(String(16))
+    #: 1 pass, 0 fail, -1 no verdict (NULL would never conflict in the unique key)
+    passed: Mapped[int] = mapped_column(Integer)
+    n: Mapped[int] = mapped_column(Integer, default=0)
+
+
+for _column in COLUMNS.values():
+    _n, _s, _q = rollup_columns(_column)
+    setattr(LineDaily, _n, mapped_column(_n, Integer, nullable=False, default=0))
+    setattr(LineDaily, _s, mapped_column(_s, Float, nullable=False, default=0.0))
+    setattr(LineDaily, _q, mapped_column(_q, Float, nullable=False, default=0.0))
 
 
 class ParamWrite(Base):

@@ -26,6 +26,7 @@ from sqlalchemy.pool import StaticPool
 from station.errors import StationError
 from station.states import TERMINAL
 from station.storage.models import OUTCOMES, Calibration, Device, ParamWrite, SessionRow, utcnow
+from station.storage.rollup import bump
 from station.storage.values import COLUMNS, record_values
 
 MIGRATIONS = Path(__file__).resolve().parent / "migrations"
@@ -404,23 +405,51 @@ class Store:
             )
             s.add(cal)
             s.flush()
+            bump(
+                s,
+                self.dialect,
+                created_at=now,
+                product=cal.product,
+                station_id=cal.station_id,
+                outcome=outcome,
+                passed=passed,
+                values=values,
+                sign=1,
+            )
             return cal.id
 
         return self._run("store the calibration", fn)
+
+    def _move_outcome(self, s: Session, rows: list[Calibration], outcome: str) -> None:
+        """Set ``outcome`` on rows, moving each between the rollup's buckets."""
+        now = utcnow()
+        for row in rows:
+            if row.outcome != outcome:
+                values = {c: getattr(row, c) for c in COLUMNS.values()}
+                common = {
+                    "created_at": row.created_at,
+                    "product": row.product,
+                    "station_id": row.station_id,
+                    "passed": row.passed,
+                    "values": values,
+                }
+                bump(s, self.dialect, outcome=row.outcome, sign=-1, **common)
+                bump(s, self.dialect, outcome=outcome, sign=1, **common)
+            row.outcome = outcome
+            row.outcome_at = now
 
     def set_outcome(self, calibration_id: int, outcome: str) -> None:
         """Set what happened on the device to one stored calibration (DESIGN section 7):
         ``verified`` | ``written`` | ``rolled_back`` | ``not_written``."""
         _check_outcome(outcome)
+        if not isinstance(calibration_id, int) or not 0 < calibration_id < 2**63:
+            raise StorageError(f"no calibration {calibration_id!r} in the database")
 
         def fn(s: Session) -> None:
-            result = s.execute(
-                update(Calibration)
-                .where(Calibration.id == calibration_id)
-                .values(outcome=outcome, outcome_at=utcnow())
-            )
-            if result.rowcount == 0:
+            row = s.get(Calibration, calibration_id, with_for_update=True)
+            if row is None:
                 raise StorageError(f"no calibration {calibration_id!r} in the database")
+            self._move_outcome(s, [row], outcome)
 
         self._run(f"set the outcome of calibration {calibration_id}", fn)
 
@@ -430,12 +459,10 @@ class Store:
         _check_outcome(outcome)
 
         def fn(s: Session) -> int:
-            result = s.execute(
-                update(Calibration)
-                .where(Calibration.session_id == session_id)
-                .values(outcome=outcome, outcome_at=utcnow())
-            )
-            return int(result.rowcount or 0)
+            q = select(Calibration).where(Calibration.session_id == session_id).with_for_update()
+            rows = list(s.scalars(q))
+            self._move_outcome(s, rows, outcome)
+            return len(rows)
 
         return self._run(f"set the outcome of session {session_id}", fn)
 

@@ -75,7 +75,7 @@ def test_yield_by_day_product_station(store: Store) -> None:
     ]
     assert by_day[0]["yield"] == pytest.approx(3 / 5) and by_day[1]["yield"] == pytest.approx(0.5)
     assert by_day[1]["passed"] == 4, "PASS alone is not yield: two never reached the device"
-    by_station = {r["station"]: r for r in line_yield(store, ["station"], flt)}
+    by_station = {r["station"]: r for r in line_yield(store, ["station"], flt, units=True)}
     assert set(by_station) == {"line-A", "line-B"} and by_station["line-A"]["units"] == 5
     both = line_yield(store, ["product", "station"], flt)
     assert [(r["product"], r["station"]) for r in both] == [
@@ -157,6 +157,8 @@ def test_http_endpoints_and_page(client: TestClient, store: Store) -> None:
     assert s["count"] == 30 and s["products"] == ["sim-imu"] and "sim-imu" in s["spec_products"]
     assert s["names"]["accelerometer.scale.s_x"] == "accelerometer scale s_x"
     y = client.get("/api/line/yield", params={"by": "product,station"}).json()
+    units = client.get("/api/line/yield", params={"by": "station", "units": "true"}).json()
+    assert units["rows"][0]["units"] == 1 and units["rows"][0]["total"] == 30
     assert y["rows"] == [
         {
             "product": "sim-imu",
@@ -166,7 +168,6 @@ def test_http_endpoints_and_page(client: TestClient, store: Store) -> None:
             "verified": 30,
             "verified_passed": 30,
             "rolled_back": 0,
-            "units": 1,
             "yield": 1.0,
         }
     ]
@@ -211,3 +212,54 @@ def test_two_stations_share_one_postgres_database(pg_url: str, tmp_path) -> None
     assert len(cal_b) == 2 and all(c["station_id"] == "line-B" for c in cal_b)
     for _, store in stations.values():
         store.close()
+
+
+def test_rollup_follows_saves_and_outcome_changes(store: Store) -> None:
+    """The line_daily rollup kept by save/set_outcome equals one rebuilt from the rows."""
+    from sqlalchemy import select
+
+    from station.storage.models import LineDaily
+    from station.storage.rollup import rebuild
+
+    dev = store.upsert_device("SIM-R", "sim")
+    for k in range(4):
+        store.create_session(f"s-r{k}", dev, station_id=f"line-{k % 2}")
+    ids = [
+        store.save_calibration(
+            f"s-r{k % 4}", f"R{k}", {**_rec(1 + 0.001 * k), "product": "sim-imu"}, passed=k % 3 != 0
+        )
+        for k in range(10)
+    ]
+    store.set_session_outcome("s-r1", "written")
+    store.set_outcome(ids[1], "verified")
+    store.set_outcome(ids[2], "rolled_back")
+    store.set_outcome(ids[2], "rolled_back")  # again: no double count
+
+    def snapshot() -> list[tuple]:
+        with store.engine.connect() as conn:
+            rows = conn.execute(
+                select(LineDaily).order_by(
+                    LineDaily.product, LineDaily.station_id, LineDaily.outcome, LineDaily.passed
+                )
+            ).all()
+        return [
+            (
+                r.product,
+                r.station_id,
+                r.outcome,
+                r.passed,
+                r.n,
+                r.n_acc_scale_s_x,
+                round(r.s_acc_scale_s_x, 9),
+            )
+            for r in rows
+            if r.n
+        ]
+
+    kept = snapshot()
+    with store.engine.begin() as conn:
+        rebuild(conn)
+    assert snapshot() == kept
+    ys = line_yield(store, ["station"], LineFilter(days=2))
+    assert sum(r["total"] for r in ys) == 10
+    assert sum(r["verified"] for r in ys) == 1 and sum(r["rolled_back"] for r in ys) == 1

@@ -31,12 +31,12 @@ function options(select, values, labelOf = (v) => v, keep = true) {
 }
 
 function yieldTable(rows, dims) {
-  const head = [...dims, "units", "total", "verified+pass", "rolled back", "yield"];
+  const head = [...dims, "total", "verified+pass", "rolled back", "yield"];
   return h("table", {},
     h("tr", {}, head.map((t) => h("th", {}, t))),
     rows.map((r) => h("tr", {},
       dims.map((d) => h("td", {}, r[d] || "—")),
-      h("td", {}, r.units), h("td", {}, r.total), h("td", {}, r.verified_passed), h("td", {}, r.rolled_back),
+      h("td", {}, r.total), h("td", {}, r.verified_passed), h("td", {}, r.rolled_back),
       h("td", { class: (r.yield ?? 0) >= 0.95 ? "line-ok" : "line-flag" }, r.yield === null ? "—" : `${(r.yield * 100).toFixed(1)} %`))));
 }
 

@@ -90,6 +90,32 @@ def upgrade() -> None:
         batch.create_index("ix_calibrations_station_id", ["station_id"])
         batch.create_index("ix_calibrations_created_at", ["created_at"])
     _backfill()
+    rollup = []
+    for column in COLUMNS.values():
+        base = column[2:]
+        rollup += [
+            sa.Column(f"n_{base}", sa.Integer(), nullable=False),
+            sa.Column(f"s_{base}", sa.Float(), nullable=False),
+            sa.Column(f"q_{base}", sa.Float(), nullable=False),
+        ]
+    op.create_table(
+        "line_daily",
+        sa.Column("id", sa.Integer(), primary_key=True),
+        sa.Column("day", sa.Date(), nullable=False),
+        sa.Column("product", sa.String(100), nullable=False),
+        sa.Column("station_id", sa.String(200), nullable=False),
+        sa.Column("outcome", sa.String(16), nullable=False),
+        sa.Column("passed", sa.Integer(), nullable=False),
+        sa.Column("n", sa.Integer(), nullable=False),
+        *rollup,
+        sa.UniqueConstraint(
+            "day", "product", "station_id", "outcome", "passed", name="uq_line_daily_bucket"
+        ),
+    )
+    op.create_index("ix_line_daily_day", "line_daily", ["day"])
+    from station.storage.rollup import rebuild
+
+    rebuild(op.get_bind(), COLUMNS)
 
 
 def _backfill() -> None:
@@ -127,6 +153,7 @@ def _backfill() -> None:
 
 
 def downgrade() -> None:
+    op.drop_table("line_daily")
     with op.batch_alter_table("calibrations") as batch:
         for name in ("created_at", "station_id", "product", "outcome"):
             batch.drop_index(f"ix_calibrations_{name}")
