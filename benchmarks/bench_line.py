@@ -206,7 +206,10 @@ def main() -> None:
             conn.execute(f'DROP SCHEMA "{schema}" CASCADE')
     for name, r in results.items():
         print(f"{name:34s} median {r['median_ms']:8.1f} ms   max {r['max_ms']:8.1f} ms")
-    print(f"{count} calibrations, table {size / 1e6:.0f} MB, filled in {fill_s:.0f} s")
+    print(
+        f"{count} calibrations, table {size / 1e6:.0f} MB, filled in {fill_s:.0f} s,"
+        f" rollup rebuilt in {rollup_s:.1f} s"
+    )
     print(
         json.dumps(
             {
@@ -215,6 +218,7 @@ def main() -> None:
                 "database": "postgresql",
                 "table_mb": round(size / 1e6, 1),
                 "fill_s": round(fill_s, 1),
+                "rollup_rebuild_s": round(rollup_s, 1),
                 "queries": results,
             }
         )
