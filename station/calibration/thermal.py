@@ -446,8 +446,13 @@ def _fit_sensor(
         use_scale = False
         if sensor == "accelerometer" and opt.fit_scale and len(poses) >= 2:
             g_pose = np.array([np.mean(y[blocks["pose"] == p]) for p in poses])
+            # the scale acts on the reading without the static offset; an error there
+            # leaks k * offset into the linear term, so take the multi-position offset,
+            # else the midpoint of opposite poses (faces at about +g and -g)
             if accel_offset is not None:
                 g_pose = g_pose - accel_offset[a]
+            elif g_pose.max() - g_pose.min() > 1.5 * 9.80665:
+                g_pose = g_pose - 0.5 * (g_pose.max() + g_pose.min())
             use_scale = _scale_observable(g_pose, poses, blocks["pose"], temp)
             if use_scale:
                 g_block = g_pose[np.searchsorted(poses, blocks["pose"])]
