@@ -4,6 +4,7 @@ Device string options (all optional)::
 
     sim:?seed=3&speed=5&rate=400&warmup=35&hold=5&noise=1&scripted=1&repeat=1
         &unplug_after=120&refuse=ACC_OFF_X,GYR_M11&mismatch=ACC_M22&silent=ACC_M33
+        &thermal=ramp&thermal_from=5&thermal_to=45&thermal_rate=1
 
 * ``seed`` (0): the device's intrinsics, trajectory and noise; ``rate`` (100 Hz);
   ``speed`` (1): device clock / wall clock; ``batch_ms`` (10): device time per batch.
@@ -14,6 +15,10 @@ Device string options (all optional)::
   (the still start at first) and holds it again (the station refuses it as too
   close), then takes the next prompted pose.
 * ``noise`` (1): multiplies the default white noise (0.01 m/s², 0.002 rad/s).
+* ``thermal`` (off): ``ramp`` (chamber: ``thermal_from`` °C, ``thermal_soak`` s, then
+  ``thermal_rate`` °C/min to ``thermal_to``) or ``selfheat`` (exponential approach,
+  ``thermal_tau`` s): the temperature channel follows it and the offsets (and accel
+  scale) follow known curves plus drift; truth in ``driver.thermal.truth``.
 * fault injection: ``unplug_after`` device seconds; ``refuse`` (writes of these
   parameters are refused with a reason); ``mismatch`` (the device stores a
   different value than written); ``silent`` (writes get no answer: DeviceTimeout).
@@ -179,6 +184,7 @@ class SimDriver(Driver):
         self._open = False
         self._unplugged = False
         self._known_correction = self.firmware.correction
+        self.thermal = None  # ThermalModel with thermal=ramp|selfheat (set at build)
 
     # ---------------------------------------------------------------- lifecycle
     def _build_device(self, rate_hz: float) -> None:
@@ -204,6 +210,11 @@ class SimDriver(Driver):
             operator=operator,
         )
         self.rate_hz = rate_hz
+        # thermal=ramp|selfheat: a temperature channel and offsets that follow it (truth:
+        # self.thermal.truth); see drivers/simulated/thermal.py ThermalModel.from_options
+        from drivers.simulated.thermal import ThermalModel
+
+        self.thermal = ThermalModel.from_options(o.options, self.seed)
 
     def open(self) -> DeviceInfo:
         with self._lock:
@@ -265,6 +276,10 @@ class SimDriver(Driver):
             with self._lock:
                 s = dev.due_samples()
                 t = s["t"]
+                if self.thermal is not None:
+                    s["accel"], s["gyro"], s["temp"] = self.thermal.apply(
+                        t, s["accel"], s["gyro"], -dev.intrinsics.acc_bias
+                    )
                 cut = t < self.unplug_after
                 if not cut.all():
                     self._unplugged = True
