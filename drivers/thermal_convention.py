@@ -333,7 +333,9 @@ def thermal_offset(
         tmin = float(params.get(f"TC_{s}{j}_TMIN", PX4_DEFAULTS["TMIN"]))
         tmax = float(params.get(f"TC_{s}{j}_TMAX", PX4_DEFAULTS["TMAX"]))
         d = np.clip(temp, tmin, tmax)[:, None] - tref
-        c = np.array([[float(params.get(f"TC_{s}{j}_X{k}_{i}", 0.0)) for k in range(4)] for i in range(3)])
+        c = np.array(
+            [[float(params.get(f"TC_{s}{j}_X{k}_{i}", 0.0)) for k in range(4)] for i in range(3)]
+        )
         return c[:, 0] + d * (c[:, 1] + d * (c[:, 2] + d * c[:, 3]))
     raise ThermalParamError(f"firmware must be one of {FIRMWARES}, not {firmware!r}")
 

@@ -65,7 +65,9 @@ class TemperatureProfile:
     def true_temperature(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, float)
         if self.kind == "selfheat":
-            return self.start + (self.end - self.start) * (1.0 - np.exp(-np.maximum(t, 0) / self.tau_s))
+            return self.start + (self.end - self.start) * (
+                1.0 - np.exp(-np.maximum(t, 0) / self.tau_s)
+            )
         sign = 1.0 if self.end >= self.start else -1.0
         ramp = np.clip(t - self.soak_s, 0.0, None) * self.rate / 60.0
         return self.start + sign * np.minimum(ramp, abs(self.end - self.start))
@@ -91,7 +93,9 @@ class ThermalTruth:
     gyro_walk: float = 0.0
 
     @classmethod
-    def random(cls, rng: np.random.Generator, *, drift: float = 1.0, scale: bool = True) -> ThermalTruth:
+    def random(
+        cls, rng: np.random.Generator, *, drift: float = 1.0, scale: bool = True
+    ) -> ThermalTruth:
         """Plausible MEMS behaviour: accel ~3 mm/s²/°C, gyro ~1e-4 rad/s/°C, curved;
         ``drift`` multiplies the default random walks (accel 2e-5 m/s²/√s, gyro
         2e-6 rad/s/√s)."""
@@ -261,12 +265,20 @@ def simulate_thermal_session(cfg: ThermalSessionConfig | None = None) -> Thermal
         if b - a < 10:
             continue
         segments.append(
-            {"t": t[a:b], "accel": acc_raw[a:b], "gyro": gyr_raw[a:b], "temp": temp[a:b], "pose": int(pose[a])}
+            {
+                "t": t[a:b],
+                "accel": acc_raw[a:b],
+                "gyro": gyr_raw[a:b],
+                "temp": temp[a:b],
+                "pose": int(pose[a]),
+            }
         )
     return ThermalSession(segments, truth, intr, cfg)
 
 
-def truth_offset_relative(truth: ThermalTruth, sensor: str, temp: np.ndarray, t_cal: float) -> np.ndarray:
+def truth_offset_relative(
+    truth: ThermalTruth, sensor: str, temp: np.ndarray, t_cal: float
+) -> np.ndarray:
     """True offset change from ``t_cal`` (n, 3), SI (the part thermal calibration corrects)."""
     f = truth.accel_offset if sensor == "accelerometer" else truth.gyro_offset
     return f(np.asarray(temp, float)) - f(np.array([t_cal]))
