@@ -132,7 +132,7 @@ def ardupilot_names(imu: int) -> list[str]:
     names = [p + "TMIN", p + "TMAX"]
     for kind in ("ACC", "GYR"):
         names += [f"{p}{kind}{k}_{a}" for k in (1, 2, 3) for a in AXES]
-    return names + [p + "ENABLE"]
+    return [*names, p + "ENABLE"]
 
 
 def px4_names(slot: int) -> list[str]:
@@ -144,7 +144,7 @@ def px4_names(slot: int) -> list[str]:
         names += [f"TC_{s}{slot}_ID"]
         names += [f"TC_{s}{slot}_X{k}_{i}" for i in range(3) for k in range(4)]
         names += [f"TC_{s}{slot}_{n}" for n in ("TREF", "TMIN", "TMAX")]
-    return names + ["TC_A_ENABLE", "TC_G_ENABLE"]
+    return [*names, "TC_A_ENABLE", "TC_G_ENABLE"]
 
 
 def thermal_params(

@@ -894,7 +894,7 @@ def thermal_progress(
     else:
         lo, hi = (float(ts.min()), float(ts.max())) if len(ts) else (0.0, 0.0)
         hi = max(hi, lo + plan.min_span_c)
-    nb = max(1, int(math.ceil((hi - lo) / plan.bin_c - 1e-9)))
+    nb = max(1, math.ceil((hi - lo) / plan.bin_c - 1e-9))
     idx = np.clip(np.floor((ts - lo) / plan.bin_c).astype(np.int64), 0, nb - 1)
     inside = (ts >= lo - plan.bin_c) & (ts <= hi + plan.bin_c)
     seconds = np.bincount(idx[inside], minlength=nb) / rate_hz
