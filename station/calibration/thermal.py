@@ -357,43 +357,76 @@ def _huber_irls(x: np.ndarray, y: np.ndarray, k: float, iterations: int):
     return beta, w, y - x @ beta
 
 
-def _noise_model(psi: np.ndarray, tb: np.ndarray) -> tuple[float, float]:
-    """White variance and random-walk intensity (per s) of the block residuals.
+def _noise_model(
+    xs: Sequence[np.ndarray], ys: Sequence[np.ndarray], tb: np.ndarray, target: int = 200
+) -> tuple[np.ndarray, float]:
+    """White variance per block of each axis and one random-walk intensity (per s).
 
-    Variogram ``E (r[i+L] - r[i])^2 = 2 s_w^2 + q (t[i+L] - t[i])`` at lags spread
-    geometrically from 1 block to a third of the record (a slow drift only shows at
-    long lags), fitted by non-negative least squares in relative terms (a drift-free
-    sensor gets q = 0)."""
-    from scipy.optimize import nnls
+    White: from neighbouring blocks' differences (thousands of degrees of freedom).
+    Drift: restricted maximum likelihood of ``y = X b + white + random walk`` pooled
+    over the sensor's three axes (one intensity: a single record holds little
+    information on a slow drift), on consecutive groups of blocks (about ``target``):
+    REML accounts for what the fitted terms absorb of the drift, which a variogram of
+    residuals does not. No drift seen: q = 0."""
+    order = np.argsort(tb, kind="stable")
+    m = len(tb)
+    k = max(1, m // target)
+    g = m // k
+    tg = tb[order][: g * k].reshape(g, k).mean(axis=1) - tb.min()
+    # the drift's covariance min(t_i, t_j) is the same matrix for every q: diagonalise it
+    # once, then every likelihood evaluation is O(g p^2)
+    lam, vec = np.linalg.eigh(np.minimum(tg[:, None], tg[None, :]))
+    lam = np.maximum(lam, 0.0)
+    sw = np.zeros(len(ys))
+    parts = []
+    for a, (x, y) in enumerate(zip(xs, ys, strict=True)):
+        yo = y[order]
+        d = np.diff((y - x @ np.linalg.lstsq(x, y, rcond=None)[0])[order])  # no pose jumps
+        sw[a] = max(0.5 * float(np.mean(d * d)), 1e-300)
+        xg = x[order][: g * k].reshape(g, k, x.shape[1]).mean(axis=1)
+        yg = yo[: g * k].reshape(g, k).mean(axis=1)
+        parts.append((vec.T @ xg, vec.T @ yg, sw[a] / k))
+    span = max(float(tg.max()), 1e-9)
 
-    m = len(psi)
-    lags = np.unique(np.round(np.geomspace(1, max(m // 3, 1), 24)).astype(int))
-    rows, vals = [], []
-    for lag in lags[lags < m]:
-        d = psi[lag:] - psi[:-lag]
-        rows.append([2.0, float(np.mean(tb[lag:] - tb[:-lag]))])
-        vals.append(float(np.mean(d * d)))
-    if len(rows) < 2:
-        return float(np.mean(psi**2)), 0.0
-    a, v = np.array(rows), np.array(vals)
-    tscale = max(float(a[:, 1].max()), 1e-9)
-    a = a / np.array([1.0, tscale])
-    wrow = 1.0 / np.maximum(v, 1e-300)  # relative errors: every lag counts alike
-    sol, _ = nnls(a * wrow[:, None], v * wrow)
-    return float(sol[0]), float(sol[1] / tscale)
+    def nll(q: float) -> float:
+        total = 0.0
+        for xt, yt, white in parts:
+            ev = white + q * lam
+            wi = 1.0 / ev
+            a = (xt * wi[:, None]).T @ xt
+            try:
+                ca = np.linalg.cholesky(a)
+            except np.linalg.LinAlgError:
+                return 1e300
+            bhat = np.linalg.solve(a, (xt * wi[:, None]).T @ yt)
+            r = yt - xt @ bhat
+            total += float(
+                np.sum(np.log(ev)) + 2 * np.sum(np.log(np.diag(ca))) + np.sum(wi * r * r)
+            )
+        return total
+
+    # q is poorly determined by one record (a slow drift leaves few degrees of freedom):
+    # use its posterior mean under a log-uniform prior over 1e-6..1e4 x (white per block
+    # / record length) rather than the single best value, which is often 0 and then
+    # makes the bands far too narrow. The covariance is linear in q, so the posterior
+    # mean of q gives the posterior mean of the covariance.
+    scale = float(np.mean(sw)) / span
+    u = np.linspace(math.log(1e-6), math.log(1e4), 61)
+    ll = np.array([-0.5 * nll(scale * math.exp(v)) for v in u])
+    post = np.exp(ll - ll.max())
+    post /= post.sum()
+    q = float(np.sum(post * scale * np.exp(u)))
+    return sw, q
 
 
 def _model_cov(
-    x: np.ndarray, r: np.ndarray, w: np.ndarray, tb: np.ndarray
-) -> tuple[np.ndarray, float, float]:
+    x: np.ndarray, w: np.ndarray, tb: np.ndarray, s_w2: float, q: float
+) -> tuple[np.ndarray, float]:
     """Sandwich covariance of the weighted LS fit under white noise + random walk.
 
     ``cov = B X^T W S W X B`` with ``B = (X^T W X)^-1`` and ``S = s_w^2 I + q min(t_i, t_j)``
-    (the drift's covariance since the start); (cov, n_eff, q)."""
-    n, p = x.shape
-    psi = w * r  # Huber-clipped residuals: outliers do not inflate the noise model
-    s_w2, q = _noise_model(psi, tb)
-    s_w2 *= n / max(n - p, 1)
+    (the drift's covariance since the start); (cov, n_eff)."""
+    n = x.shape[0]
     bread = np.linalg.pinv((x * w[:, None]).T @ x)
     u = x * w[:, None]
     meat = s_w2 * (u.T @ u)
@@ -413,7 +446,7 @@ def _model_cov(
     trace = n * s_w2 + q * float(np.sum(ts))
     total = n * s_w2 + q * float(np.sum(dt * ones**2))
     n_eff = float(np.clip(n * trace / max(total, 1e-300), 1.0, n))
-    return cov, n_eff, q
+    return cov, n_eff
 
 
 def _fit_sensor(
@@ -446,6 +479,7 @@ def _fit_sensor(
     raw_plot = np.zeros((m, 3))
     weights = np.zeros((m, 3))
     scale_to = np.diag([half_span, half_span**2, half_span**3])  # z-coefs → x-coefs
+    fits = []
     for a in range(3):
         y = y_all[:, a]
         cols = [ind, np.stack([z, z**2, z**3], axis=1)]
@@ -471,7 +505,13 @@ def _fit_sensor(
                 hint="record longer (the fit wants minutes of still data over the ramp)",
             )
         beta, w, r = _huber_irls(x, y, opt.huber_k, opt.irls_iterations)
-        c_z, n_eff, q = _model_cov(x, r, w, blocks["t"])
+        fits.append((x, y, beta, w, r, use_scale))
+    # pseudo-observations with Huber-clipped residuals: outliers do not inflate the noise
+    s_w2, q = _noise_model(
+        [f[0] for f in fits], [f[1] - f[4] + f[3] * f[4] for f in fits], blocks["t"]
+    )
+    for a, (x, y, beta, w, r, use_scale) in enumerate(fits):
+        c_z, n_eff = _model_cov(x, w, blocks["t"], float(s_w2[a]), q)
         npose = ind.shape[1]
         poly_z = beta[npose : npose + 3]
         poly_cov_z = c_z[npose : npose + 3, npose : npose + 3]
