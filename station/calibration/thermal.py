@@ -114,6 +114,10 @@ class ThermalOptions:
     fit_scale: bool = True
     gyro_per_pose: bool = False
     grid_points: int = 61
+    #: known drift (random-walk) intensity per sensor, raw units/√s (e.g. the product's
+    #: Allan-deviation spec); used as a floor of the estimate, which one record
+    #: determines poorly. Keys "accelerometer", "gyroscope"; None: estimate only.
+    drift_walk: Mapping[str, float] | None = None
 
 
 # ----------------------------------------------------------- polynomials
@@ -510,6 +514,8 @@ def _fit_sensor(
     s_w2, q = _noise_model(
         [f[0] for f in fits], [f[1] - f[4] + f[3] * f[4] for f in fits], blocks["t"]
     )
+    if opt.drift_walk and opt.drift_walk.get(sensor) is not None:
+        q = max(q, float(opt.drift_walk[sensor]) ** 2)
     for a, (x, y, beta, w, r, use_scale) in enumerate(fits):
         c_z, n_eff = _model_cov(x, w, blocks["t"], float(s_w2[a]), q)
         npose = ind.shape[1]
