@@ -18,7 +18,9 @@ from station.calibration.thermal import StillSegment, fit_thermal
 
 def session(seed: int = 0, poses: int = 6, drift: float = 1.0, **kw):
     profile = kw.pop("profile", TemperatureProfile(start=0.0, end=50.0, rate=1.0, soak_s=60.0))
-    cfg = ThermalSessionConfig(seed=seed, profile=profile, rate_hz=10.0, poses=poses, drift=drift, **kw)
+    cfg = ThermalSessionConfig(
+        seed=seed, profile=profile, rate_hz=10.0, poses=poses, drift=drift, **kw
+    )
     return simulate_thermal_session(cfg)
 
 

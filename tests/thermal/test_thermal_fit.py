@@ -25,7 +25,9 @@ def test_shift_polynomial_is_exact_and_maps_covariance():
     cov = np.stack([np.diag(rng.uniform(0.1, 1, 4)) for _ in range(3)])
     t = np.linspace(-10, 60, 15)
     c2, cov2 = shift_polynomial(c, cov, 20.0, 35.0)
-    np.testing.assert_allclose(eval_polynomial(c2, 35.0, t), eval_polynomial(c, 20.0, t), rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(
+        eval_polynomial(c2, 35.0, t), eval_polynomial(c, 20.0, t), rtol=1e-10, atol=1e-9
+    )
     # the variance of the value at one temperature does not depend on the reference
     v1 = np.array([1, 5.0, 25.0, 125.0])  # T = 25 about 20
     v2 = np.array([1, -10.0, 100.0, -1000.0])  # T = 25 about 35
@@ -91,7 +93,9 @@ def test_robust_to_knocks():
     for sensor in ("accelerometer", "gyroscope"):
         truth = truth_offset_relative(sim.truth, sensor, grid, fit.t_center)
         err = truth - (fit.offset(sensor, grid) - fit.offset(sensor, np.array([fit.t_center])))
-        err_clean = truth - (clean.offset(sensor, grid) - clean.offset(sensor, np.array([clean.t_center])))
+        err_clean = truth - (
+            clean.offset(sensor, grid) - clean.offset(sensor, np.array([clean.t_center]))
+        )
         assert np.sqrt(np.mean(err**2)) < 2.0 * np.sqrt(np.mean(err_clean**2)) + 1e-6, sensor
     assert fit.accelerometer.outliers.sum() > 0
 
@@ -110,12 +114,16 @@ def test_drift_makes_bands_wider_and_known_drift_is_a_floor():
 
 
 def test_short_span_is_refused_with_a_typed_error():
-    sim = session(seed=1, poses=1, profile=TemperatureProfile(start=20.0, end=21.0, rate=1.0, soak_s=10.0))
+    sim = session(
+        seed=1, poses=1, profile=TemperatureProfile(start=20.0, end=21.0, rate=1.0, soak_s=10.0)
+    )
     with pytest.raises(ThermalSpanError) as e:
         fit_thermal(segments(sim))
     assert e.value.code == "thermal_span_too_small" and "°C" in e.value.message
     flagged = fit_thermal(
-        segments(session(seed=1, poses=1, profile=TemperatureProfile(start=20.0, end=30.0, rate=1.0)))
+        segments(
+            session(seed=1, poses=1, profile=TemperatureProfile(start=20.0, end=30.0, rate=1.0))
+        )
     )
     assert any(f["code"] == "thermal_span_short" for f in flagged.flags)
 
@@ -136,7 +144,7 @@ def test_bad_input_is_typed():
 
 
 def test_verify_two_temperatures_passes_corrected_and_fails_uncorrected(one_pose):
-    sim, segs, fit = one_pose
+    _, segs, fit = one_pose
     seg = segs[0]
     lo = seg.temp < fit.t_min + 3
     hi = seg.temp > fit.t_max - 3
