@@ -637,6 +637,41 @@ def fit_thermal(
     return ThermalFit(t_center, t_min, t_max, acc, gyr, n, opt.bin_s, flags + f1 + f2)
 
 
+def segments_from_intervals(
+    t: np.ndarray,
+    accel: np.ndarray,
+    gyro: np.ndarray,
+    temp: np.ndarray,
+    starts: np.ndarray,
+    ends: np.ndarray,
+    *,
+    pose_tolerance_deg: float = 10.0,
+) -> list[StillSegment]:
+    """Still segments from a recording and its still intervals (sample index ranges
+    ``[starts[k], ends[k])``, e.g. the static detector's), poses labelled by their mean
+    gravity direction: intervals within ``pose_tolerance_deg`` of an earlier pose share
+    its label (first come, first labelled: deterministic)."""
+    starts, ends = np.asarray(starts, int), np.asarray(ends, int)
+    if starts.shape != ends.shape or np.any(ends <= starts):
+        raise InvalidInputError("still intervals must be pairs start < end (sample indices)")
+    means = np.array([np.mean(accel[a:b], axis=0) for a, b in zip(starts, ends, strict=True)])
+    dirs = means / np.maximum(np.linalg.norm(means, axis=1, keepdims=True), 1e-12)
+    cos_tol = math.cos(math.radians(pose_tolerance_deg))
+    labels: list[int] = []
+    centres: list[np.ndarray] = []
+    for d in dirs:  # one step per interval (tens), not per sample
+        hit = [i for i, c in enumerate(centres) if float(c @ d) >= cos_tol]
+        if hit:
+            labels.append(hit[0])
+        else:
+            centres.append(d)
+            labels.append(len(centres) - 1)
+    return [
+        StillSegment(t[a:b], accel[a:b], gyro[a:b], temp[a:b], pose)
+        for a, b, pose in zip(starts, ends, labels, strict=True)
+    ]
+
+
 # ------------------------------------------------------------ verification
 def verify_two_temperatures(
     low: StillSegment,

@@ -157,3 +157,27 @@ def test_verify_two_temperatures_passes_corrected_and_fails_uncorrected(one_pose
     raw = verify_two_temperatures(part(lo), part(hi), corrected=True)  # raw taken as corrected
     assert not raw["ok"]
     assert raw["sensors"]["gyroscope"]["difference"] != res["sensors"]["gyroscope"]["difference"]
+
+
+def test_segments_from_intervals_labels_poses_and_fits_like_the_truth(faces):
+    from station.calibration.thermal import segments_from_intervals
+
+    _, segs, fit = faces
+    t = np.concatenate([s.t for s in segs])
+    acc = np.concatenate([s.accel for s in segs])
+    gyr = np.concatenate([s.gyro for s in segs])
+    temp = np.concatenate([s.temp for s in segs])
+    lengths = np.array([len(s.t) for s in segs])
+    ends = np.cumsum(lengths)
+    starts = ends - lengths
+    got = segments_from_intervals(t, acc, gyr, temp, starts, ends)
+    # the six faces come back as six labels, in the same grouping as the truth
+    truth = [s.pose for s in segs]
+    mapping = {}
+    for g, w in zip([s.pose for s in got], truth, strict=True):
+        assert mapping.setdefault(g, w) == w
+    assert len(mapping) == 6
+    refit = fit_thermal(got)
+    np.testing.assert_allclose(refit.gyroscope.coef, fit.gyroscope.coef, rtol=1e-9, atol=1e-12)
+    with pytest.raises(InvalidInputError):
+        segments_from_intervals(t, acc, gyr, temp, np.array([5]), np.array([5]))
