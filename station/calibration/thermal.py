@@ -21,11 +21,13 @@ temperatures, a linear scale-temperature coefficient is fitted too (``raw =
 (1 + k (T - t_center)) g_pose + ...``); no firmware stores it, so it is reported only.
 
 Robust: Huber IRLS on the block means (scale from the MAD). Honest 1-sigma: the
-residuals are modelled as white noise plus a random-walk drift (their variogram,
-fitted by non-negative least squares, gives both intensities) and the covariance is
-the sandwich ``B X^T W S W X B`` under that noise covariance ``S``: slow drift makes
-the blocks correlated, which a plain LS covariance would ignore. ``n_eff`` is the
-effective number of independent blocks.
+noise is modelled as white plus a random-walk drift (white variance from neighbouring
+blocks; the drift intensity by restricted maximum likelihood pooled over the three
+axes, its posterior mean under a prior uniform in the intensity, or at least a known
+``ThermalOptions.drift_walk``) and the covariance is the sandwich ``B X^T W S W X B``
+under that noise covariance ``S``: slow drift makes the blocks correlated, which a
+plain LS covariance would ignore. ``n_eff`` is the effective number of independent
+blocks.
 
 The firmware's own on-board methods are re-implemented from their source for
 like-with-like comparisons: :func:`ardupilot_learn` (AP_InertialSensor_tempcal.cpp,
@@ -73,6 +75,7 @@ PX4_SYS_CAL_TMIN = 5.0
 PX4_SYS_CAL_TMAX = 10.0
 #: span the station recommends (ArduPilot's original code wanted 15 °C; more is better)
 RECOMMENDED_SPAN_C = 15.0
+PRIOR_POWER = 0.5  # prior density of q ∝ q^-1/2: uniform in the drift intensity sqrt(q)
 
 
 class ThermalSpanError(CalibrationError):
@@ -410,14 +413,16 @@ def _noise_model(
         return total
 
     # q is poorly determined by one record (a slow drift leaves few degrees of freedom):
-    # use its posterior mean under a log-uniform prior over 1e-6..1e4 x (white per block
-    # / record length) rather than the single best value, which is often 0 and then
-    # makes the bands far too narrow. The covariance is linear in q, so the posterior
+    # use its posterior mean under a prior uniform in the drift intensity sqrt(q) over
+    # 1e-6..1e4 x (white per block / record length) rather than the single best value,
+    # which is often 0 and then makes the bands far too narrow (a log-uniform prior
+    # still left RMS error/sigma at 1.4-1.6 over 32 seeds; this one about 1.0, and
+    # conservative, about 0.57, for a sensor without drift). The covariance is linear in q, so the posterior
     # mean of q gives the posterior mean of the covariance.
     scale = float(np.mean(sw)) / span
     u = np.linspace(math.log(1e-6), math.log(1e4), 61)
     ll = np.array([-0.5 * nll(scale * math.exp(v)) for v in u])
-    post = np.exp(ll - ll.max())
+    post = np.exp(ll - ll.max() + PRIOR_POWER * (u - u.max()))
     post /= post.sum()
     q = float(np.sum(post * scale * np.exp(u)))
     return sw, q
