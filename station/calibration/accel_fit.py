@@ -28,9 +28,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from station.calibration.errors import FitFailedError, TooFewPosesError
+from station.calibration.lsq import levenberg_marquardt
 from station.calibration.model import accel_dr_dtheta, accel_matrix, accel_params_from_matrix
 
 FULL = np.arange(9)
@@ -298,10 +298,7 @@ def _solve(
         th[free] = x
         return np.vstack([interval_jacobian(th, st, gravity)[:, free], pj])
 
-    method = "lm"
-    sol = least_squares(
-        fun, theta0[free], jac=jac, method=method, x_scale="jac", xtol=1e-12, ftol=1e-12
-    )
+    sol = levenberg_marquardt(fun, theta0[free], jac, xtol=1e-12, ftol=1e-12)
     th = base.copy()
     th[free] = sol.x
     return th, int(sol.nfev)

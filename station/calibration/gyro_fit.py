@@ -21,7 +21,7 @@ is ~dt/12 of the main term): the Jacobian steers the solver, the residuals are e
 Solver: Gauss–Newton on an exact-to-first-order surrogate. One full
 integration gives each motion's rotation R_k(θ₀) and Jacobian J_k; then
 ``R_k(θ₀ + δ) ≈ R_k(θ₀) Exp(J_k δ)`` makes the cost O(motions), and
-``scipy.optimize.least_squares`` (Levenberg–Marquardt) minimises it over δ.
+Levenberg–Marquardt (:func:`lsq.levenberg_marquardt`, numpy) minimises it over δ.
 The integration is redone at θ₀ + δ and the surrogate rebuilt until δ is
 negligible against the parameter uncertainty (typically 3 integrations).
 
@@ -70,11 +70,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import cho_solve, solve_triangular
-from scipy.optimize import least_squares
-from scipy.sparse import coo_matrix
 
 from station.calibration.errors import FitFailedError, NoMotionError
+from station.calibration.lsq import cholesky_solve, inverse_lower, levenberg_marquardt
 from station.calibration.model import gyro_basis, gyro_matrix
 from station.calibration.rotations import (
     qexp_t,
@@ -458,9 +456,10 @@ def _motion_noise_cov(
     v_dst = -sigma_u[mo.dst[idx], None, None] * np.broadcast_to(np.eye(2), shape)
     vals = np.concatenate([v_src.ravel(), v_dst.ravel()])
     ij = (np.tile(rows.ravel(), 2), np.concatenate([c_src.ravel(), c_dst.ravel()]))
-    gg = coo_matrix((vals, ij), shape=(2 * nk, 2 * n_poses)).tocsr()
+    gg = np.zeros((2 * nk, 2 * n_poses))  # small: 2 rows per motion, dense is cheapest
+    np.add.at(gg, ij, vals)
     g_var = np.maximum(gyro_var[idx], 1e-24)  # floor: noiseless input stays finite
-    return (gg @ gg.T).toarray() + np.diag(np.repeat(g_var, 2))
+    return gg @ gg.T + np.diag(np.repeat(g_var, 2))
 
 
 def _bias_prior(meas: IntervalBiases) -> tuple[np.ndarray, np.ndarray]:
@@ -509,8 +508,7 @@ def _surrogate_step(
         jj = wh @ np.einsum("kia,kin->kan", basis, skew(xd) @ jac).reshape(-1, n)
         return np.vstack([jj, prior_rows])
 
-    sol = least_squares(fun, np.zeros(n), jac=jacobian, method="lm", xtol=1e-12, ftol=1e-14)
-    return sol.x
+    return levenberg_marquardt(fun, np.zeros(n), jacobian, xtol=1e-12, ftol=1e-14).x
 
 
 def _fit_gyro_interpolated(
@@ -632,7 +630,7 @@ def _fit_gyro_interpolated(
             js, jd = bias_jacs(x, pi)
             cov_r = _motion_noise_cov(mo, sigma_u, a_src, keep, len(u), sr**2 * sum_dt2)
             chol = np.linalg.cholesky(cov_r + bias_cov(js, jd, idx))
-            wh = solve_triangular(chol, np.eye(2 * len(idx)), lower=True)
+            wh = inverse_lower(chol)
             off = offset(js, jd, b_cur)
             d = np.zeros(nf)
             if nf:
@@ -643,7 +641,7 @@ def _fit_gyro_interpolated(
             x_th = np.einsum("kij,kj->ki", so3_exp(-(pi.jac[:, :, free] @ d)), x)
             b_new = b_cur
             if bias_free:  # best linear predictor of the biases at the new θ
-                v = cho_solve((chol, True), (tangent(x_th) + off)[keep].ravel()).reshape(-1, 2)
+                v = cholesky_solve(chol, (tangent(x_th) + off)[keep].ravel()).reshape(-1, 2)
                 g = np.zeros((nb, 3))
                 g[idx] += np.einsum("kia,ki->ka", js[idx], v)
                 g[idx + 1] += np.einsum("kia,ki->ka", jd[idx], v)
@@ -697,7 +695,7 @@ def _fit_gyro_interpolated(
     def chi2_at(s: float) -> tuple[float, np.ndarray, np.ndarray]:
         """r̃ᵀ C(s)⁻¹ r̃ with C(s) = s C_m + C_b, C(s)⁻¹ r̃, and the Cholesky factor."""
         ch = np.linalg.cholesky(s * c_m + c_b)
-        v = cho_solve((ch, True), rt)
+        v = cholesky_solve(ch, rt)
         return float(rt @ v), v, ch
 
     chi2, v, chol = chi2_at(1.0)
@@ -711,7 +709,7 @@ def _fit_gyro_interpolated(
         chi2, v, chol = chi2_at(s2)
         if done or chi2 <= dof:
             break
-    wh = solve_triangular(chol, np.eye(2 * nk), lower=True)
+    wh = inverse_lower(chol)
     wj = wh @ (jt @ pi.jac[:, :, :9])[keep].reshape(2 * nk, 9)
     jacobian = np.concatenate([wj, wh @ (js + jd)[keep].reshape(2 * nk, 3)], axis=1)
     cov = np.zeros((12, 12))
@@ -870,7 +868,7 @@ def fit_gyro(
         which consecutive motions share (pose k+1 ends motion k and starts k+1)."""
         cov_r = _motion_noise_cov(mo, sigma_u, a_src, kp, len(u), sr**2 * sum_dt2)
         chol = np.linalg.cholesky(cov_r)
-        return solve_triangular(chol, np.eye(2 * int(kp.sum())), lower=True)
+        return inverse_lower(chol)
 
     def weights(th: np.ndarray) -> tuple[np.ndarray, float]:
         sr = float(np.sqrt(np.mean((rate_std_raw * th[6:9]) ** 2)))
@@ -914,7 +912,7 @@ def fit_gyro(
             jj = wh @ np.einsum("kia,kin->kan", bk, skew(xd) @ jk).reshape(-1, len(free))
             return np.vstack([jj, prior_rows]) if use_prior else jj
 
-        sol = least_squares(fun, np.zeros(len(free)), jac=jac, method="lm", xtol=1e-12, ftol=1e-14)
+        sol = levenberg_marquardt(fun, np.zeros(len(free)), jac, xtol=1e-12, ftol=1e-14)
         return sol.x, int(sol.nfev)
 
     t_motion = float(np.median(mo.durations()))
