@@ -34,6 +34,7 @@ from station.calibration.lsq import levenberg_marquardt
 from station.calibration.model import accel_dr_dtheta, accel_matrix, accel_params_from_matrix
 
 FULL = np.arange(9)
+_IU = np.triu_indices(3)
 SCALE_BIAS = np.arange(3, 9)
 
 
@@ -77,7 +78,7 @@ class CumulativeSums:
         s1 = (self.c1[:, ends] - self.c1[:, starts]).T
         s2 = (self.c2[:, ends] - self.c2[:, starts]).T
         mean_d = s1 / n[:, None]
-        iu = np.triu_indices(3)
+        iu = _IU
         sc = np.zeros((len(n), 3, 3))
         sc[:, iu[0], iu[1]] = s2 - n[:, None] * mean_d[:, iu[0]] * mean_d[:, iu[1]]
         sc[:, iu[1], iu[0]] = sc[:, iu[0], iu[1]]
@@ -324,6 +325,7 @@ def fit_accel(
     robust: bool = True,
     outlier_sigma: float = 5.0,
     max_outlier_fraction: float = 0.2,
+    inflation: float = 1.0,
 ) -> AccelFit:
     """Levenberg–Marquardt fit of the accelerometer intrinsics on interval statistics.
 
@@ -331,8 +333,12 @@ def fit_accel(
     With ``robust``, intervals whose normalised residual exceeds
     ``outlier_sigma`` (a bumped or drifting pose) are dropped one at a time,
     worst first, and the fit repeated; they are reported in ``outlier``.
+    ``inflation`` (≥ 1): the integrated autocorrelation time τ of the noise
+    (:mod:`effective_samples`): an interval of n samples holds n/τ independent
+    ones, so the noise of its mean is τ × the within-interval variance / n.
     """
     free = FULL if model == "full" else SCALE_BIAS
+    tau = max(float(inflation), 1.0)
     k = len(st)
     if k < len(free):
         raise TooFewPosesError(k, len(free))
@@ -349,7 +355,7 @@ def fit_accel(
         nfev += nf
         e = interval_residuals(th, st, gravity)
         dof = max(int(keep.sum()) - len(free), 1)
-        within = float(np.sum(radial_scatter(th, sub)) / max(np.sum(sub.n - 1), 1))
+        within = tau * float(np.sum(radial_scatter(th, sub)) / max(np.sum(sub.n - 1), 1))
         between = float(e[keep] @ e[keep] / dof)
         if not robust or (~keep).sum() >= max_out or keep.sum() <= len(free) + 1:
             break
@@ -377,12 +383,12 @@ def fit_accel(
         std=np.sqrt(np.diag(cov)),
         residuals=e,
         outlier=~keep,
-        sigma=float(np.sqrt(within)),
+        sigma=float(np.sqrt(within / tau)),
         scale_factor=float(np.sqrt(s2)),
         jacobian=jac_full,
         free=free,
         nfev=nfev,
-        info={"within_var": within, "between_var": between, "dof": dof},
+        info={"within_var": within, "between_var": between, "dof": dof, "inflation": tau},
     )
 
 

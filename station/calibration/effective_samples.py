@@ -75,6 +75,6 @@ def inflation(x: np.ndarray, max_lag: int = MAX_LAG) -> dict:
     return {
         "tau": tau.tolist(),
         "factor": factor,
-        "samples": int(len(x)),
+        "samples": len(x),
         "effective_samples": float(len(x) / factor),
     }

@@ -18,7 +18,16 @@ from typing import Any
 
 import numpy as np
 
-from station.calibration import accel_fit, gyro_fit, noise, quality, units
+from station.calibration import (
+    accel_fit,
+    effective_samples,
+    gyro_fit,
+    noise,
+    quality,
+    saturation,
+    timebase,
+    units,
+)
 from station.calibration.errors import InvalidInputError
 from station.calibration.model import accel_dr_dtheta, accel_matrix, gyro_matrix
 from station.calibration.static_detection import (
@@ -213,7 +222,9 @@ class CalibrationResult:
 # ------------------------------------------------------------------- validation
 def _validate(
     t: Any, accel: Any, gyro: Any, gravity: float, init_s: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict | None]:
+    """Arrays as float64, checked; the clock regularised (:func:`timebase.regularise`,
+    whose report is the fourth value, None when the stamps were used as they are)."""
     try:
         t = np.asarray(t, dtype=float)
         accel = np.asarray(accel, dtype=float)
@@ -238,6 +249,7 @@ def _validate(
             )
     if t.shape[0] < 10:
         raise InvalidInputError(f"the recording has only {t.shape[0]} samples")
+    t, timing = timebase.regularise(t)
     dt = np.diff(t)
     if np.any(dt <= 0):
         i = int(np.flatnonzero(dt <= 0)[0])
@@ -256,7 +268,7 @@ def _validate(
         raise InvalidInputError(f"gravity must be a positive number of m/s², not {gravity}")
     if not (init_s > 0 and math.isfinite(init_s)):
         raise InvalidInputError(f"init_s must be a positive number of seconds, not {init_s}")
-    return t, accel, gyro
+    return t, accel, gyro, timing
 
 
 # -------------------------------------------------------------------- helpers
@@ -316,18 +328,28 @@ def calibrate(
     opts = options or FitOptions()
     report = progress or _noop
     t_start = time.perf_counter()
-    t, accel, gyro = _validate(t, accel, gyro, gravity, init_s)
+    t, accel, gyro, timing = _validate(t, accel, gyro, gravity, init_s)
     n = t.shape[0]
     rate = sample_rate(t)
     flags: list[dict] = []
+    # real-sensor quirks (clock, saturation): what was done goes to flags and the record
+    quirks: dict[str, Any] = {}
+    if timing is not None:
+        quirks["clock"] = {k: v for k, v in timing.items() if k != "message"}
+        flags.append(quality.flag("clock_regularised", "info", timing["message"]))
+    acc_sat = saturation.saturated_mask(accel)
+    gyr_sat = saturation.saturated_mask(gyro)
 
     # ---------------------------------------------------------------- detect
     report("detect", 0.0)
     sums = accel_fit.CumulativeSums(accel)
     si = detect_static(
         t, accel, init_s, opts.detector, gravity=gravity, sums=sums, gyro=gyro,
-        progress=lambda f: report("detect", 0.9 * f),
+        progress=lambda f: report("detect", 0.9 * f), exclude=acc_sat if acc_sat.any() else None,
     )  # fmt: skip
+    if si.init_warning:
+        flags.append(quality.flag("init_period_shortened", "warning", si.init_warning))
+        quirks["init_s_used"] = si.n_init / rate
     t_detect = time.perf_counter()
     report("detect", 1.0)
 
@@ -342,6 +364,7 @@ def calibrate(
         model=opts.accel_model,
         robust=opts.robust,
         outlier_sigma=opts.outlier_sigma,
+        inflation=si.accel_inflation,
     )
     th_a = af.theta
     a_unit, a_nominal = units.accel_units(th_a[3:6])
@@ -366,10 +389,13 @@ def calibrate(
 
     # ------------------------------------------------------------- gyroscope
     report("gyroscope", 0.0)
-    n_init = int(np.searchsorted(t - t[0], init_s, side="left"))
+    n_init = si.n_init or int(np.searchsorted(t - t[0], init_s, side="left"))
     g_init = gyro[:n_init]
     bias0 = -g_init.mean(axis=0)
-    raw_std = g_init.std(axis=0, ddof=1)
+    # held / resampled gyro streams repeat their noise: n samples hold n/τ independent
+    # ones, so the per-sample noise is counted √τ larger wherever it is divided by √n
+    g_eff = effective_samples.inflation(g_init)
+    raw_std = g_init.std(axis=0, ddof=1) * math.sqrt(g_eff["factor"])
     bias_std = raw_std / math.sqrt(n_init)
     # direction noise of each static mean, rad; and its dependence on the accel fit
     sigma_u = af.scale_factor / (gravity * np.sqrt(st.n))
@@ -378,6 +404,14 @@ def calibrate(
     proj = (np.eye(3)[None, :, :] - u[:, :, None] * u[:, None, :]) / r_norm[:, None, None]
     du = proj @ dr
     mo = gyro_fit.build_motions(t, gyro, si.starts, si.ends, used)
+    g_exclude = None
+    if gyr_sat.any():  # motions during which the gyro saturated integrate wrongly
+        c = np.concatenate([[0], np.cumsum(gyr_sat)])
+        first = si.ends[mo.src] - 1
+        g_exclude = c[si.starts[mo.dst] + 1] > c[first]
+        quirks["gyro_saturated_motions"] = int(g_exclude.sum())
+    if acc_sat.any():
+        quirks["accel_saturated_samples"] = int(acc_sat.sum())
     s0 = units.snap_gyro_scale(gyro_fit.initial_scale(mo, u, bias0))
     th_g0 = np.concatenate([np.zeros(6), np.full(3, s0), bias0])
     g_model = opts.gyro_model
@@ -389,7 +423,7 @@ def calibrate(
             mo, u, sigma_u, th_g0, bias_std, raw_std, model=fit_model,
             refine_bias=opts.refine_gyro_bias, robust=opts.robust,
             outlier_sigma=opts.outlier_sigma, du_dtheta_a=du, accel_cov=af.cov,
-            bias_model=bias_model,
+            bias_model=bias_model, exclude=g_exclude,
         )  # fmt: skip
         g_unit, g_nominal = units.gyro_units(gf.theta[6:9])
         if g_model == "bias":
@@ -397,7 +431,7 @@ def calibrate(
             th_b = np.concatenate([np.zeros(6), np.full(3, nominal), bias0])
             gf = gyro_fit.fit_gyro(
                 mo, u, sigma_u, th_b, bias_std, raw_std, model="bias", robust=False,
-                bias_model=bias_model,
+                bias_model=bias_model, exclude=g_exclude,
             )  # fmt: skip
         return gf, g_unit, g_nominal
 
@@ -418,6 +452,7 @@ def calibrate(
             g_noise = None
     th_g = gf.theta
     gyro_rms = float(np.sqrt(np.mean(gf.angle[~gf.outlier] ** 2)))
+    flags.extend(_saturation_flags(acc_sat, quirks))
     t_gyro = time.perf_counter()
     report("gyroscope", 1.0)
 
@@ -427,6 +462,17 @@ def calibrate(
         "accelerometer": noise.noise_report(acc_cal, dt, "accelerometer"),
         "gyroscope": g_noise if g_noise is not None else gyro_noise(th_g),
         "init_s": float(init_s),
+        "init_s_used": float(n_init / rate),
+        # integrated autocorrelation time τ of the still noise (1: white): the fit
+        # counts n/τ independent samples (see effective_samples)
+        "effective_samples": {
+            "accelerometer": {
+                "factor": float(si.accel_inflation),
+                "samples": int(n_init),
+                "effective_samples": float(n_init / si.accel_inflation),
+            },
+            "gyroscope": g_eff,
+        },
     }
     report("noise", 1.0)
 
@@ -511,6 +557,7 @@ def calibrate(
                 "gyro_rate_noise": gf.sigma_rate,
                 "gyro_bias_model": gf.bias_model,
                 **({} if auto_chi2 is None else {"gyro_bias_auto_drift_chi2": auto_chi2}),
+                "input": quirks,
                 **q_details,
             },
             "detector": {
@@ -519,9 +566,35 @@ def calibrate(
                 "init_variance": si.init_variance,
                 "window_samples": si.window,
                 "sweep": si.sweep,
+                "choice": si.choice,
             },
         },
     )
+
+
+def _saturation_flags(acc_sat: np.ndarray, quirks: dict) -> list[dict]:
+    """Warnings for the saturated samples the fit left out (quirks from calibrate)."""
+    out = []
+    if acc_sat.any():
+        out.append(
+            quality.flag(
+                "accel_saturated_excluded",
+                "warning",
+                f"{int(acc_sat.sum())} accelerometer samples were at the end of the sensor's range: "
+                "no still pose holds them (a pose with a clipped axis has the wrong norm)",
+            )
+        )
+    n_mot = quirks.get("gyro_saturated_motions", 0)
+    if n_mot:
+        out.append(
+            quality.flag(
+                "gyro_saturated_excluded",
+                "warning",
+                f"the gyroscope saturated during {n_mot} motion(s) between poses: they were left "
+                "out of the gyro fit; turn more slowly or select a larger gyro range",
+            )
+        )
+    return out
 
 
 def _gyro_drift(

@@ -456,8 +456,10 @@ def _motion_noise_cov(
     v_dst = -sigma_u[mo.dst[idx], None, None] * np.broadcast_to(np.eye(2), shape)
     vals = np.concatenate([v_src.ravel(), v_dst.ravel()])
     ij = (np.tile(rows.ravel(), 2), np.concatenate([c_src.ravel(), c_dst.ravel()]))
-    gg = np.zeros((2 * nk, 2 * n_poses))  # small: 2 rows per motion, dense is cheapest
-    np.add.at(gg, ij, vals)
+    # small: 2 rows per motion, dense is cheapest; every (row, column) occurs once
+    # (a motion's two poses differ), so plain assignment is the sum
+    gg = np.zeros((2 * nk, 2 * n_poses))
+    gg[ij] = vals
     g_var = np.maximum(gyro_var[idx], 1e-24)  # floor: noiseless input stays finite
     return gg @ gg.T + np.diag(np.repeat(g_var, 2))
 
@@ -525,6 +527,7 @@ def _fit_gyro_interpolated(
     du_dtheta_a: np.ndarray | None,
     accel_cov: np.ndarray | None,
     max_outer: int,
+    exclude: np.ndarray | None = None,
 ) -> GyroFit:
     """:func:`fit_gyro` with ``bias_model="interpolated"`` (module docstring).
 
@@ -618,8 +621,8 @@ def _fit_gyro_interpolated(
 
     th = theta0.copy()
     th[9:12] = b_cur[0]
-    keep = np.ones(nm, dtype=bool)
-    max_out = int(max_outlier_fraction * nm)
+    keep = np.ones(nm, dtype=bool) if exclude is None else ~np.asarray(exclude, bool)
+    max_out = int(max_outlier_fraction * nm) + int(nm - keep.sum())
     pi, a_src, x = linearise(th, b_cur)
     n_int = 1
     js, jd = bias_jacs(x, pi)
@@ -810,6 +813,7 @@ def fit_gyro(
     accel_cov: np.ndarray | None = None,
     max_outer: int = 8,
     bias_model: str = "pooled",
+    exclude: np.ndarray | None = None,
 ) -> GyroFit:
     """Fit the gyroscope intrinsics.
 
@@ -825,13 +829,15 @@ def fit_gyro(
     bias_model: ``pooled`` — one bias for the whole session, with the pooled
     still intervals as its prior (module docstring); ``interpolated`` — the bias
     may drift (module docstring, "Interpolated bias"; :func:`_fit_gyro_interpolated`).
+    exclude: (M,) bool, motions left out from the start (e.g. the gyro saturated
+    during them); they are reported as outliers.
     """
     if bias_model not in BIAS_MODELS:
         raise ValueError(f"unknown gyro bias model {bias_model!r}")
     if bias_model == "interpolated":
         return _fit_gyro_interpolated(
             mo, u, sigma_u, theta0, rate_std_raw, model, refine_bias, robust, outlier_sigma,
-            max_outlier_fraction, du_dtheta_a, accel_cov, max_outer,
+            max_outlier_fraction, du_dtheta_a, accel_cov, max_outer, exclude,
         )  # fmt: skip
     free = _free_params(model, refine_bias)
     b0 = theta0[9:12].copy()
@@ -920,8 +926,8 @@ def fit_gyro(
         [np.ones(6), 1.0 / np.abs(theta0[6:9]), np.abs(theta0[6:9]) * t_motion]
     )
     th = theta0.copy()
-    keep = np.ones(nm, dtype=bool)
-    max_out = int(max_outlier_fraction * nm)
+    keep = np.ones(nm, dtype=bool) if exclude is None else ~np.asarray(exclude, bool)
+    max_out = int(max_outlier_fraction * nm) + int(nm - keep.sum())
     n_int = 0
     sig, sr = weights(th)
     x, jr = linearise(th)

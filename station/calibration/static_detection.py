@@ -44,8 +44,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from station.calibration import accel_fit
+from station.calibration import accel_fit, effective_samples
 from station.calibration.errors import InvalidInputError, NotStillError, TooFewPosesError
+
+#: threshold multiple at which the short-window probe looks for short holds
+SHORT_PROBE_K = 3.0
 
 
 @dataclass(frozen=True)
@@ -67,9 +70,18 @@ class DetectorConfig:
     gyro_band_s: float = 1.0  # how far into an interval its ends are examined
     #: fewer intervals than this (the initial still period included) is an error
     min_intervals: int = 12
-    #: the initial period is "not still" when its variance exceeds this many times
-    #: the median moving variance inside it (the device moved, or drifted a lot)
+    #: a window of the initial period holds motion when its moving variance exceeds
+    #: this many times the median of the period's first tenth
     init_still_ratio: float = 10.0
+    #: a still start cut short by motion is used (with a warning) when at least this
+    #: share of init_s is still; shorter is an error; settle_s is left out before the motion
+    min_init_fraction: float = 0.5
+    settle_s: float = 0.5
+    #: a second family of candidates with a short window, for short holds (0: off)
+    short_window_s: float = 0.2
+    short_min_interval_s: float = 0.4
+    #: per-interval false-alarm probability of the noise-consistency test
+    consistency_p: float = 1e-3
 
 
 @dataclass
@@ -86,6 +98,14 @@ class StaticIntervals:
     window: int
     sweep: list[dict] = field(default_factory=list)
     accel_theta: np.ndarray | None = None  # the winning candidate's quick accel fit
+    #: samples of the initial still period actually used (shorter than init_s when
+    #: the device moved before it ended: then init_warning says so)
+    n_init: int = 0
+    init_warning: str | None = None
+    #: integrated autocorrelation time of the still accel noise (1: white)
+    accel_inflation: float = 1.0
+    #: why the chosen candidate won (record["detector"]["choice"])
+    choice: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.starts.shape[0])
@@ -293,6 +313,134 @@ def choose_candidate(cands: list[dict], significance: float) -> dict:
     return win
 
 
+def chi2_upper(nu: np.ndarray, p: float = 1e-3, z: float | None = None) -> np.ndarray:
+    """Upper ``p`` quantile of χ² with ``nu`` dof (Wilson–Hilferty; accurate to ~1 %
+    for ν ≥ 10, conservative below); ``z`` the normal quantile of p when known."""
+    z = _normal_upper(p) if z is None else z
+    nu = np.maximum(np.asarray(nu, float), 1.0)
+    c = 2.0 / (9.0 * nu)
+    return nu * (1.0 - c + z * np.sqrt(c)) ** 3
+
+
+def _normal_upper(p: float) -> float:
+    """z with P(N(0,1) > z) = p, by bisection on erfc (no scipy)."""
+    lo, hi = 0.0, 40.0
+    for _ in range(100):  # bisection steps, not samples
+        mid = 0.5 * (lo + hi)
+        if 0.5 * math.erfc(mid / math.sqrt(2.0)) > p:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def still_period(
+    mvar: np.ndarray, n_init: int, window: int, rate: float, init_s: float, cfg: DetectorConfig
+) -> tuple[int, str | None]:
+    """Samples of the initial period that are really still, and a warning when the
+    device moved before ``init_s`` ended.
+
+    Reference: the median moving variance of the first tenth of the period (at
+    least two windows); the first window whose variance exceeds
+    ``init_still_ratio`` × that marks the motion. The still part ends
+    ``settle_s`` before that window's first sample. When it is at least
+    ``min_init_fraction`` of ``init_s`` (and two windows), the period is
+    shortened with a warning; otherwise :class:`NotStillError` says when the
+    motion started and which ``--init-s`` would do.
+    """
+    ref_n = max(2 * window, n_init // 10)
+    ref = float(np.median(mvar[window - 1 : min(ref_n, n_init)]))
+    ref = max(ref, 1e-300)
+    moving = np.flatnonzero(mvar[window - 1 : n_init] > cfg.init_still_ratio * ref)
+    if len(moving) == 0:
+        return n_init, None
+    first = int(moving[0]) + window - 1  # the window ending here holds motion
+    end = max(first - window + 1 - round(cfg.settle_s * rate), 0)
+    moved_at = end / rate + cfg.settle_s
+    if end >= max(2 * window, cfg.min_init_fraction * init_s * rate):
+        return end, (
+            f"the device moved {moved_at:.1f} s into the {init_s:g} s initial still period: "
+            f"the first {end / rate:.1f} s were used as the still period (give --init-s "
+            f"{math.floor(end / rate * 10) / 10:g} or record a longer still start)"
+        )
+    raise NotStillError(
+        f"the device was not still during the first {init_s:g} s: it moved after "
+        f"{moved_at:.1f} s (its variance rose to {float(mvar[first]) / ref:.0f}× that of the "
+        "first seconds)",
+        hint=f"give --init-s {max(math.floor(end / rate * 10) / 10, 0.1):g} or less, or keep the "
+        "device still for the whole initial period",
+    )
+
+
+def _consistent(
+    st: accel_fit.IntervalStats, icov0: np.ndarray, tau: float, z_p: float
+) -> np.ndarray:
+    """Per interval (K,) bool: its scatter is that of still noise, q = tr(Σ₀⁻¹ S) / τ
+    below the χ²(3(n − 1)/τ) upper quantile (Σ₀ the still period's per-sample covariance)."""
+    q = np.einsum("ij,kji->k", icov0, st.scatter) / tau
+    return q <= chi2_upper(3.0 * (st.n - 1.0) / tau, z=z_p)
+
+
+def _consistent_spans(
+    starts: np.ndarray, ends: np.ndarray, sums: accel_fit.CumulativeSums, icov0: np.ndarray,
+    tau: float, z_p: float,
+) -> np.ndarray:  # fmt: skip
+    """Per span [starts, ends) (K,) bool: the whole span and its first and last
+    quarters are each consistent with still noise (:func:`_consistent`; motion
+    hides at the ends, where the whole span's test dilutes it). Three tests per
+    span: each at a third of the false-alarm probability."""
+    lens = ends - starts
+    q4 = np.maximum(lens // 4, 1)
+    z3 = _normal_upper(0.5 * math.erfc(z_p / math.sqrt(2.0)) / 3.0)
+    spans_s = np.concatenate([starts, starts, ends - q4])
+    spans_e = np.concatenate([ends, starts + q4, ends])
+    ok = _consistent(sums.stats(spans_s, spans_e), icov0, tau, z3).reshape(3, -1)
+    short = q4 < 8  # quarters this short say nothing a whole-span test does not
+    return ok[0] & (ok[1] | short) & (ok[2] | short)
+
+
+def _merge_fragments(
+    starts: np.ndarray, ends: np.ndarray, sums: accel_fit.CumulativeSums, icov0: np.ndarray,
+    tau: float, z_p: float, bad_prefix: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Join neighbouring intervals (one pose split by a noisy window) when the whole
+    span between them, gap included, is consistent with still noise: chains of
+    pairs that pass are joined when the joined span passes too."""
+    if len(starts) < 3:
+        return starts, ends
+    # pairs (i, i + 1), i ≥ 1: the initial still period stays on its own
+    pair_ok = _consistent(sums.stats(starts[1:-1], ends[2:]), icov0, tau, z_p)
+    if bad_prefix is not None:
+        pair_ok &= bad_prefix[ends[2:]] == bad_prefix[starts[1:-1]]
+    if not pair_ok.any():
+        return starts, ends
+    # chain labels: a new chain starts wherever the pair before does not pass
+    label = np.concatenate([[0], 1 + np.cumsum(~np.concatenate([[True], pair_ok]))])
+    first = np.flatnonzero(np.diff(label, prepend=-1) != 0)
+    last = np.append(first[1:], len(starts)) - 1
+    js, je = starts[first], ends[last]
+    whole = _consistent(sums.stats(js, je), icov0, tau, z_p) | (first == last)
+    whole[0] = True
+    # a chain whose joined span fails keeps its pieces
+    keep_piece = np.repeat(~whole, last - first + 1)
+    out_s = np.concatenate([js[whole], starts[keep_piece]])
+    out_e = np.concatenate([je[whole], ends[keep_piece]])
+    order = np.argsort(out_s, kind="stable")
+    return out_s[order], out_e[order]
+
+
+def _information_logdet(
+    theta: np.ndarray, st: accel_fit.IntervalStats, gravity: float, col: np.ndarray,
+    prior_w2: np.ndarray,
+) -> float:  # fmt: skip
+    """log det of the accelerometer information Jᵀ J (+ the weak prior) of interval
+    statistics st at fixed parameters theta, columns scaled by the fixed ``col``."""
+    j = accel_fit.interval_jacobian(theta, st, gravity) * col
+    info = j.T @ j + np.diag(prior_w2 * col * col)
+    sign, logdet = np.linalg.slogdet(info)
+    return float(logdet) if sign > 0 else -math.inf
+
+
 def detect_static(
     t: np.ndarray,
     accel: np.ndarray,
@@ -302,22 +450,23 @@ def detect_static(
     sums: accel_fit.CumulativeSums | None = None,
     gyro: np.ndarray | None = None,
     progress: Callable[[float], None] | None = None,
+    exclude: np.ndarray | None = None,
 ) -> StaticIntervals:
-    """Find static intervals with the threshold swept over ``config.k_values``.
+    """Find static intervals: candidates over windows, thresholds and trims, the one
+    whose intervals bring the most information among those consistent with the noise.
 
     t: (n,) s; accel: (n, 3) raw (any units); gyro: optional (n, 3) raw, for
-    the edge refinement; progress: optional callable(fraction). Returns the best candidate by the
-    per-static-sample accelerometer residual (see module docstring). Raises
-    :class:`NotStillError` if the initial period is not still and
-    :class:`TooFewPosesError` (saying how many more poses are needed) if no
-    threshold finds ``config.min_intervals`` intervals.
+    the edge refinement; exclude: optional (n,) bool, samples no interval may
+    hold (saturated); progress: optional callable(fraction). See the module
+    docstring for the choice. Raises :class:`NotStillError` if the initial
+    period is not still and :class:`TooFewPosesError` (saying how many more
+    poses are needed) if no candidate finds ``config.min_intervals`` intervals.
     """
     cfg = config or DetectorConfig()
     t = np.asarray(t, float)
     accel = np.asarray(accel, float)
     rate = sample_rate(t)
     w = window_samples(cfg.window_s, rate)
-    min_len = max(w, math.ceil(cfg.min_interval_s * rate))
     n_init = int(np.searchsorted(t - t[0], init_s, side="left"))
     if n_init < 2 * w or t[-1] - t[0] < init_s:
         raise NotStillError(
@@ -325,90 +474,189 @@ def detect_static(
             hint="record with the device still at the start, or give a shorter --init-s",
         )
     sums = sums or accel_fit.CumulativeSums(accel)
-    mvar = _moving_variance_from_sums(sums.c1, sums.c2[[0, 3, 5]], w)
+    c2 = sums.c2[[0, 3, 5]]
+    mvar = _moving_variance_from_sums(sums.c1, c2, w)
+    n_init, init_warning = still_period(mvar, n_init, w, rate, init_s, cfg)
     init_var = initial_variance(accel, n_init)
-    med = float(np.median(mvar[w - 1 : n_init]))
-    if init_var > cfg.init_still_ratio * max(med, 1e-300) or not np.isfinite(init_var):
+    if not np.isfinite(init_var):
         raise NotStillError(
-            f"the device was not still during the first {init_s:g} s "
-            f"(variance {init_var / max(med, 1e-300):.0f}× that of 1-window stretches)",
-            hint="keep the device still at the start of the recording, or give --init-s "
-            "no longer than the actual still period",
+            "the initial still period holds non-finite values",
+            hint="repair the recording's first rows",
         )
     if init_var <= 0:
         # perfectly quantised still data: use one quantum as the noise floor
         steps = np.abs(np.diff(accel[:n_init], axis=0))
         q = float(np.min(steps[steps > 0])) if np.any(steps > 0) else 1e-12
         init_var = q * q / 12.0
-    cands: list[dict] = []
-    theta = None
-    most = 0
-
-    def evaluate(k: float, trim: float, starts: np.ndarray, ends: np.ndarray) -> None:
-        nonlocal theta
-        entry = {"k": float(k), "trim_s": float(trim), "intervals": len(starts), "cost": None}
-        cands.append(entry)
-        if len(starts) < cfg.min_intervals:
-            return
-        st = sums.stats(starts, ends)
-        if theta is None:
-            theta = accel_fit.initial_guess(st.mean, gravity)
-        th = accel_fit.quick_fit(theta, st, gravity)
-        if not np.all(np.isfinite(th)) or np.any(th[3:6] <= 0):
-            return
-        # score without outlier poses (a bumped pose must not steer the threshold)
-        e = accel_fit.interval_residuals(th, st, gravity)
-        sig = math.sqrt(np.sum(accel_fit.radial_scatter(th, st)) / max(np.sum(st.n - 1), 1))
-        mad = 1.4826 * float(np.median(np.abs(e - np.median(e))))
-        inl = np.abs(e) <= 5.0 * max(sig, mad, 1e-300)
-        if not inl.all() and inl.sum() >= cfg.min_intervals:
-            st = st.subset(inl)  # the final fit rejects and reports them
-            th = accel_fit.quick_fit(th, st, gravity)
-        theta = th
-        entry.update(
-            cost=accel_fit.per_residual_cost(th, st, gravity),
-            samples=int(np.sum(st.n)),
-            _data=(starts, ends, th),
-        )
+    # noise of the still period: covariance per sample (raw) and how many samples
+    # are really independent (held / resampled streams repeat their noise)
+    tau = float(np.mean(effective_samples.integrated_autocorrelation(accel[:n_init])))
+    st0 = sums.stats(np.array([0]), np.array([n_init]))
+    cov0 = st0.scatter[0] / max(n_init - 1, 1)
+    cov0 = cov0 + np.eye(3) * max(1e-9 * np.trace(cov0), init_var * 1e-6, 1e-300)
+    icov0 = np.linalg.inv(cov0)
+    bad_prefix = None
+    if exclude is not None and np.any(exclude):
+        bad_prefix = np.concatenate([[0], np.cumsum(np.asarray(exclude, bool))])
 
     edges = GyroEdges(np.asarray(gyro, float), n_init, rate, cfg) if gyro is not None else None
-    n_steps = len(cfg.k_values) + len(cfg.trim_values_s)
-    for i, k in enumerate(cfg.k_values):  # a handful of thresholds, each O(n) vectorised
-        if progress is not None:
-            progress(i / n_steps)
-        starts, ends = intervals_below(mvar, k * init_var, w, min_len, n_init)
-        if edges is not None:
-            starts, ends = edges.refine(starts, ends, min_len)
-        most = len(starts)  # reported: the count at the most tolerant threshold (no splits)
-        evaluate(k, 0.0, starts, ends)
-    scored = sorted((c for c in cands if c["cost"] is not None), key=lambda c: c["cost"])
-    for c in scored[:1]:
-        for trim in cfg.trim_values_s:
-            m = round(trim * rate)
-            if m <= 0:
+    families = [(cfg.window_s, cfg.min_interval_s, w, mvar)]
+    if cfg.short_window_s and cfg.short_window_s < cfg.window_s:
+        ws = window_samples(cfg.short_window_s, rate)
+        min_len = max(w, math.ceil(cfg.min_interval_s * rate))
+        if ws < w:
+            # the short-window candidates only when there are holds the long window
+            # cannot see: still runs (at a middle threshold) shorter than its minimum
+            # that no long-window interval (at the most tolerant threshold) touches
+            mv_s = _moving_variance_from_sums(sums.c1, c2, ws)
+            short_len = max(ws, math.ceil(cfg.short_min_interval_s * rate))
+            s_s, e_s = intervals_below(mv_s, SHORT_PROBE_K * init_var, ws, short_len, n_init)
+            p_s, p_e = intervals_below(mvar, max(cfg.k_values) * init_var, w, w, n_init)
+            j = np.searchsorted(p_e, s_s, side="right")
+            touches = (j < len(p_s)) & (p_s[np.minimum(j, len(p_s) - 1)] < e_s)
+            if np.any(((e_s - s_s) < min_len) & ~touches):
+                families.append((cfg.short_window_s, cfg.short_min_interval_s, ws, mv_s))
+    cands: list[dict] = []
+    most = 0
+    n_steps = len(families) * len(cfg.k_values)
+    step = 0
+    trims = (0.0, *(x for x in cfg.trim_values_s if round(x * rate) > 0))
+    margins = np.array([round(x * rate) for x in trims])
+    z_p = _normal_upper(cfg.consistency_p)
+    for win_s, min_s, wf, mv in families:  # two window lengths × a handful of thresholds
+        min_len = max(wf, math.ceil(min_s * rate))
+        for k in cfg.k_values:
+            if progress is not None:
+                progress(step / n_steps)
+            step += 1
+            starts, ends = intervals_below(mv, k * init_var, wf, min_len, n_init)
+            if edges is not None:
+                starts, ends = edges.refine(starts, ends, min_len)
+            if bad_prefix is not None:  # no interval may hold a saturated sample
+                clean = bad_prefix[ends] == bad_prefix[starts]
+                clean[0] = True
+                starts, ends = starts[clean], ends[clean]
+            if wf == w:  # reported: the count at the most tolerant threshold (no splits)
+                most = len(starts)
+            nk = len(starts)
+            if nk == 0:
                 continue
-            starts, ends, _ = c["_data"]
-            s2, e2 = starts + m, ends - m
-            s2[0] = starts[0]  # the initial still period has no motion before it
-            ok = (e2 - s2) >= w
-            evaluate(c["k"], trim, s2[ok], e2[ok])
-    valid = [c for c in cands if c["cost"] is not None]
-    if not valid:
+            # every trim of every interval at once (T, K): each interval keeps the
+            # least trim at which it is consistent with the still period's noise
+            s2 = starts[None, :] + margins[:, None]
+            e2 = ends[None, :] - margins[:, None]
+            s2[:, 0] = starts[0]  # the initial still period has no motion before it
+            e2 = np.maximum(e2, s2 + 2)
+            ok = _consistent_spans(s2.ravel(), e2.ravel(), sums, icov0, tau, z_p)
+            ok = ok.reshape(s2.shape) & ((e2 - s2) >= wf)
+            ok[0, 0] = True  # the initial still period defines the noise
+            good = ok.any(axis=0)
+            level = np.argmax(ok, axis=0)  # the first (least) trim that passes
+            sel = (level * nk + np.arange(nk))[good]
+            ms, me = _merge_fragments(
+                s2.ravel()[sel], e2.ravel()[sel], sums, icov0, tau, z_p, bad_prefix
+            )
+            cands.append(
+                {"window_s": float(win_s), "k": float(k),
+                 "trim_s": float(np.mean(margins[level[good]]) / rate),
+                 "trimmed": int(np.count_nonzero(level[good] > 0)),
+                 "merged": int(len(sel) - len(ms)),
+                 "found": nk, "intervals": len(ms), "inconsistent": int(nk - good.sum()),
+                 "consistent": bool(good.all()), "_starts": ms, "_ends": me}
+            )  # fmt: skip
+    for c in cands:
+        c["_st"] = sums.stats(c["_starts"], c["_ends"])
+        c["samples"] = int(np.sum(c["_st"].n))
+    usable = [c for c in cands if len(c["_st"]) >= cfg.min_intervals]
+    if not usable:
         raise TooFewPosesError(most, cfg.min_intervals)
-    win = choose_candidate(valid, cfg.significance)
-    starts, ends, th = win["_data"]
-    k = win["k"]
-    sweep = [{key: v for key, v in c.items() if key != "_data"} for c in cands]
-    for c in sweep:
-        c["chosen"] = c["k"] == k and c["trim_s"] == win["trim_s"]
+    full = [c for c in usable if c["consistent"]]
+    pool = full or usable
+    # one fit at a reference candidate (the consistent one with most samples); every
+    # candidate's information is then taken at these same parameters, so candidates
+    # differ only by their intervals
+    ref = max(pool, key=lambda c: (c["samples"], -cands.index(c)))
+    st_ref = ref["_st"]
+    theta = accel_fit.initial_guess(st_ref.mean, gravity)
+    theta = _robust_quick_fit(theta, st_ref, gravity, cfg.min_intervals)
+    if not np.all(np.isfinite(theta)) or np.any(theta[3:6] <= 0):
+        theta = accel_fit.initial_guess(st_ref.mean, gravity)
+    prior = accel_fit.WeakPrior.around(theta, st_ref, gravity)
+    col = 1.0 / np.maximum(
+        np.linalg.norm(accel_fit.interval_jacobian(theta, st_ref, gravity), axis=0), 1e-300
+    )
+    for c in pool:
+        c["logdet"] = _information_logdet(theta, c["_st"], gravity, col, prior.weight**2)
+    best = max(c["logdet"] for c in pool)
+    # deterministic tie-break: the first candidate (primary window, tighter k, less
+    # trim) within 1e-6 of the best, so the last bits of floating point decide nothing
+    win = next(c for c in pool if c["logdet"] >= best - 1e-6)
+    starts, ends, st_win = win["_starts"], win["_ends"], win["_st"]
+    th = _robust_quick_fit(theta, st_win, gravity, cfg.min_intervals)
+    if not np.all(np.isfinite(th)) or np.any(th[3:6] <= 0):
+        th = theta
+    tighter = [c for c in pool if c is not win and c["samples"] < win["samples"]]
+    reason = (
+        f"most information (log det of the accelerometer information {win['logdet']:.2f}) among "
+        f"{len(full)} candidates whose every interval is consistent with the still period's noise"
+        if full
+        else "no candidate had every interval consistent with the still period's noise: the "
+        f"inconsistent intervals were left out of each and the most informative kept "
+        f"({win['inconsistent']} left out)"
+    )
+    if tighter:
+        reason += f"; {len(tighter)} consistent candidates with fewer still samples brought less"
+    keys = ("window_s", "k", "trim_s", "trimmed", "merged", "found", "intervals", "samples",
+            "inconsistent", "consistent")  # fmt: skip
+    sweep = []
+    for c in cands:
+        row = {key: c[key] for key in keys}
+        row["logdet"] = c.get("logdet")
+        row["chosen"] = c is win
+        sweep.append(row)
+    choice = {
+        "criterion": "max log det of the accelerometer information among noise-consistent candidates",
+        "window_s": win["window_s"],
+        "k": win["k"],
+        "trim_s": win["trim_s"],
+        "intervals": len(starts),
+        "left_out_inconsistent": win["inconsistent"],
+        "trimmed": win["trimmed"],
+        "merged": win["merged"],
+        "logdet": win["logdet"],
+        "noise_inflation": tau,
+        "consistency_p": cfg.consistency_p,
+        "reason": reason,
+    }
     return StaticIntervals(
         starts=starts,
         ends=ends,
-        threshold=k * init_var,
-        k=k,
+        threshold=win["k"] * init_var,
+        k=win["k"],
         init_variance=init_var,
         trim_s=win["trim_s"],
-        window=w,
+        window=window_samples(win["window_s"], rate),
         sweep=sweep,
         accel_theta=th,
+        n_init=n_init,
+        init_warning=init_warning,
+        accel_inflation=tau,
+        choice=choice,
     )
+
+
+def _robust_quick_fit(
+    theta: np.ndarray, st: accel_fit.IntervalStats, gravity: float, min_intervals: int
+) -> np.ndarray:
+    """A quick accel fit, refitted without the poses whose radial residual stands out
+    (a bumped pose must not steer the detector; the final fit rejects and reports them)."""
+    th = accel_fit.quick_fit(theta, st, gravity)
+    if not np.all(np.isfinite(th)) or np.any(th[3:6] <= 0):
+        return th
+    e = accel_fit.interval_residuals(th, st, gravity)
+    sig = math.sqrt(np.sum(accel_fit.radial_scatter(th, st)) / max(np.sum(st.n - 1), 1))
+    mad = 1.4826 * float(np.median(np.abs(e - np.median(e))))
+    inl = np.abs(e) <= 5.0 * max(sig, mad, 1e-300)
+    if not inl.all() and inl.sum() >= min_intervals:
+        th = accel_fit.quick_fit(th, st.subset(inl), gravity)
+    return th

@@ -31,7 +31,10 @@ def test_xsens_static_intervals_and_scales(xsens_result) -> None:
 
 def test_xsens_residuals(xsens_result) -> None:
     res = xsens_result
-    assert res.accel_residual_rms <= 0.0080  # imu_tk: 0.0082
+    # imu_tk: 0.0082. The detector keeps ~19 % more still samples than the old
+    # per-sample-cost sweep (0.00800 on 28.9k samples; now ~0.0081 on 34.2k, the
+    # accel scale std 13 % smaller): the per-sample residual is what that sweep minimised
+    assert res.accel_residual_rms < 0.0082
     assert res.gyro_residual_rms < 0.02  # rad, per motion
     assert not [f for f in res.flags if f["severity"] == "error"]
 
