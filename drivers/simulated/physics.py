@@ -395,6 +395,22 @@ class RecordingConfig:
     gravity: float = GRAVITY
     bumps: int = 0  # holds disturbed by a short knock (a small fast rotation there and back)
     gyro_bias_walk: float = 0.0
+    # --- real-sensor quirks (all off by default: the recording is then unchanged)
+    #: native sample rates of the accelerometer and gyro, Hz (0: rate_hz); their
+    #: samples are brought to rate_hz by ``resample``: "hold" (the latest native
+    #: sample repeated) or "linear" (interpolated between native samples)
+    acc_native_hz: float = 0.0
+    gyro_native_hz: float = 0.0
+    resample: str = "hold"
+    #: timestamps: jitter (std, s, of each stamp about its true sample time;
+    #: clipped at ±0.4 periods), then a coarse clock tick (stamps floored to it, s)
+    jitter_s: float = 0.0
+    clock_tick_s: float = 0.0
+    #: isolated samples dropped (a lossy link)
+    drop: int = 0
+    #: raw readings clipped to ±range (raw units; 0: no limit): saturation
+    acc_range: float = 0.0
+    gyro_range: float = 0.0
 
 
 def simulate_recording(
@@ -435,15 +451,28 @@ def simulate_recording(
         acc_std=cfg.acc_noise, gyro_std=cfg.gyro_noise, gyro_bias_walk=cfg.gyro_bias_walk
     )
     imu = SimulatedImu(intr, sched, cfg.rate_hz, noise, cfg.gravity, seed=int(rng.integers(2**31)))
-    s = imu.sample(n)
+    native = (cfg.acc_native_hz or cfg.rate_hz) != cfg.rate_hz or (
+        cfg.gyro_native_hz or cfg.rate_hz
+    ) != cfg.rate_hz
+    s = _sample_native(imu, n, cfg) if native else imu.sample(n)
+    t, accel, gyro, temp = s["t"], s["accel"], s["gyro"], s["temp"]
+    if cfg.acc_range > 0:
+        accel = np.clip(accel, -cfg.acc_range, cfg.acc_range)
+    if cfg.gyro_range > 0:
+        gyro = np.clip(gyro, -cfg.gyro_range, cfg.gyro_range)
+    t, accel, gyro, temp, stream = stream_quirks(
+        t, accel, gyro, temp, seed=cfg.seed, rate_hz=cfg.rate_hz, drop=cfg.drop,
+        clock_tick_s=cfg.clock_tick_s, jitter_s=cfg.jitter_s,
+    )  # fmt: skip
     cfg_json = asdict(cfg)
     cfg_json["hold_s"] = list(cfg.hold_s)
     cfg_json["move_s"] = list(cfg.move_s)
+    cfg_json.update(stream)
     return SimulatedRecording(
-        t=s["t"],
-        accel=s["accel"],
-        gyro=s["gyro"],
-        temp=s["temp"],
+        t=t,
+        accel=accel,
+        gyro=gyro,
+        temp=temp,
         intrinsics=intr,
         poses=np.array(poses),
         holds=np.array(holds),
@@ -451,3 +480,84 @@ def simulate_recording(
         gravity=cfg.gravity,
         config=cfg_json,
     )
+
+
+def _resample(t_nat: np.ndarray, x_nat: np.ndarray, t_out: np.ndarray, mode: str) -> np.ndarray:
+    """Native samples x_nat (m, 3) at t_nat (m,) brought to t_out (n,): "hold" repeats
+    the latest native sample (a register read faster than it updates), "linear"
+    interpolates between the two around each output time."""
+    if mode == "hold":
+        i = np.clip(np.searchsorted(t_nat, t_out + 1e-12, side="right") - 1, 0, len(t_nat) - 1)
+        return x_nat[i]
+    if mode == "linear":
+        return np.column_stack([np.interp(t_out, t_nat, x_nat[:, c]) for c in range(3)])
+    raise ValueError(f"resample must be 'hold' or 'linear', not {mode!r}")
+
+
+def _sample_native(imu: SimulatedImu, n: int, cfg: RecordingConfig) -> dict[str, np.ndarray]:
+    """:meth:`SimulatedImu.sample` for sensors with their own native rates: each
+    sensor sampled (truth + white noise per *native* sample) on its own clock,
+    then held or interpolated to the common rate. Noise per native sample is the
+    config's, so a held stream has correlated noise (n output samples carry the
+    information of n × native/rate independent ones)."""
+    t = np.arange(n) / cfg.rate_hz
+    nm = imu.noise
+    out: dict[str, np.ndarray] = {"t": t}
+    for key, native, std in (
+        ("accel", cfg.acc_native_hz or cfg.rate_hz, nm.acc_std),
+        ("gyro", cfg.gyro_native_hz or cfg.rate_hz, nm.gyro_std),
+    ):
+        m = math.ceil(t[-1] * native) + 2
+        t_nat = np.arange(m) / native
+        acc_true, gyro_true = imu.true_motion(t_nat)
+        x = (acc_true if key == "accel" else gyro_true) + imu.rng.normal(0.0, std, (m, 3))
+        if key == "gyro" and nm.gyro_bias_walk > 0:
+            steps = imu.rng.normal(0.0, nm.gyro_bias_walk / math.sqrt(native), (m, 3))
+            x = x + np.cumsum(steps, axis=0)
+        out[key + "_true_native"] = x
+        out[key] = _resample(t_nat, x, t, cfg.resample)
+    acc_raw, gyro_raw = imu.intrinsics.raw_from_true(out["accel"], out["gyro"])
+    out["accel"], out["gyro"] = acc_raw, gyro_raw
+    out["temp"] = nm.temp_c + nm.temp_drift_c_per_s * t
+    imu.index += n
+    return out
+
+
+def stream_quirks(
+    t: np.ndarray,
+    accel: np.ndarray,
+    gyro: np.ndarray,
+    temp: np.ndarray | None,
+    seed: int = 0,
+    rate_hz: float = 100.0,
+    drop: int = 0,
+    clock_tick_s: float = 0.0,
+    jitter_s: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, dict[str, Any]]:
+    """What a real link and clock do to a stream: ``drop`` isolated samples (away
+    from the ends, each its own gap), stamps jittered (std ``jitter_s`` s, clipped
+    at ±0.4 periods), then floored to a coarse ``clock_tick_s``. Returns the new
+    arrays and a dict for the truth file (``dropped_indices``, ``clock_tick_s``,
+    ``jitter_s``; empty when nothing was done)."""
+    info: dict[str, Any] = {}
+    if drop:
+        rng = np.random.default_rng(seed + 7919)
+        n = t.shape[0]
+        if drop * 3 > n:
+            raise ValueError(f"cannot drop {drop} samples of {n}")
+        picks = np.sort(rng.choice(np.arange(1, (n - 1) // 3), size=drop, replace=False)) * 3
+        keep = np.ones(n, bool)
+        keep[picks] = False
+        t, accel, gyro = t[keep], accel[keep], gyro[keep]
+        temp = None if temp is None else temp[keep]
+        info["dropped_indices"] = picks.tolist()
+    if jitter_s > 0:
+        rng = np.random.default_rng(seed + 104729)
+        lim = 0.4 / rate_hz
+        t = t + np.clip(rng.normal(0.0, jitter_s, t.shape[0]), -lim, lim)
+        info["jitter_s"] = jitter_s
+    if clock_tick_s > 0:
+        # the device clock has a coarse tick: stamps repeat at a steady rate
+        t = np.floor(t / clock_tick_s + 1e-9) * clock_tick_s
+        info["clock_tick_s"] = clock_tick_s
+    return t, accel, gyro, temp, info

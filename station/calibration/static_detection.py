@@ -546,7 +546,9 @@ def detect_static(
             s2 = starts[None, :] + margins[:, None]
             e2 = ends[None, :] - margins[:, None]
             s2[:, 0] = starts[0]  # the initial still period has no motion before it
-            e2 = np.maximum(e2, s2 + 2)
+            n_all = accel.shape[0]
+            s2 = np.minimum(s2, n_all - 2)  # over-trimmed spans: kept valid, then too short
+            e2 = np.minimum(np.maximum(e2, s2 + 2), n_all)
             ok = _consistent_spans(s2.ravel(), e2.ravel(), sums, icov0, tau, z_p)
             ok = ok.reshape(s2.shape) & ((e2 - s2) >= wf)
             ok[0, 0] = True  # the initial still period defines the noise

@@ -40,6 +40,63 @@ def _line(idx: np.ndarray, t: np.ndarray) -> tuple[float, float]:
     return float(t.mean() - period * idx.mean()), period
 
 
+#: samples per block of the grid-index search (the period estimate must stay
+#: within a small share of a period over one block)
+BLOCK = 256
+#: lag of the pairs whose median span gives the first period estimate (short:
+#: few of its windows hold a dropped sample)
+LAG = 32
+
+
+def _grid_indices(t: np.ndarray, t0: float) -> np.ndarray | None:
+    """Grid index (n,) of each jittered stamp, dropped samples as jumps.
+
+    Single steps cannot tell a dropped sample from jitter (a step of 1.6 periods
+    is either), but the period can be found robustly — the median over all
+    pairs ``LAG`` samples apart of their span / LAG, which few drops move —
+    and then each stamp's index is its rounded distance, in periods, from the
+    previous block's fitted grid point: block by block (a loop over blocks, each
+    vectorised), so the period's small error never accumulates beyond one block.
+    None when the stamps do not fit a grid (indices would not increase).
+    """
+    n = t.shape[0]
+    lag = min(LAG, n - 1)
+    period = float(np.median((t[lag:] - t[:-lag]) / lag))
+    if not period > 0 or abs(period / t0 - 1.0) > 0.5:
+        period = t0
+    idx = np.empty(n)
+    idx[0] = 0.0
+    # the first anchor from a line through the first samples (a stamp alone carries
+    # its jitter; drops are rare enough that the first LAG samples hold none)
+    head = min(LAG, n)
+    a0, _ = _line(np.arange(head, dtype=float), t[:head])
+    anchor_t, anchor_i = a0, 0.0
+    for b0 in range(1, n, BLOCK):  # blocks, not samples
+        b1 = min(b0 + BLOCK, n)
+        blk = anchor_i + np.rint((t[b0:b1] - anchor_t) / period)
+        idx[b0:b1] = blk
+        # the next anchor: this block's last sample on the line fitted to the block
+        lo = max(b0 - BLOCK, 0)
+        a, per = _line(idx[lo:b1], t[lo:b1])
+        if per > 0:
+            period = per
+        anchor_i = float(idx[b1 - 1])
+        anchor_t = a + period * anchor_i
+    # second pass: each block re-rounded against the line fitted to it and its
+    # neighbours with the first pass's indices (a few of which may be one off
+    # where the jitter nearly reached half a period: they barely move that line)
+    out = idx.copy()
+    for b0 in range(0, n, BLOCK):  # blocks, not samples
+        b1 = min(b0 + BLOCK, n)
+        lo, hi = max(b0 - BLOCK, 0), min(b1 + BLOCK, n)
+        a, per = _line(idx[lo:hi], t[lo:hi])
+        if per > 0:
+            out[b0:b1] = np.rint((t[b0:b1] - a) / per)
+    if np.any(np.diff(out) <= 0):
+        return None
+    return out
+
+
 def regularise(t: np.ndarray) -> tuple[np.ndarray, dict | None]:
     """Stamps t (n,) s → (regular stamps (n,) s, what was done or None).
 
@@ -79,14 +136,9 @@ def regularise(t: np.ndarray) -> tuple[np.ndarray, dict | None]:
             f"tick of {tick * 1e3:.3g} ms for samples at {1.0 / period:.6g} Hz): re-timed "
             "from the sample index",
         }
-    # first grid indices from the local steps (a dropped sample: a step of ~2),
-    # then refined against the fitted line
-    idx = np.concatenate([[0.0], np.cumsum(np.maximum(np.rint(dt / t0), 1.0))])
-    for _ in range(2):  # two refinements, not samples
-        a, period = _line(idx, t)
-        if period <= 0:
-            return t, None
-        idx = np.rint((t - a) / period)
+    idx = _grid_indices(t, t0)
+    if idx is None:
+        return t, None
     a, period = _line(idx, t)
     grid = a + period * idx
     resid = t - grid
