@@ -75,8 +75,8 @@ QUIRKS: dict[str, tuple[dict, dict, str]] = {
     ),
     "bias_drift": (
         {"gyro_bias_walk": 1e-4},
-        {"options": FitOptions(gyro_bias="auto")},
-        "gyro bias random walk 1e-4 rad/s/√s (gyro_bias=auto)",
+        {"options": FitOptions(gyro_bias="interpolated")},
+        "gyro bias random walk 1e-4 rad/s/√s (gyro_bias=interpolated)",
     ),
     "saturation": (
         {"acc_range": 9.55, "gyro_range": 3.0},

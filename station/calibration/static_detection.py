@@ -507,11 +507,11 @@ def detect_static(
         if ws < w:
             # the short-window candidates only when there are holds the long window
             # cannot see: still runs (at a middle threshold) shorter than its minimum
-            # that no long-window interval (at the most tolerant threshold) touches
+            # that no long-window interval (at the same threshold) touches
             mv_s = _moving_variance_from_sums(sums.c1, c2, ws)
             short_len = max(ws, math.ceil(cfg.short_min_interval_s * rate))
             s_s, e_s = intervals_below(mv_s, SHORT_PROBE_K * init_var, ws, short_len, n_init)
-            p_s, p_e = intervals_below(mvar, max(cfg.k_values) * init_var, w, w, n_init)
+            p_s, p_e = intervals_below(mvar, SHORT_PROBE_K * init_var, w, min_len, n_init)
             j = np.searchsorted(p_e, s_s, side="right")
             touches = (j < len(p_s)) & (p_s[np.minimum(j, len(p_s) - 1)] < e_s)
             if np.any(((e_s - s_s) < min_len) & ~touches):
