@@ -79,9 +79,9 @@ QUIRKS: dict[str, tuple[dict, dict, str]] = {
         "gyro bias random walk 1e-4 rad/s/√s (gyro_bias=interpolated)",
     ),
     "saturation": (
-        {"acc_range": 9.55, "gyro_range": 3.0},
+        {"acc_range": 9.55, "gyro_range": 1.5},
         {},
-        "accel clipped at ±9.55 m/s², gyro at ±3 rad/s (raw)",
+        "accel clipped at ±9.55 m/s², gyro at ±1.5 rad/s (raw)",
     ),
     "early_motion": (
         {"init_still_s": 22.0},
@@ -189,7 +189,9 @@ def run_quirk(name: str, seeds: int) -> dict:
         f"  accel error/CRB {out['accel_error_over_crb_rms']:.3f} "
         f"{ {k: round(v, 3) for k, v in out['accel_error_over_crb'].items()} }"
     )
-    print(f"  gyro error/bound { {k: round(v, 3) for k, v in out['gyro_error_over_bound'].items()} }")
+    print(
+        f"  gyro error/bound { {k: round(v, 3) for k, v in out['gyro_error_over_bound'].items()} }"
+    )
     print(f"  z RMS { {k: round(v, 3) for k, v in out['z_rms'].items()} }")
     print(
         f"  intervals {out['intervals_mean']:.1f} of {out['holds_mean']:.1f} holds; "

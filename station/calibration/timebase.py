@@ -16,7 +16,8 @@ samples back on the regular grid the sensor sampled them on:
   increase. Assumes the sensor samples regularly and the stamps carry the
   noise (the common case: stamps taken in an interrupt after the sample).
 * an exact clock (scatter below 1 % of a period) is returned unchanged, so
-  regular recordings see the very same numbers.
+  regular recordings see the very same numbers (dropped samples are then
+  reported as ``gaps``, the stamps kept).
 
 Anything else (backwards steps, irregular rates) is left for the validation
 to refuse with its own message.
@@ -100,7 +101,7 @@ def _grid_indices(t: np.ndarray, t0: float) -> np.ndarray | None:
 def regularise(t: np.ndarray) -> tuple[np.ndarray, dict | None]:
     """Stamps t (n,) s → (regular stamps (n,) s, what was done or None).
 
-    The dict: ``kind`` (``coarse_tick`` | ``jitter``), ``rate_hz``, ``tick_s`` or
+    The dict: ``kind`` (``coarse_tick`` | ``jitter`` | ``gaps``), ``rate_hz``, ``tick_s`` or
     ``jitter_s`` (RMS of the stamps about the grid), ``dropped`` (samples missing
     from the grid), ``message`` (one line for a warning flag).
     """
@@ -143,11 +144,20 @@ def regularise(t: np.ndarray) -> tuple[np.ndarray, dict | None]:
     grid = a + period * idx
     resid = t - grid
     rms = float(np.sqrt(np.mean(resid * resid)))
+    dropped = int(idx[-1] - idx[0] + 1 - n)
     if rms <= EXACT_SHARE * period:
-        return t, None
+        if dropped <= 0:
+            return t, None
+        # an exact clock with gaps: the stamps stay (the gyro integrates over the gap)
+        return t, {
+            "kind": "gaps",
+            "rate_hz": 1.0 / period,
+            "dropped": dropped,
+            "message": f"{dropped} samples are missing (gaps in a steady {1.0 / period:.6g} Hz "
+            "clock): the motions are integrated across the gaps",
+        }
     if np.any(np.diff(idx) <= 0) or np.max(np.abs(resid)) >= 0.5 * period:
         return t, None
-    dropped = int(idx[-1] - idx[0] + 1 - n)
     return grid, {
         "kind": "jitter",
         "rate_hz": 1.0 / period,

@@ -3,7 +3,9 @@
 An initial still period, N poses spread over the sphere with smooth rotations
 between them, white noise, optional bumps; written as CSV, an imu_tk pair or a
 session recording, with the true intrinsics in a JSON file. Optional sensor
-quirks (a coarse clock, dropped samples) exercise the recording validation.
+quirks (a coarse clock, jitter, dropped samples, sensors at their own native rates
+held or interpolated to the common one, saturation, bias drift, a still start
+shorter than declared) exercise the recording validation and the engine.
 """
 
 from __future__ import annotations
@@ -22,7 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="write a simulated calibration recording and its truth",
         description="Simulate a calibration session (initial still period, poses over the "
         "sphere, smooth rotations, noise) through a sensor with known intrinsics, and write "
-        "the recording and the truth (JSON).",
+        "the recording and the truth (JSON). Real-sensor quirks: --clock-tick, --jitter, "
+        "--drop, --acc-native-hz/--gyro-native-hz with --resample, --acc-range/--gyro-range, "
+        "--gyro-bias-walk, --still-s.",
     )
     parser.add_argument(
         "--seed",
@@ -141,6 +145,65 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="N",
         help="drop N isolated samples (a lossy link) (default: %(default)s)",
     )
+    parser.add_argument(
+        "--jitter",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="jitter each timestamp by this RMS, s (clipped at ±0.4 periods) "
+        "(default: %(default)s)",
+    )
+    parser.add_argument(
+        "--acc-native-hz",
+        type=float,
+        default=0.0,
+        metavar="HZ",
+        help="the accelerometer's own sample rate, brought to --rate by --resample "
+        "(0 = --rate) (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--gyro-native-hz",
+        type=float,
+        default=0.0,
+        metavar="HZ",
+        help="the gyroscope's own sample rate (0 = --rate) (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--resample",
+        choices=("hold", "linear"),
+        default="hold",
+        help="how native samples reach --rate: hold (repeat the latest) or linear "
+        "(interpolate) (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--acc-range",
+        type=float,
+        default=0.0,
+        metavar="RAW",
+        help="clip raw accelerometer values to ±RAW (saturation; 0 = none) (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--gyro-range",
+        type=float,
+        default=0.0,
+        metavar="RAW",
+        help="clip raw gyroscope values to ±RAW (0 = none) (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--gyro-bias-walk",
+        type=float,
+        default=0.0,
+        metavar="W",
+        help="gyro bias random walk, rad/s/√s (slow drift) (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--still-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="how long the device really stays still at the start (default: --init-s); "
+        "shorter simulates a session that moves before the declared still period ends",
+    )
     parser.set_defaults(func=run)
 
 
@@ -161,6 +224,14 @@ def _check(args: argparse.Namespace) -> None:
         (args.gravity > 0, "--gravity must be positive, m/s²"),
         (args.clock_tick >= 0, "--clock-tick must be 0 or more, s"),
         (args.drop >= 0, "--drop must be 0 or more"),
+        (args.jitter >= 0, "--jitter must be 0 or more, s"),
+        (
+            args.acc_native_hz >= 0 and args.gyro_native_hz >= 0,
+            "native rates must be 0 or more, Hz",
+        ),
+        (args.acc_range >= 0 and args.gyro_range >= 0, "ranges must be 0 or more"),
+        (args.gyro_bias_walk >= 0, "--gyro-bias-walk must be 0 or more"),
+        (args.still_s is None or args.still_s > 0, "--still-s must be positive, s"),
     ]
     for ok, message in checks:
         if not ok:
@@ -171,41 +242,38 @@ def run(args: argparse.Namespace) -> int:
     _check(args)
     import numpy as np
 
-    from drivers.simulated.physics import RecordingConfig, simulate_recording
+    from drivers.simulated.physics import RecordingConfig, simulate_recording, stream_quirks
     from station.recordings import RecordingWriter, write_csv, write_imutk_pair
 
     cfg = RecordingConfig(
         seed=args.seed,
         poses=args.poses,
         rate_hz=args.rate,
-        init_still_s=args.init_s,
         hold_s=tuple(args.hold_s),
         acc_noise=args.acc_noise,
         gyro_noise=args.gyro_noise,
         units=args.units,
         gravity=args.gravity,
         bumps=args.bumps,
+        init_still_s=args.still_s if args.still_s is not None else args.init_s,
+        acc_native_hz=args.acc_native_hz,
+        gyro_native_hz=args.gyro_native_hz,
+        resample=args.resample,
+        acc_range=args.acc_range,
+        gyro_range=args.gyro_range,
+        gyro_bias_walk=args.gyro_bias_walk,
     )
     sim = simulate_recording(cfg)
     t, accel, gyro, temp = sim.t, sim.accel, sim.gyro, sim.temp
     if args.round:
         accel, gyro = np.rint(accel), np.rint(gyro)
-    quirks: dict[str, object] = {}
-    if args.drop:
-        # isolated samples, away from the ends, each its own gap
-        rng = np.random.default_rng(args.seed + 7919)
-        n = t.shape[0]
-        if args.drop * 3 > n:
-            raise InputError(f"--drop {args.drop} is too many for {n} samples")
-        picks = np.sort(rng.choice(np.arange(1, (n - 1) // 3), size=args.drop, replace=False)) * 3
-        keep = np.ones(n, bool)
-        keep[picks] = False
-        t, accel, gyro, temp = t[keep], accel[keep], gyro[keep], temp[keep]
-        quirks["dropped_indices"] = picks.tolist()
-    if args.clock_tick > 0:
-        # the device clock has a coarse tick: stamps repeat at a steady rate
-        t = np.floor(t / args.clock_tick + 1e-9) * args.clock_tick
-        quirks["clock_tick_s"] = args.clock_tick
+    if args.drop * 3 > t.shape[0]:
+        raise InputError(f"--drop {args.drop} is too many for {t.shape[0]} samples")
+    # link and clock quirks after rounding (as a device would stamp and lose samples)
+    t, accel, gyro, temp, quirks = stream_quirks(
+        t, accel, gyro, temp, seed=args.seed, rate_hz=args.rate, drop=args.drop,
+        clock_tick_s=args.clock_tick, jitter_s=args.jitter,
+    )  # fmt: skip
     if args.no_temp:
         temp = None
 
