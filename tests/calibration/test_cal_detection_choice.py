@@ -1,0 +1,74 @@
+"""The detector's choice: the most informative candidate among those whose every
+interval is consistent with the still period's noise (short holds count)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from cal_helpers import sim
+
+from station.calibration import calibrate
+from station.calibration.static_detection import chi2_upper
+
+
+def _camera_module(seed: int):
+    """Like a phone camera-module IMU: 200 Hz, stamps in 10 ms ticks, the accel
+    interpolated from 100 Hz, ~45 poses held 0.5–3 s."""
+    return sim(
+        seed, rate_hz=200.0, poses=45, hold_s=(0.5, 3.0), acc_native_hz=100.0,
+        resample="linear", clock_tick_s=0.01,
+    )  # fmt: skip
+
+
+def _found(res, rec) -> np.ndarray:
+    t = np.array([p["t"] for p in res.poses])
+    h0, h1 = rec.holds[:, 0:1], rec.holds[:, 1:2]
+    overlap = np.clip(np.minimum(t[:, 1], h1) - np.maximum(t[:, 0], h0), 0, None).sum(axis=1)
+    return overlap / (rec.holds[:, 1] - rec.holds[:, 0]) >= 0.3
+
+
+def test_camera_module_keeps_its_poses_and_every_x_up_one() -> None:
+    for seed in (0, 1):
+        rec = _camera_module(seed)
+        res = calibrate(rec.t, rec.accel, rec.gyro, gravity=rec.gravity, init_s=30.0)
+        found = _found(res, rec)
+        assert found.mean() >= 0.9
+        x_up = rec.poses[:, 0] > 0.8
+        assert x_up.any() and found[x_up].all()
+        assert not [f for f in res.flags if f["severity"] == "error"]
+
+
+def test_the_choice_is_recorded_and_the_most_informative_consistent_one() -> None:
+    rec = _camera_module(0)
+    res = calibrate(rec.t, rec.accel, rec.gyro, gravity=rec.gravity, init_s=30.0)
+    det = json.loads(json.dumps(res.to_record()))["detector"]
+    choice, sweep = det["choice"], det["sweep"]
+    assert choice["reason"] and choice["criterion"].startswith("max log det")
+    chosen = [c for c in sweep if c["chosen"]]
+    assert len(chosen) == 1 and chosen[0]["consistent"]
+    consistent = [c for c in sweep if c["consistent"] and c["logdet"] is not None]
+    assert chosen[0]["logdet"] >= max(c["logdet"] for c in consistent) - 1e-6
+    # a tighter candidate that keeps fewer intervals lost: holds of 0.5 s need the short window
+    assert any(c["intervals"] < chosen[0]["intervals"] for c in consistent)
+    assert choice["window_s"] < 1.0
+
+
+def test_looser_candidate_adding_consistent_poses_wins() -> None:
+    """On a plain session every consistent candidate finds all holds; the chosen one
+    keeps at least as many still samples as any other consistent candidate."""
+    rec = sim(0)
+    res = calibrate(rec.t, rec.accel, rec.gyro, gravity=rec.gravity)
+    sweep = res.to_record()["detector"]["sweep"]
+    chosen = next(c for c in sweep if c["chosen"])
+    others = [c for c in sweep if c["consistent"] and not c["chosen"]]
+    assert others and all(
+        c["samples"] <= chosen["samples"] or c["logdet"] <= chosen["logdet"] for c in others
+    )
+    assert res.static_intervals == len(rec.holds)
+
+
+def test_chi2_quantile_matches_known_values() -> None:
+    # χ²(100) upper 0.1 %: 149.45; χ²(10) upper 1 %: 23.21
+    assert abs(float(chi2_upper(np.array([100.0]), 1e-3)[0]) - 149.45) < 0.5
+    assert abs(float(chi2_upper(np.array([10.0]), 1e-2)[0]) - 23.21) < 0.3
