@@ -23,17 +23,39 @@ Definitions (the live detector reproduces them sample by sample):
   in the initial still period, so coloured noise is accounted for) mark the
   sample as moving, and the interval is cut to the still samples between the
   last moving sample of its first half and the first of its second half.
-* **Sweep**: k runs over ``k_values``; each candidate set of intervals gets an
-  accelerometer fit, scored by the mean squared radial residual *per static
-  sample* (a per-residual cost: a raw sum, as imu_tk uses, would favour
-  thresholds that keep fewer samples). For the best k, margins of
-  ``trim_values_s`` are cut from both ends of every interval (a sensor still
-  settling after a motion). The candidate with the lowest cost is the
-  reference; a candidate with more samples is acceptable when the samples it
-  adds are not noisier than the reference's by more than ``significance``
-  standard errors of a χ² mean; the acceptable candidate with the most
-  samples wins (more data unless the extra data are measurably worse). Candidates with fewer than
-  ``min_intervals`` intervals are not considered.
+* **Candidates**: two window families — ``window_s`` with ``min_interval_s``
+  (the live detector's) and, when the recording has still runs the long window
+  cannot see (shorter than its minimum, touched by none of its intervals at
+  k = 3), ``short_window_s`` with ``short_min_interval_s`` (holds of 0.5 s at
+  200 Hz) — times the thresholds ``k_values``.
+* **Noise consistency** of an interval: its scatter against the initial still
+  period's per-sample covariance Σ₀, ``q = tr(Σ₀⁻¹ S) / τ`` (S the interval's
+  scatter matrix, τ the integrated autocorrelation time of the still noise,
+  :mod:`effective_samples`), below the upper ``consistency_p`` quantile of
+  χ²(3(n − 1)/τ) — for the whole interval and for its first and last quarters
+  (motion hides at the ends), at a third of the probability each. Each
+  interval keeps the least margin of ``trim_values_s`` at which it passes (a
+  sensor still settling after a motion); one that passes at none is
+  inconsistent. Neighbouring intervals are joined again when the whole span
+  between them passes (one pose split by a noisy window).
+* **Choice**: among the candidates whose every interval is consistent (else,
+  with a note, among all with their inconsistent intervals left out), the one
+  with the largest log-determinant of the accelerometer information ``JᵀJ``
+  (interval statistics, the weak prior added, every candidate at the same
+  parameters: one quick fit of the consistent candidate with most samples), so
+  a looser candidate that adds consistent poses wins over a tighter one that
+  drops them, and a residual per interval (which favours fewer poses) plays no
+  part. Ties within 1e-6: the first in order (long window, tighter k).
+  ``StaticIntervals.choice`` (``record["detector"]["choice"]``) says which won
+  and why; ``sweep`` lists every candidate (window_s, k, trim_s (mean margin),
+  trimmed, merged, found, intervals, samples, inconsistent, consistent,
+  logdet, chosen). Candidates with fewer than ``min_intervals`` intervals are
+  not considered.
+* **Initial still period**: when a window of it moves (variance above
+  ``init_still_ratio`` × the median of its first tenth), the period ends
+  ``settle_s`` before; kept with ``init_warning`` when at least
+  ``min_init_fraction`` of ``init_s`` is left, else :class:`NotStillError`
+  naming the time and the ``--init-s`` that would do.
 """
 
 from __future__ import annotations
@@ -291,8 +313,10 @@ def sample_rate(t: np.ndarray) -> float:
 
 
 def choose_candidate(cands: list[dict], significance: float) -> dict:
-    """The sweep's choice among candidates with ``cost`` (mean squared residual per
-    static sample) and ``samples``; see the module docstring.
+    """The former sweep's choice (by per-sample residual cost), kept for callers
+    that score their own candidates; :func:`detect_static` now chooses by
+    information among noise-consistent candidates (module docstring).
+    Candidates carry ``cost`` (mean squared residual per static sample) and ``samples``.
 
     Reference: the lowest cost. A candidate with more samples is acceptable when
     the samples it adds (to first order, the difference of the two sets) are not
