@@ -51,6 +51,9 @@ Definitions (the live detector reproduces them sample by sample):
   trimmed, merged, found, intervals, samples, inconsistent, consistent,
   logdet, chosen). Candidates with fewer than ``min_intervals`` intervals are
   not considered.
+* **A fixed rule** (a single k and no trim, as the live detector applies): the
+  intervals are reported as the rule finds them (no short window, trims or
+  joins; inconsistent intervals only counted), so live and offline agree.
 * **Initial still period**: when a window of it moves (variance above
   ``init_still_ratio`` × the median of its first tenth), the period ends
   ``settle_s`` before; kept with ``init_warning`` when at least
@@ -525,7 +528,10 @@ def detect_static(
 
     edges = GyroEdges(np.asarray(gyro, float), n_init, rate, cfg) if gyro is not None else None
     families = [(cfg.window_s, cfg.min_interval_s, w, mvar)]
-    if cfg.short_window_s and cfg.short_window_s < cfg.window_s:
+    # one threshold and no trims: the still/moving rule itself (what the live detector
+    # applies), reported as it finds the intervals
+    fixed = len(cfg.k_values) == 1 and not any(round(x * rate) > 0 for x in cfg.trim_values_s)
+    if cfg.short_window_s and cfg.short_window_s < cfg.window_s and not fixed:
         ws = window_samples(cfg.short_window_s, rate)
         min_len = max(w, math.ceil(cfg.min_interval_s * rate))
         if ws < w:
@@ -576,19 +582,26 @@ def detect_static(
             ok = _consistent_spans(s2.ravel(), e2.ravel(), sums, icov0, tau, z_p)
             ok = ok.reshape(s2.shape) & ((e2 - s2) >= wf)
             ok[0, 0] = True  # the initial still period defines the noise
-            good = ok.any(axis=0)
-            level = np.argmax(ok, axis=0)  # the first (least) trim that passes
-            sel = (level * nk + np.arange(nk))[good]
-            ms, me = _merge_fragments(
-                s2.ravel()[sel], e2.ravel()[sel], sums, icov0, tau, z_p, bad_prefix
-            )
+            if fixed:  # the rule itself: every interval as found, consistency only reported
+                good = np.ones(nk, dtype=bool)
+                level = np.zeros(nk, dtype=int)
+                ms, me = starts, ends
+                n_bad = int(nk - ok.any(axis=0).sum())
+            else:
+                good = ok.any(axis=0)
+                level = np.argmax(ok, axis=0)  # the first (least) trim that passes
+                sel = (level * nk + np.arange(nk))[good]
+                ms, me = _merge_fragments(
+                    s2.ravel()[sel], e2.ravel()[sel], sums, icov0, tau, z_p, bad_prefix
+                )
+                n_bad = int(nk - good.sum())
             cands.append(
                 {"window_s": float(win_s), "k": float(k),
                  "trim_s": float(np.mean(margins[level[good]]) / rate),
                  "trimmed": int(np.count_nonzero(level[good] > 0)),
-                 "merged": int(len(sel) - len(ms)),
-                 "found": nk, "intervals": len(ms), "inconsistent": int(nk - good.sum()),
-                 "consistent": bool(good.all()), "_starts": ms, "_ends": me}
+                 "merged": int(good.sum() - len(ms)),
+                 "found": nk, "intervals": len(ms), "inconsistent": n_bad,
+                 "consistent": n_bad == 0 or fixed, "_starts": ms, "_ends": me}
             )  # fmt: skip
     for c in cands:
         c["_st"] = sums.stats(c["_starts"], c["_ends"])
