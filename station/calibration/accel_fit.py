@@ -326,6 +326,7 @@ def fit_accel(
     outlier_sigma: float = 5.0,
     max_outlier_fraction: float = 0.2,
     inflation: float = 1.0,
+    exclude: np.ndarray | None = None,
 ) -> AccelFit:
     """Levenberg–Marquardt fit of the accelerometer intrinsics on interval statistics.
 
@@ -336,6 +337,8 @@ def fit_accel(
     ``inflation`` (≥ 1): the integrated autocorrelation time τ of the noise
     (:mod:`effective_samples`): an interval of n samples holds n/τ independent
     ones, so the noise of its mean is τ × the within-interval variance / n.
+    ``exclude`` (K,) bool: intervals left out from the start (e.g. saturated),
+    reported in ``outlier``.
     """
     free = FULL if model == "full" else SCALE_BIAS
     tau = max(float(inflation), 1.0)
@@ -346,9 +349,9 @@ def fit_accel(
     if model != "full":
         th[0:3] = 0.0
     prior = WeakPrior.around(th, st, gravity)
-    keep = np.ones(k, dtype=bool)
+    keep = np.ones(k, dtype=bool) if exclude is None else ~np.asarray(exclude, bool)
     nfev = 0
-    max_out = int(max_outlier_fraction * k)
+    max_out = int(max_outlier_fraction * k) + int(k - keep.sum())
     while True:
         sub = st.subset(keep)
         th, nf = _solve(th, sub, gravity, free, prior)

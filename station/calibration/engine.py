@@ -365,6 +365,9 @@ def calibrate(
         robust=opts.robust,
         outlier_sigma=opts.outlier_sigma,
         inflation=si.accel_inflation,
+        # the still start is kept as the first interval even when an axis sat at its
+        # rail there (its gyro and noise are still good): the accel fit leaves it out
+        exclude=_saturated_intervals(acc_sat, si) if acc_sat.any() else None,
     )
     th_a = af.theta
     a_unit, a_nominal = units.accel_units(th_a[3:6])
@@ -570,6 +573,12 @@ def calibrate(
             },
         },
     )
+
+
+def _saturated_intervals(mask: np.ndarray, si: StaticIntervals) -> np.ndarray:
+    """(K,) bool: the static intervals holding a masked (saturated) sample."""
+    c = np.concatenate([[0], np.cumsum(mask)])
+    return c[si.ends] > c[si.starts]
 
 
 def _saturation_flags(acc_sat: np.ndarray, quirks: dict) -> list[dict]:

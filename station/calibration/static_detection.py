@@ -520,6 +520,20 @@ def detect_static(
     tau = float(np.mean(effective_samples.integrated_autocorrelation(accel[:n_init])))
     st0 = sums.stats(np.array([0]), np.array([n_init]))
     cov0 = st0.scatter[0] / max(n_init - 1, 1)
+    if exclude is not None and np.any(exclude[:n_init]):
+        # a still start with an axis at its rail: clipped samples have (almost) no
+        # noise, so the noise comes from the samples that are not, and a clipped axis
+        # takes the mean variance of the axes that are not
+        ex0 = np.asarray(exclude[:n_init], bool)
+        a0 = accel[:n_init]
+        # axes that sit at a rail of the recording somewhere in the still start
+        hit = (a0[ex0] == accel.max(axis=0)) | (a0[ex0] == accel.min(axis=0))
+        clipped = hit.any(axis=0)
+        if ex0.sum() <= n_init - 2 * w:
+            cov0 = np.cov(a0[~ex0].T)
+        if clipped.any() and not clipped.all():
+            var = np.diag(cov0)
+            cov0 = np.diag(np.where(clipped, var[~clipped].mean(), var))
     cov0 = cov0 + np.eye(3) * max(1e-9 * np.trace(cov0), init_var * 1e-6, 1e-300)
     icov0 = np.linalg.inv(cov0)
     bad_prefix = None
@@ -553,6 +567,7 @@ def detect_static(
     trims = (0.0, *(x for x in cfg.trim_values_s if round(x * rate) > 0))
     margins = np.array([round(x * rate) for x in trims])
     z_p = _normal_upper(cfg.consistency_p)
+    seen: dict[tuple, dict] = {}
     for win_s, min_s, wf, mv in families:  # two window lengths × a handful of thresholds
         min_len = max(wf, math.ceil(min_s * rate))
         for k in cfg.k_values:
@@ -570,6 +585,10 @@ def detect_static(
                 most = len(starts)
             nk = len(starts)
             if nk == 0:
+                continue
+            key = (wf, starts.tobytes(), ends.tobytes())
+            if key in seen:  # a looser k found the very same intervals: same verdicts
+                cands.append({**seen[key], "k": float(k)})
                 continue
             # every trim of every interval at once (T, K): each interval keeps the
             # least trim at which it is consistent with the still period's noise
@@ -603,9 +622,12 @@ def detect_static(
                  "found": nk, "intervals": len(ms), "inconsistent": n_bad,
                  "consistent": n_bad == 0 or fixed, "_starts": ms, "_ends": me}
             )  # fmt: skip
+            seen[key] = cands[-1]
     for c in cands:
         c["_st"] = sums.stats(c["_starts"], c["_ends"])
         c["samples"] = int(np.sum(c["_st"].n))
+    # a candidate identical to an earlier one (same intervals, looser k) can only tie it:
+    # the earlier (tighter) one wins the tie-break anyway
     usable = [c for c in cands if len(c["_st"]) >= cfg.min_intervals]
     if not usable:
         raise TooFewPosesError(most, cfg.min_intervals)
