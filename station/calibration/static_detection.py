@@ -575,6 +575,12 @@ def detect_static(
                 progress(step / n_steps)
             step += 1
             starts, ends = intervals_below(mv, k * init_var, wf, min_len, n_init)
+            key = (wf, starts.tobytes(), ends.tobytes())
+            if key in seen:  # a looser k found the very same intervals: same verdicts
+                if wf == w:
+                    most = seen[key]["found"]
+                cands.append({**seen[key], "k": float(k)})
+                continue
             if edges is not None:
                 starts, ends = edges.refine(starts, ends, min_len)
             if bad_prefix is not None:  # no interval may hold a saturated sample
@@ -585,10 +591,6 @@ def detect_static(
                 most = len(starts)
             nk = len(starts)
             if nk == 0:
-                continue
-            key = (wf, starts.tobytes(), ends.tobytes())
-            if key in seen:  # a looser k found the very same intervals: same verdicts
-                cands.append({**seen[key], "k": float(k)})
                 continue
             # every trim of every interval at once (T, K): each interval keeps the
             # least trim at which it is consistent with the still period's noise
