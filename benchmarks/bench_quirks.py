@@ -103,9 +103,11 @@ _BOUND_CACHE: dict = {}
 
 def gyro_bound(cfg: RecordingConfig, acc_eff: float, gyro_eff: float) -> np.ndarray:
     """Gyro Cramér–Rao std (12,) of the session ``cfg`` (its trajectory, noiseless),
-    with per-sample noise acc_eff, gyro_eff. Cached: quirks of the clock and the
-    link leave the trajectory unchanged."""
-    key = (cfg.seed, cfg.rate_hz, cfg.poses, cfg.hold_s, cfg.init_still_s, acc_eff, gyro_eff)
+    with per-sample noise acc_eff, gyro_eff; motions during which the true rate
+    passes ``gyro_range`` bring nothing (no fit can use them). Cached: quirks of
+    the clock and the link leave the trajectory unchanged."""
+    key = (cfg.seed, cfg.rate_hz, cfg.poses, cfg.hold_s, cfg.init_still_s, acc_eff, gyro_eff,
+           cfg.gyro_range)  # fmt: skip
     if key not in _BOUND_CACHE:
         clean_cfg = RecordingConfig(
             seed=cfg.seed, rate_hz=cfg.rate_hz, poses=cfg.poses, hold_s=cfg.hold_s,
@@ -116,9 +118,16 @@ def gyro_bound(cfg: RecordingConfig, acc_eff: float, gyro_eff: float) -> np.ndar
         ta = np.concatenate([i.acc_misalignment, i.acc_scale, i.acc_bias])
         tg = np.concatenate([i.gyro_misalignment, i.gyro_scale, i.gyro_bias])
         s, e = true_static_ranges(clean.holds, clean.rate_hz)
+        exclude = None
+        if cfg.gyro_range > 0:
+            c = np.concatenate(
+                [[0], np.cumsum(np.any(np.abs(clean.gyro) >= cfg.gyro_range, axis=1))]
+            )
+            exclude = c[s[1:]] > c[e[:-1]]
         cov = gyro_cramer_rao_cov(
-            clean.t, clean.accel, clean.gyro, s, e, ta, tg, acc_eff, gyro_eff, clean.gravity
-        )
+            clean.t, clean.accel, clean.gyro, s, e, ta, tg, acc_eff, gyro_eff, clean.gravity,
+            exclude_motions=exclude,
+        )  # fmt: skip
         _BOUND_CACHE[key] = np.sqrt(np.diag(cov))
     return _BOUND_CACHE[key]
 

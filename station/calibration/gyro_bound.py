@@ -41,6 +41,7 @@ def gyro_fisher(
     gyro_noise: float,
     gravity: float,
     accel_known: bool = False,
+    exclude_motions: np.ndarray | None = None,
 ) -> np.ndarray:
     """Fisher information of (θ_g (12), [θ_a (9)], u_k (2 each)) for one session.
 
@@ -48,7 +49,9 @@ def gyro_fisher(
     is linearised at); starts, ends: (K,) sample ranges [start, end) of the
     static intervals (truly still); theta_a (9,), theta_g (12,): true
     intrinsics; acc_noise (m/s²), gyro_noise (rad/s): per-sample white noise
-    std before the error model. Returns (P, P), P = 12 [+ 9] + 2K, in that order.
+    std before the error model. exclude_motions: (K − 1,) bool, motions that bring
+    no information (e.g. the gyro saturated during them: a fit must leave them
+    out). Returns (P, P), P = 12 [+ 9] + 2K, in that order.
     """
     k = len(starts)
     n_k = (ends - starts).astype(float)
@@ -65,6 +68,8 @@ def gyro_fisher(
     np.add.at(c, step_sample + 1, 0.5 * mo.dt)
     seg = np.repeat(np.arange(len(mo.lengths)), mo.lengths + 1)
     sig_m = gyro_noise * np.sqrt(np.bincount(seg, c * c))  # (M,) rad
+    if exclude_motions is not None:
+        sig_m = np.where(np.asarray(exclude_motions, bool), np.inf, sig_m)
     r0 = (a_mean + theta_a[6:9]) @ accel_matrix(theta_a).T
     u0 = r0 / np.linalg.norm(r0, axis=1, keepdims=True)
     basis = tangent_basis(u0)
