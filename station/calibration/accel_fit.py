@@ -28,12 +28,13 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from station.calibration.errors import FitFailedError, TooFewPosesError
+from station.calibration.lsq import levenberg_marquardt
 from station.calibration.model import accel_dr_dtheta, accel_matrix, accel_params_from_matrix
 
 FULL = np.arange(9)
+_IU = np.triu_indices(3)
 SCALE_BIAS = np.arange(3, 9)
 
 
@@ -77,7 +78,7 @@ class CumulativeSums:
         s1 = (self.c1[:, ends] - self.c1[:, starts]).T
         s2 = (self.c2[:, ends] - self.c2[:, starts]).T
         mean_d = s1 / n[:, None]
-        iu = np.triu_indices(3)
+        iu = _IU
         sc = np.zeros((len(n), 3, 3))
         sc[:, iu[0], iu[1]] = s2 - n[:, None] * mean_d[:, iu[0]] * mean_d[:, iu[1]]
         sc[:, iu[1], iu[0]] = sc[:, iu[0], iu[1]]
@@ -298,10 +299,7 @@ def _solve(
         th[free] = x
         return np.vstack([interval_jacobian(th, st, gravity)[:, free], pj])
 
-    method = "lm"
-    sol = least_squares(
-        fun, theta0[free], jac=jac, method=method, x_scale="jac", xtol=1e-12, ftol=1e-12
-    )
+    sol = levenberg_marquardt(fun, theta0[free], jac, xtol=1e-12, ftol=1e-12)
     th = base.copy()
     th[free] = sol.x
     return th, int(sol.nfev)
@@ -327,6 +325,8 @@ def fit_accel(
     robust: bool = True,
     outlier_sigma: float = 5.0,
     max_outlier_fraction: float = 0.2,
+    inflation: float = 1.0,
+    exclude: np.ndarray | None = None,
 ) -> AccelFit:
     """Levenberg–Marquardt fit of the accelerometer intrinsics on interval statistics.
 
@@ -334,8 +334,14 @@ def fit_accel(
     With ``robust``, intervals whose normalised residual exceeds
     ``outlier_sigma`` (a bumped or drifting pose) are dropped one at a time,
     worst first, and the fit repeated; they are reported in ``outlier``.
+    ``inflation`` (≥ 1): the integrated autocorrelation time τ of the noise
+    (:mod:`effective_samples`): an interval of n samples holds n/τ independent
+    ones, so the noise of its mean is τ × the within-interval variance / n.
+    ``exclude`` (K,) bool: intervals left out from the start (e.g. saturated),
+    reported in ``outlier``.
     """
     free = FULL if model == "full" else SCALE_BIAS
+    tau = max(float(inflation), 1.0)
     k = len(st)
     if k < len(free):
         raise TooFewPosesError(k, len(free))
@@ -343,16 +349,16 @@ def fit_accel(
     if model != "full":
         th[0:3] = 0.0
     prior = WeakPrior.around(th, st, gravity)
-    keep = np.ones(k, dtype=bool)
+    keep = np.ones(k, dtype=bool) if exclude is None else ~np.asarray(exclude, bool)
     nfev = 0
-    max_out = int(max_outlier_fraction * k)
+    max_out = int(max_outlier_fraction * k) + int(k - keep.sum())
     while True:
         sub = st.subset(keep)
         th, nf = _solve(th, sub, gravity, free, prior)
         nfev += nf
         e = interval_residuals(th, st, gravity)
         dof = max(int(keep.sum()) - len(free), 1)
-        within = float(np.sum(radial_scatter(th, sub)) / max(np.sum(sub.n - 1), 1))
+        within = tau * float(np.sum(radial_scatter(th, sub)) / max(np.sum(sub.n - 1), 1))
         between = float(e[keep] @ e[keep] / dof)
         if not robust or (~keep).sum() >= max_out or keep.sum() <= len(free) + 1:
             break
@@ -380,12 +386,12 @@ def fit_accel(
         std=np.sqrt(np.diag(cov)),
         residuals=e,
         outlier=~keep,
-        sigma=float(np.sqrt(within)),
+        sigma=float(np.sqrt(within / tau)),
         scale_factor=float(np.sqrt(s2)),
         jacobian=jac_full,
         free=free,
         nfev=nfev,
-        info={"within_var": within, "between_var": between, "dof": dof},
+        info={"within_var": within, "between_var": between, "dof": dof, "inflation": tau},
     )
 
 
