@@ -4,9 +4,13 @@ Both hold a per-axis accelerometer scale and offset and a gyro offset, nothing
 else (no misalignment, no gyro scale), in SI units:
 
 * ArduPilot: ``a = S ⊙ (a_raw − INS_ACCOFFS)``, ``w = w_raw − INS_GYROFFS``
-  (then ``R_board``, which this driver requires to be identity).
+  (then ``R_board``: :mod:`drivers.board_rotation`; the driver un-applies it).
 * PX4: ``a = (a_raw − CAL_ACCn_[XYZ]OFF) ⊙ CAL_ACCn_[XYZ]SCALE``,
-  ``w = w_raw − CAL_GYROn_[XYZ]OFF`` (then the board rotation, likewise identity).
+  ``w = w_raw − CAL_GYROn_[XYZ]OFF`` (then the board rotation, likewise).
+
+The parameters are stored in the sensor (board) frame, before the rotation.
+:meth:`OffsetScaleConvention.limits` are the firmware's documented ranges
+(:mod:`drivers.mavlink.param_meta`).
 
 In the station's convention (``body = M @ (raw − o)``) that is ``M = diag(S)``,
 ``o = offset`` for the accelerometer and ``M = I``, ``o = offset`` for the gyro.
@@ -18,6 +22,7 @@ import numpy as np
 
 from drivers.convention import CalibrationConvention, Correction
 from drivers.errors import DriverError
+from drivers.mavlink.param_meta import ParamRange, ranges
 
 AXES = ("X", "Y", "Z")
 #: ArduPilot refuses to arm with an offset of exactly zero ("not calibrated"):
@@ -75,10 +80,13 @@ class OffsetScaleConvention(CalibrationConvention):
         return out
 
     def limits(self) -> dict[str, tuple[float, float]]:
-        out = dict.fromkeys(self.acc_offs, self.ACC_OFFSET_RANGE)
-        out.update(dict.fromkeys(self.acc_scal, self.ACC_SCALE_RANGE))
-        out.update(dict.fromkeys(self.gyr_offs, self.GYRO_OFFSET_RANGE))
-        return out
+        """Range per calibration parameter: the firmware's documented one where it has
+        one, else the station's sanity limit (:mod:`drivers.mavlink.param_meta`)."""
+        return {name: (r.lo, r.hi) for name, r in self.ranges().items()}
+
+    def ranges(self) -> dict[str, ParamRange]:
+        """:class:`ParamRange` (with its source) per calibration parameter."""
+        return ranges(self.param_names())
 
 
 class ArdupilotConvention(OffsetScaleConvention):
@@ -86,6 +94,10 @@ class ArdupilotConvention(OffsetScaleConvention):
 
     name = "ardupilot"
     ACC_OFFSET_RANGE = (-3.5, 3.5)  # m/s², ArduPilot's own limit
+    #: the offsets apply at once, but the pre-arm verdict on a new INS_ACCn_ID (the
+    #: accelerometer "calibrated" mark) comes only after a reboot
+    #: (AP_InertialSensor::register_accel compares the saved id at boot)
+    reboot_required = True
 
     def __init__(self, instance: int = 0) -> None:
         if instance not in (0, 1, 2):
@@ -105,7 +117,7 @@ class ArdupilotConvention(OffsetScaleConvention):
 
     def read_names(self) -> list[str]:
         """Everything the driver reads at open: calibration, ids, board orientation."""
-        return [*self.param_names(), self.acc_id, "AHRS_ORIENTATION"]
+        return [*self.param_names(), self.acc_id]
 
     def _offset_value(self, value: float) -> float:
         return _nudge(float(value))
@@ -129,8 +141,19 @@ class Px4Convention(OffsetScaleConvention):
 
     name = "px4"
     SLOTS = 4  # ACC_OFFSET_RANGE is a station sanity limit here: PX4 checks none
+    #: PX4 takes a new offset/scale at run time only if it differs from the one in use
+    #: by more than 0.01 (src/lib/sensor_calibration/Accelerometer.cpp set_offset /
+    #: set_scale: longerThan(0.01f)); smaller corrections apply from the next boot
+    reboot_required = True
 
-    def __init__(self, accel_slot: int = 0, gyro_slot: int | None = None) -> None:
+    def __init__(
+        self,
+        accel_slot: int = 0,
+        gyro_slot: int | None = None,
+        *,
+        accel_id: int | None = None,
+        gyro_id: int | None = None,
+    ) -> None:
         gyro_slot = accel_slot if gyro_slot is None else gyro_slot
         for slot in (accel_slot, gyro_slot):
             if not 0 <= slot < self.SLOTS:
@@ -141,9 +164,23 @@ class Px4Convention(OffsetScaleConvention):
         self.gyr_offs = [f"CAL_GYRO{gyro_slot}_{a}OFF" for a in AXES]
         self.acc_id = f"CAL_ACC{accel_slot}_ID"
         self.gyr_id = f"CAL_GYRO{gyro_slot}_ID"
+        #: the sensors' device ids, when known (written with the calibration so a
+        #: sensor without a slot yet gets this one)
+        self.accel_id, self.gyro_id = accel_id, gyro_id
+
+    def extra_writes(self, current: dict[str, float]) -> dict[str, float]:
+        """CAL_ACCn_ID / CAL_GYROn_ID = the sensors' device ids when known: PX4 applies a
+        slot's values to the sensor whose id it holds (Utilities.cpp
+        FindCurrentCalibrationIndex), so a new slot needs its id."""
+        out: dict[str, float] = {}
+        if self.accel_id:
+            out[self.acc_id] = float(self.accel_id)
+        if self.gyro_id:
+            out[self.gyr_id] = float(self.gyro_id)
+        return out
 
     def read_names(self) -> list[str]:
-        return [*self.param_names(), self.acc_id, self.gyr_id, "SENS_BOARD_ROT"]
+        return [*self.param_names(), self.acc_id, self.gyr_id]
 
 
 def find_px4_slot(params: dict[str, float], kind: str, device_id: int) -> int:

@@ -8,7 +8,8 @@ Options:
 
 =================  ==========================================================
 ``profile``        ``ardupilot`` | ``px4`` (default: from HEARTBEAT.autopilot)
-``imu``            IMU instance 0..2 (HIGHRES_IMU ``id`` / SCALED_IMU, _IMU2, _IMU3)
+``imu``            IMU instances to stream, e.g. ``0`` or ``0,2`` (default: every
+                   IMU the vehicle has, from its INS_ACCn_ID / CAL_ACCn_ID params)
 ``rate``           stream rate in Hz when ``start()`` gets none (default 200)
 ``baud``           serial baud rate (default 115200)
 ``msg``            ``auto`` | ``highres`` | ``scaled`` | ``raw`` (default auto:
@@ -21,9 +22,48 @@ Options:
 ``reconnect``      reconnect attempts after the link drops (0: fail instead);
                    over UDP, which has no connection to reopen: wait up to
                    ``reconnect`` × ``link_timeout`` more for the vehicle to speak
-``accel_id``       PX4: the accelerometer's device id, to find its CAL_ACCn slot
-``gyro_id``        PX4: likewise for CAL_GYROn (default: the accel slot)
+``accel_id``       PX4: the accelerometers' device ids, one per instance in
+                   instance order (``1310988,1442060``), to find their CAL_ACCn
+                   slots whatever the order (default: see below)
+``gyro_id``        PX4: likewise for CAL_GYROn (default: the accel's slot)
 =================  ==========================================================
+
+Several IMUs (DESIGN section 9): each batch carries ``.imu``, the firmware's
+instance. Which message carries which instance (from the firmwares' source):
+
+* ArduPilot (libraries/GCS_MAVLink/GCS_Common.cpp): ``send_highres_imu``
+  sends HIGHRES_IMU of the *primary* IMU only (``id`` =
+  ``get_first_usable_accel()``, ``temperature`` = the barometer's);
+  ``send_raw_imu`` sends RAW_IMU of instance 0 (``id`` 0, temperature of IMU 0
+  in c°C); ``send_scaled_imu(instance)`` sends SCALED_IMU / SCALED_IMU2 /
+  SCALED_IMU3 for instances 0 / 1 / 2 (temperature c°C). Instance 0:
+  HIGHRES_IMU (id 0) if streamed, else SCALED_IMU, else RAW_IMU; instances 1, 2:
+  SCALED_IMU2, SCALED_IMU3.
+* PX4 (src/modules/mavlink/streams/): HIGHRES_IMU.hpp sends only the vehicle_imu
+  whose accel is the selected (primary) one, *minus the estimator's learned
+  bias*, ``id`` unset, temperature the barometer's — unfit for calibrating, so
+  used only on ``msg=highres``; SCALED_IMU.hpp / SCALED_IMU2.hpp /
+  SCALED_IMU3.hpp send vehicle_imu instance 0 / 1 / 2 (mG, mrad/s by an int16
+  cast, temperature c°C from vehicle_imu_status). PX4 streams each instance in
+  SCALED_IMU{,2,3}.
+* Temperatures: RAW_IMU/SCALED_IMU* temperature (c°C; 0 = not sent, MAVLink 2
+  extension) goes into ``SampleBatch.temp`` (NaN where 0); HIGHRES_IMU's is
+  the barometer's on both firmwares and is not used.
+
+IDs: ArduPilot instance n has INS_ACC{,2,3}_ID / INS_GYR{,2,3}_ID (an IMU exists
+where its id is non-zero; the params read after boot hold the *detected*
+sensor's id). PX4 keeps no parameter with a running sensor's device id (it is in
+uORB vehicle_imu only): give ``accel_id=`` per instance (from QGroundControl's
+sensor page or ``listener vehicle_imu`` in the MAVLink shell); without it the
+driver takes the calibrated slots (non-zero CAL_ACCn_ID) in slot order as
+instances 0, 1, … (PX4's own choice at first calibration: the preferred slot is
+the instance), and says so in ``ImuInfo.source`` ("slot assumed").
+
+Board rotation (DESIGN section 10): samples are un-rotated by the board rotation
+(ArduPilot AHRS_ORIENTATION with its custom rotations; PX4 SENS_BOARD_ROT with
+the SENS_BOARD_X/Y/Z_OFF trims; :mod:`drivers.board_rotation`) and then
+un-corrected, so they come in the frame the calibration is stored in;
+:meth:`MavlinkDriver.board_rotation` gives R (stored → vehicle).
 
 Threads: one *link* thread, from ``open()`` to ``close()``, reads bytes in bulk,
 parses them, routes PARAM_VALUE / STATUSTEXT / COMMAND_ACK / AUTOPILOT_VERSION
@@ -48,12 +88,13 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from pymavlink.dialects.v20 import all as dialect
 
-from drivers.base import DeviceInfo, Driver, SampleBatch
+from drivers import board_rotation as BR
+from drivers.base import DeviceInfo, Driver, ImuInfo, SampleBatch
 from drivers.convention import CalibrationConvention, Correction
 from drivers.device_string import BadDeviceString, DeviceSpec
 from drivers.errors import (
@@ -86,6 +127,14 @@ ENCODING: dict[str, P.Encoding] = {"ardupilot": "ccast", "px4": "bytewise", "mav
 GCS_SYSID, GCS_COMPID = 255, MAV.MAV_COMP_ID_MISSIONPLANNER
 BATCH_WALL_S = 0.02  # hand a batch over at least every 20 ms
 PENDING_MAX = 20000  # messages kept per source before the source is chosen
+REBOOT_SILENCE_S = 1.5  # after a reboot command: this long without a byte = it went down
+PREARM_TEXT_S = 1.5  # s to collect the STATUSTEXT replies to MAV_CMD_RUN_PREARM_CHECKS
+#: STATUSTEXT prefixes of a failed check (ArduPilot AP_Arming check_failed: "PreArm: ";
+#: PX4 commander HealthAndArmingChecks mavlink_log_critical: "Preflight Fail: ")
+CHECK_PREFIXES = ("PreArm:", "Arm:", "Preflight Fail:")
+#: texts of the checks about the IMU calibration (AP_Arming.cpp ins_checks; PX4
+#: HealthAndArmingChecks/checks/accelerometerCheck.cpp, imuConsistencyCheck.cpp)
+IMU_CHECK_WORDS = ("accel", "gyro", "imu")
 FOREIGN_MAX = 16  # udpin: other senders whose partial frames are kept apart
 
 
@@ -128,6 +177,35 @@ def firmware_string(autopilot: str, version: int) -> str:
     return f"{label} {major}.{minor}.{patch}{tag}"
 
 
+def parse_imu_list(text: str | None) -> list[int] | None:
+    """``imu=0,2`` → [0, 2]; absent or ``all`` → None (every IMU the vehicle has)."""
+    if text is None or text.strip().lower() in ("", "all"):
+        return None
+    out: list[int] = []
+    for part in text.split(","):
+        try:
+            n = int(part)
+        except ValueError:
+            raise BadDeviceString(
+                f"imu={text!r}: give IMU instances such as imu=0 or imu=0,2"
+            ) from None
+        if not 0 <= n <= 2:
+            raise BadDeviceString(f"imu={text}: MAVLink streams IMU instances 0, 1 and 2")
+        if n not in out:
+            out.append(n)
+    return sorted(out)
+
+
+def parse_id_list(text: str | None, key: str) -> list[int] | None:
+    """``accel_id=1310988,1442060`` → the ids, one per instance (None when absent)."""
+    if text is None or not text.strip():
+        return None
+    try:
+        return [int(part) for part in text.split(",")]
+    except ValueError:
+        raise BadDeviceString(f"{key}={text!r}: give device ids separated by commas") from None
+
+
 def unique_id_of(msg: Any) -> str:
     """AUTOPILOT_VERSION's uid2 (18 bytes, hex) where set, else uid (64-bit hex); '' if neither."""
     uid2 = bytes(int(b) & 0xFF for b in (msg.uid2 or []))
@@ -150,9 +228,11 @@ class MavlinkDriver(Driver):
         self.profile = spec.opt("profile")
         if self.profile not in (None, "ardupilot", "px4"):
             raise BadDeviceString(f"profile={self.profile!r}: use ardupilot or px4")
-        self.imu = spec.opt_int("imu", 0)
-        if not 0 <= self.imu <= 2:
-            raise BadDeviceString(f"imu={self.imu}: MAVLink streams IMU instances 0, 1 and 2")
+        self.imu_select = parse_imu_list(spec.opt("imu"))
+        #: the first IMU streamed (kept for single-IMU callers)
+        self.imu = self.imu_select[0] if self.imu_select else 0
+        self.accel_ids = parse_id_list(spec.opt("accel_id"), "accel_id")
+        self.gyro_ids = parse_id_list(spec.opt("gyro_id"), "gyro_id")
         self.rate_hz = spec.opt_float("rate", 200.0)
         self.msg_pref = spec.opt("msg", "auto")
         if self.msg_pref not in ("auto", "highres", "scaled", "raw"):
@@ -191,14 +271,21 @@ class MavlinkDriver(Driver):
         self._param_count: int | None = None
         self._listed: set[str] | None = None  # names of a complete PARAM_REQUEST_LIST
 
-        self._conv: CalibrationConvention | None = None
-        self._correction: Correction | None = None
+        self._convs: dict[int, CalibrationConvention] = {}
+        self._corrections: dict[int, Correction] = {}
+        self._imus: list[ImuInfo] = []
+        self._rotation: np.ndarray | None = None  # stored → vehicle
+        self._rotation_inv: np.ndarray | None = None
+        self._rotation_params: dict[str, float] = {}
         self._corrected_output = False
         self._streaming = False
-        self._source: str | None = None
-        self._pending: dict[str, list[Any]] = {}
+        self._sources: dict[int, str] = {}  # instance → message type streamed
+        self._candidates: dict[int, list[str]] = {}
+        self._pending: dict[tuple[str, int], list[Any]] = {}
         self._pending_since = 0.0
-        self._trackers: dict[str, ClockTracker] = {}
+        self._trackers: dict[tuple[str, int], ClockTracker] = {}
+        self._expect_drop = threading.Event()  # reboot: a lost link is expected
+        self._dropped = threading.Event()
         self._batches: queue.SimpleQueue[SampleBatch | DriverError] = queue.SimpleQueue()
         self._malformed_seen = 0
         self._refresh_thread: threading.Thread | None = None
@@ -211,6 +298,15 @@ class MavlinkDriver(Driver):
         self._link_error = None
         self._last_rx = 0.0
         self._lost_at = None
+        # a new connection (after close or reboot): learn the vehicle and its values again
+        self._heartbeat_seen.clear()
+        self._expect_drop.clear()
+        self._dropped.clear()
+        self._parser = FrameParser()
+        self._malformed_seen = 0
+        with self._param_lock:
+            self._params.clear()
+        self._listed = None
         self.link.open()
         self._link_thread = threading.Thread(
             target=self._link_loop, name="mavlink-link", daemon=True
@@ -259,7 +355,6 @@ class MavlinkDriver(Driver):
             "component_id": compid,
             "autopilot": self._autopilot,
             "vehicle_type": self._vehicle_type,
-            "imu": self.imu,
             "param_encoding": self._encoding(),
         }
         if version is not None:
@@ -271,15 +366,18 @@ class MavlinkDriver(Driver):
             )
         else:
             details["warning"] = "no AUTOPILOT_VERSION: identity falls back to the system id"
-        self._conv = self._make_convention()
-        self._load_correction()
-        details["convention"] = self._conv.name
+        self._setup_imus()
+        details["convention"] = self.profile
+        details["imus"] = [i.as_dict() for i in self._imus]
+        details["board_rotation"] = self._rotation_params
         self.info = DeviceInfo(
             kind=kind,
             unique_id=uid or f"{kind}-sys{sysid}",
             firmware=firmware_string(kind, int(version.flight_sw_version)) if version else "",
-            name=f"{'ArduPilot' if kind == 'ardupilot' else 'PX4'} vehicle (system {sysid}, IMU {self.imu})",
+            name=f"{'ArduPilot' if kind == 'ardupilot' else 'PX4'} vehicle (system {sysid}, "
+            f"IMU {', '.join(str(i.instance) for i in self._imus)})",
             details=details,
+            imus=list(self._imus),
         )
         return self.info
 
@@ -346,52 +444,233 @@ class MavlinkDriver(Driver):
             hint=f"check that the vehicle is powered and {check}{wait_hint}",
         )
 
-    def _make_convention(self) -> CalibrationConvention:
+    # ------------------------------------------------------------- IMUs, params
+    def _read_many(self, names: list[str]) -> dict[str, float | None]:
+        """Read several parameters at once: every request sent, then the missing ones
+        again (``retries`` rounds of ``param_timeout``). None: the vehicle has no such
+        parameter (it kept sending but never answered). Raises DeviceTimeout when the
+        link itself is silent."""
+        sysid, compid = self._target
+        wanted = [n for n in dict.fromkeys(names) if len(n) <= 16]
+        if self._listed is not None:
+            wanted = [n for n in wanted if n in self._listed]
+        got: dict[str, float | None] = dict.fromkeys(names)
+        missing = set(wanted)
+        t0 = time.monotonic()
+        with self._waiting(
+            lambda m: m._type == "PARAM_VALUE" and P.param_name(m.param_id) in missing
+        ) as w:
+            for _ in range(self.retries):
+                for name in sorted(missing):
+                    self._send(
+                        MAV.MAVLink_param_request_read_message(sysid, compid, name.encode(), -1)
+                    )
+                deadline = time.monotonic() + self.param_timeout
+                while missing and time.monotonic() < deadline:
+                    msg = w.get(deadline - time.monotonic())
+                    if msg is not None:
+                        missing.discard(P.param_name(msg.param_id))
+                if not missing:
+                    break
+        self._raise_link_error()
+        if missing and not self._alive_since(t0):
+            raise DeviceTimeout(
+                f"no answer from the vehicle for {', '.join(sorted(missing))}",
+                hint="the link seems silent: check the connection",
+            )
+        with self._param_lock:
+            for name in wanted:
+                if name not in missing and name in self._params:
+                    got[name] = self._params[name].value
+        return got
+
+    def _setup_imus(self) -> None:
+        """Find the vehicle's IMUs (or the selected ones), their conventions, the board
+        rotation and the corrections the vehicle applies now."""
+        imus, convs = self._ardupilot_imus() if self.profile == "ardupilot" else self._px4_imus()
+        if self.imu_select is not None:
+            known = {i.instance for i in imus}
+            absent = [n for n in self.imu_select if n not in known]
+            if absent:
+                raise DriverError(
+                    f"imu={','.join(map(str, self.imu_select))}: the vehicle has no IMU "
+                    f"{', '.join(map(str, absent))} (it has {', '.join(map(str, sorted(known))) or 'none'})",
+                    hint="use imu= with the instances the vehicle has, or leave it out for all",
+                )
+            imus = [i for i in imus if i.instance in self.imu_select]
+        self._imus = imus
+        self.imu = imus[0].instance if imus else 0
+        self._convs = {i.instance: convs[i.instance] for i in imus}
+        self._candidates = {i.instance: self._candidate_types(i.instance) for i in imus}
+        for info in imus:
+            info.source = " or ".join(self._candidates[info.instance]) + (
+                f"; {info.source}" if info.source else ""
+            )
+        self._load_correction()
+
+    def _ardupilot_imus(self) -> tuple[list[ImuInfo], dict[int, CalibrationConvention]]:
+        names = []
+        for i in range(3):
+            n = "" if i == 0 else str(i + 1)
+            names += [f"INS_ACC{n}_ID", f"INS_GYR{n}_ID"]
+        ids = self._read_many(names)
+        imus, convs = [], {}
+        for i in range(3):
+            n = "" if i == 0 else str(i + 1)
+            acc, gyr = ids[f"INS_ACC{n}_ID"], ids[f"INS_GYR{n}_ID"]
+            if i > 0 and not acc and not gyr:
+                continue  # no such sensor (its id is 0, or the firmware has no such instance)
+            imus.append(
+                ImuInfo(
+                    i,
+                    int(acc) if acc else None,
+                    int(gyr) if gyr else None,
+                    name=f"IMU{i}",
+                )
+            )
+            convs[i] = ArdupilotConvention(i)
+        return imus, convs
+
+    def _px4_imus(self) -> tuple[list[ImuInfo], dict[int, CalibrationConvention]]:
+        names = [f"CAL_{k}{n}_ID" for k in ("ACC", "GYRO") for n in range(Px4Convention.SLOTS)]
+        ids = {k: v for k, v in self._read_many(names).items() if v is not None}
+        acc_slots = [n for n in range(Px4Convention.SLOTS) if ids.get(f"CAL_ACC{n}_ID")]
+        gyr_slots = [n for n in range(Px4Convention.SLOTS) if ids.get(f"CAL_GYRO{n}_ID")]
+        imus, convs = [], {}
+        if self.accel_ids is not None:
+            count = min(len(self.accel_ids), 3)
+        else:
+            count = max(1, min(len(acc_slots), 3))
+        for i in range(count):
+            note = ""
+            if self.accel_ids is not None:
+                acc_id: int | None = self.accel_ids[i]
+                acc_slot = self._px4_slot(ids, "ACC", int(acc_id))  # type: ignore[arg-type]
+            else:
+                acc_slot = acc_slots[i] if i < len(acc_slots) else i
+                acc_id = int(ids.get(f"CAL_ACC{acc_slot}_ID", 0)) or None
+                note = "PX4 slot assumed (no accel_id= given)"
+            if self.gyro_ids is not None and i < len(self.gyro_ids):
+                gyr_id: int | None = self.gyro_ids[i]
+                gyr_slot = self._px4_slot(ids, "GYRO", int(gyr_id))  # type: ignore[arg-type]
+            elif self.accel_ids is None and i < len(gyr_slots):
+                gyr_slot = gyr_slots[i]
+                gyr_id = int(ids.get(f"CAL_GYRO{gyr_slot}_ID", 0)) or None
+            else:
+                gyr_slot = acc_slot
+                gyr_id = int(ids.get(f"CAL_GYRO{gyr_slot}_ID", 0)) or None
+            conv = Px4Convention(acc_slot, gyr_slot, accel_id=acc_id, gyro_id=gyr_id)
+            slot_text = f"CAL_ACC{acc_slot} / CAL_GYRO{gyr_slot}"
+            imus.append(ImuInfo(i, acc_id, gyr_id, name=f"IMU{i} ({slot_text})", source=note))
+            convs[i] = conv
+        return imus, convs
+
+    @staticmethod
+    def _px4_slot(ids: dict[str, float], kind: str, device_id: int) -> int:
+        """The slot holding ``device_id``; else the one PX4 would give it
+        (src/lib/sensor_calibration/Utilities.cpp FindAvailableCalibrationIndex: the
+        first slot whose ID is 0)."""
+        try:
+            return find_px4_slot(ids, kind, device_id)
+        except DriverError:
+            for n in range(Px4Convention.SLOTS):
+                if not ids.get(f"CAL_{kind}{n}_ID"):
+                    return n
+            raise
+
+    def _candidate_types(self, instance: int) -> list[str]:
+        """The messages that may carry IMU ``instance``, best first (module docstring)."""
+        scaled = SCALED[instance]
+        if self.msg_pref == "highres":
+            return [HIGHRES]
+        if self.msg_pref == "scaled":
+            return [scaled]
+        if self.msg_pref == "raw":
+            return [RAW]
         if self.profile == "ardupilot":
-            return ArdupilotConvention(self.imu)
-        accel_id, gyro_id = self.spec.opt("accel_id"), self.spec.opt("gyro_id")
-        accel_slot = gyro_slot = self.imu
-        if accel_id is not None or gyro_id is not None:
-            ids: dict[str, float] = {}
-            for kind in ("ACC", "GYRO"):
-                for n in range(Px4Convention.SLOTS):
-                    with contextlib.suppress(UnknownParameter):
-                        ids[f"CAL_{kind}{n}_ID"] = self.get_param(f"CAL_{kind}{n}_ID")
-            if accel_id is not None:
-                accel_slot = find_px4_slot(ids, "ACC", int(accel_id))
-                gyro_slot = accel_slot
-            if gyro_id is not None:
-                gyro_slot = find_px4_slot(ids, "GYRO", int(gyro_id))
-        return Px4Convention(accel_slot, gyro_slot)
+            return [HIGHRES, scaled, RAW] if instance == 0 else [scaled]
+        return [scaled]
+
+    def _rotation_names(self, values: dict[str, float | None] | None = None) -> list[str]:
+        if self.profile == "ardupilot":
+            names = ["AHRS_ORIENTATION"]
+            value = (values or {}).get("AHRS_ORIENTATION")
+            custom = BR.ardupilot_custom_params(int(value)) if value is not None else None
+            return names + list(custom or ())
+        return ["SENS_BOARD_ROT", *BR.PX4_TRIMS]
 
     def _load_correction(self) -> None:
-        """Read the vehicle's calibration params and build the correction it applies."""
-        conv = self._conv
-        assert conv is not None
-        names = conv.read_names()  # type: ignore[attr-defined]
-        values = {name: self.get_param(name) for name in names}
-        rotation = values.get("AHRS_ORIENTATION", values.get("SENS_BOARD_ROT", 0.0))
-        if rotation:
-            name = "AHRS_ORIENTATION" if "AHRS_ORIENTATION" in values else "SENS_BOARD_ROT"
-            # Refused rather than handled: un-applying needs the firmware's whole
-            # rotation table, and a wrong entry would silently corrupt every sample.
-            raise UnsupportedOperation(
-                f"{name} is {rotation:g}: the board is mounted rotated, and this driver only "
-                "un-applies calibrations of an unrotated board",
-                hint=f"calibrate the IMU on the bench with {name}=0, then set it back",
+        """Read every streamed IMU's calibration params and the board rotation, and
+        build the corrections the vehicle applies to what it streams."""
+        names: list[str] = []
+        for conv in self._convs.values():
+            names += conv.read_names()  # type: ignore[attr-defined]
+        names += self._rotation_names()
+        values = self._read_many(names)
+        extra = [n for n in self._rotation_names(values) if n not in values]
+        if extra:
+            values.update(self._read_many(extra))
+        rot_values = {n: values.get(n) for n in self._rotation_names(values)}
+        for conv in self._convs.values():
+            need = conv.param_names()
+            missing = [n for n in need if values.get(n) is None]
+            if missing:
+                raise UnknownParameter(
+                    missing[0],
+                    f"the vehicle has no parameter {missing[0]} (needed for the calibration of "
+                    f"its IMU)",
+                    hint="check the imu= and accel_id= options and the firmware",
+                )
+        primary = rot_values.get(self._rotation_names()[0])
+        if primary is None:
+            raise UnknownParameter(
+                self._rotation_names()[0],
+                f"the vehicle did not give its board rotation ({self._rotation_names()[0]})",
             )
-        self._correction = conv.correction(values)
-        if isinstance(conv, ArdupilotConvention):
-            conv.acc_id_value = values[conv.acc_id]
+        clean = {k: float(v) for k, v in rot_values.items() if v is not None}
+        rotation = (
+            BR.ardupilot_rotation_from_params(clean)
+            if self.profile == "ardupilot"
+            else BR.px4_rotation_from_params(clean)
+        )
+        identity = bool(np.array_equal(rotation, np.eye(3)))
+        self._rotation = None if identity else rotation
+        self._rotation_inv = None if identity else np.linalg.inv(rotation)
+        self._rotation_params = clean
+        corrections = {}
+        for instance, conv in self._convs.items():
+            params = {n: float(values[n]) for n in conv.param_names()}  # type: ignore[arg-type]
+            corrections[instance] = self._applied_correction(conv, params, values)
+            if isinstance(conv, ArdupilotConvention):
+                acc_id = values.get(conv.acc_id)
+                conv.acc_id_value = None if acc_id is None else float(acc_id)
+        self._corrections = corrections
+
+    @staticmethod
+    def _applied_correction(
+        conv: CalibrationConvention, params: dict[str, float], values: dict[str, float | None]
+    ) -> Correction:
+        """What the firmware applies: PX4 applies no calibration (identity) to a sensor
+        whose id no CAL_ACCn_ID holds (Accelerometer.cpp Reset)."""
+        if (
+            isinstance(conv, Px4Convention)
+            and conv.accel_id is not None
+            and int(values.get(conv.acc_id) or 0) != int(conv.accel_id)
+        ):
+            return Correction()
+        return conv.correction(params)
 
     def _refresh_correction_from_cache(self) -> None:
-        conv = self._conv
-        if conv is None:
-            return
         with self._param_lock:
-            values = {k: self._params[k].value for k in conv.param_names() if k in self._params}
-        if len(values) == len(conv.param_names()):
-            self._correction = conv.correction(values)
+            cache = {k: p.value for k, p in self._params.items()}
+        for instance, conv in self._convs.items():
+            values = {k: cache[k] for k in conv.param_names() if k in cache}
+            if len(values) == len(conv.param_names()):
+                self._corrections[instance] = self._applied_correction(
+                    conv,
+                    values,
+                    cache,  # type: ignore[arg-type]
+                )
 
     def close(self) -> None:
         self.stop()
@@ -420,6 +699,12 @@ class MavlinkDriver(Driver):
                     if self._lost_at is not None:
                         self._link_back()
                 elif (
+                    self._expect_drop.is_set()
+                    and self._last_rx
+                    and now - self._last_rx > REBOOT_SILENCE_S
+                ):
+                    raise DeviceDisconnected("silent after the reboot command")
+                elif (
                     self._heartbeat_seen.is_set()
                     and self._last_rx
                     and now - self._last_rx > self.link_timeout
@@ -429,6 +714,9 @@ class MavlinkDriver(Driver):
             except DeviceDisconnected as exc:
                 self._flush(force=True)
                 if self._closed.is_set():
+                    return
+                if self._expect_drop.is_set():
+                    self._dropped.set()  # the reboot took the link down, as it should
                     return
                 if not datagram and self.reconnect_tries > 0 and self._reconnect():
                     self._last_rx = time.monotonic()
@@ -550,29 +838,39 @@ class MavlinkDriver(Driver):
             return True
         return False
 
+    def _imu_instance(self, m: Any, t: str) -> int:
+        """The IMU instance an IMU message carries (module docstring)."""
+        if t == HIGHRES:
+            # ArduPilot fills id with the primary IMU; PX4 leaves it 0 (its primary)
+            return int(m.id) if self.profile == "ardupilot" else 0
+        if t == RAW:
+            return int(m.id)
+        return SCALED.index(t)
+
     def _dispatch(self, msgs: list[Any]) -> None:
-        streaming, imu = self._streaming, self.imu
-        pending = self._pending
+        streaming = self._streaming
+        pending, candidates, sources = self._pending, self._candidates, self._sources
         for m in msgs:
             t = m._type
             if t in IMU_TYPES:
                 if not streaming:
                     continue
-                if t in (HIGHRES, RAW):
-                    if m.id != imu:
-                        continue
-                elif t != SCALED[imu]:
+                inst = self._imu_instance(m, t)
+                wanted = candidates.get(inst)
+                if wanted is None or t not in wanted:
                     continue
-                if self._source is not None and t != self._source:
+                chosen = sources.get(inst)
+                if chosen is not None and t != chosen:
                     continue
-                bucket = pending.get(t)
+                key = (t, inst)
+                bucket = pending.get(key)
                 if bucket is None:
-                    bucket = pending[t] = []
+                    bucket = pending[key] = []
                     if not self._pending_since:
                         self._pending_since = time.monotonic()
                 if len(bucket) < PENDING_MAX:
                     bucket.append(m)
-                elif t == self._source:
+                elif chosen is not None:
                     self._count(dropped_samples=1)  # never silently
                 continue
             if t == "HEARTBEAT":
@@ -617,36 +915,55 @@ class MavlinkDriver(Driver):
 
     # ------------------------------------------------------------------ batches
     def _flush(self, force: bool = False) -> None:
-        source = self._source
-        if source is None or not self._pending_since:
+        if not self._sources or not self._pending_since:
             return
         if not force and time.monotonic() - self._pending_since < BATCH_WALL_S:
             return
-        msgs = self._pending.pop(source, None)
         self._pending_since = 0.0
-        if not msgs:
-            return
+        first = self._imus[0].instance if self._imus else 0
+        rebooted = False
+        for inst, source in list(self._sources.items()):
+            msgs = self._pending.pop((source, inst), None)
+            if msgs:
+                rebooted |= self._flush_one(inst, source, msgs, count_reboots=inst == first)
+        if rebooted:
+            # a rebooted ArduPilot may have re-learnt its gyro offsets (INS_GYR_CAL)
+            self._refresh_async()
+
+    def _flush_one(self, inst: int, source: str, msgs: list[Any], count_reboots: bool) -> bool:
+        """One IMU's messages → batches (stored frame, uncorrected). True on a reboot."""
         arrays = decode_imu(source, msgs, self.compensate)
-        tracker = self._trackers.get(source)
+        key = (source, inst)
+        tracker = self._trackers.get(key)
         if tracker is None:
-            tracker = self._trackers[source] = ClockTracker(*tick_units(source))
+            tracker = self._trackers[key] = ClockTracker(*tick_units(source))
         t, events = tracker.convert(arrays.ticks)
         if events.gaps or events.reboots:
-            self._count(gaps=events.gaps, lost_samples=events.lost, reboots=events.reboots)
+            self._count(
+                gaps=events.gaps,
+                lost_samples=events.lost,
+                reboots=events.reboots if count_reboots else 0,
+            )
         accel, gyro = arrays.accel, arrays.gyro
-        correction = self._correction
+        rot_inv = self._rotation_inv
+        if rot_inv is not None:
+            # the firmware rotates the corrected samples into the vehicle frame last:
+            # undo that first (v_stored = R⁻¹ v_vehicle), then the correction
+            accel, gyro = accel @ rot_inv.T, gyro @ rot_inv.T
+        correction = self._corrections.get(inst)
         if not self._corrected_output and correction is not None:
             accel, gyro = correction.unapply(accel, gyro)
-        temp = arrays.temp
+        # HIGHRES_IMU's temperature is the barometer's (module docstring): not the IMU's
+        temp = None if source == HIGHRES else arrays.temp
         cuts = [0, *(i for i in events.epoch_starts if i > 0), len(t)]
         for a, b in itertools.pairwise(cuts):
             if b > a:
                 self._batches.put(
-                    SampleBatch(t[a:b], accel[a:b], gyro[a:b], None if temp is None else temp[a:b])
+                    SampleBatch(
+                        t[a:b], accel[a:b], gyro[a:b], None if temp is None else temp[a:b], inst
+                    )
                 )
-        if events.reboots:
-            # a rebooted ArduPilot may have re-learnt its gyro offsets (INS_GYR_CAL)
-            self._refresh_async()
+        return bool(events.reboots)
 
     def _refresh_async(self) -> None:
         if self._refresh_thread is not None and self._refresh_thread.is_alive():
@@ -663,7 +980,7 @@ class MavlinkDriver(Driver):
     def _read_batches(self, rate_hz: float | None) -> Iterator[SampleBatch]:
         self._raise_link_error()
         self._stream_rate = float(rate_hz or self.rate_hz)
-        self._source = None
+        self._sources = {}
         self._pending = {}
         self._pending_since = 0.0
         self._trackers = {}
@@ -675,7 +992,7 @@ class MavlinkDriver(Driver):
         self._streaming = True
         try:
             self._send_intervals(self._stream_rate, wait=True)
-            self._choose_source()
+            self._choose_sources()
             while not self._stop.is_set():
                 try:
                     item = self._batches.get(timeout=0.1)
@@ -687,61 +1004,67 @@ class MavlinkDriver(Driver):
         finally:
             self._streaming = False
 
-    def _wanted_types(self) -> list[str]:
-        scaled = [SCALED[self.imu]] + (
-            [RAW] if self.profile == "ardupilot" and self.imu == 0 else []
-        )
-        return {
-            "auto": [HIGHRES, *scaled],
-            "highres": [HIGHRES],
-            "scaled": [SCALED[self.imu]],
-            "raw": [RAW],
-        }[self.msg_pref]
-
     def _send_intervals(self, rate_hz: float, wait: bool) -> None:
-        """MAV_CMD_SET_MESSAGE_INTERVAL for the best message first; the next only if refused."""
+        """MAV_CMD_SET_MESSAGE_INTERVAL per IMU: its best message first, the next only
+        if refused (each message type asked once)."""
         interval_us = 1e6 / rate_hz
-        for msg_type in self._wanted_types():
-            if not wait:
+        if not wait:
+            types = set(self._sources.values()) or {c[0] for c in self._candidates.values()}
+            for msg_type in sorted(types):
                 self._command(
                     MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MSG_IDS[msg_type], interval_us, wait=False
                 )
-                continue
-            result = self._command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MSG_IDS[msg_type], interval_us)
-            if result == MAV.MAV_RESULT_ACCEPTED or result is None:
-                # accepted; or no ACK at all (old firmware): take whatever it streams
-                return
+            return
+        results: dict[str, int | None] = {}
+        for inst in sorted(self._candidates):
+            for msg_type in self._candidates[inst]:
+                if msg_type not in results:
+                    results[msg_type] = self._command(
+                        MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MSG_IDS[msg_type], interval_us
+                    )
+                result = results[msg_type]
+                if result == MAV.MAV_RESULT_ACCEPTED or result is None:
+                    break  # accepted; or no ACK at all (old firmware): take what it streams
 
-    def _choose_source(self) -> None:
-        """Lock onto the best IMU message the vehicle actually sends."""
-        wanted = self._wanted_types()
+    def _choose_sources(self) -> None:
+        """Lock each IMU onto the best of its messages the vehicle actually sends."""
         deadline = time.monotonic() + self.timeout
-        first_seen: float | None = None
+        first_seen: dict[int, float] = {}
         while time.monotonic() < deadline:
             self._raise_link_error()
-            present = [t for t in wanted if self._pending.get(t)]
-            if present and (
-                present[0] == wanted[0]
-                or (first_seen is not None and time.monotonic() - first_seen > 0.3)
-            ):
-                self._source = present[0]
-                for other in wanted:
-                    if other != self._source:
-                        self._pending.pop(other, None)
+            now = time.monotonic()
+            for inst, wanted in self._candidates.items():
+                if inst in self._sources:
+                    continue
+                present = [t for t in wanted if self._pending.get((t, inst))]
+                if not present:
+                    continue
+                first_seen.setdefault(inst, now)
+                if present[0] == wanted[0] or now - first_seen[inst] > 0.3:
+                    # the best, or the best that showed up within 0.3 s of the first
+                    self._sources[inst] = present[0]
+                    for other in wanted:
+                        if other != present[0]:
+                            self._pending.pop((other, inst), None)
+            if len(self._sources) == len(self._candidates):
                 return
-            if present and first_seen is None:
-                first_seen = time.monotonic()  # give the better message a moment to show up
             time.sleep(0.01)
+        missing = sorted(set(self._candidates) - set(self._sources))
+        names = "; ".join(f"IMU {i}: {', '.join(self._candidates[i])}" for i in missing)
         raise DeviceTimeout(
-            f"the vehicle sends none of {', '.join(wanted)} for IMU {self.imu} "
-            f"within {self.timeout:g} s",
+            f"the vehicle sends none of the messages for {names} within {self.timeout:g} s",
             hint="check the imu= option and the vehicle's stream rates (SRn_RAW_SENS / MAV_n_MODE)",
         )
 
     @property
     def source(self) -> str | None:
-        """The IMU message type being streamed (None before ``start``)."""
-        return self._source
+        """The message type streamed for the first IMU (None before ``start``)."""
+        return self._sources.get(self.imu)
+
+    @property
+    def sources(self) -> dict[int, str]:
+        """IMU instance → the message type streamed for it."""
+        return dict(self._sources)
 
     @property
     def parser(self) -> FrameParser:
@@ -914,7 +1237,10 @@ class MavlinkDriver(Driver):
                 hint="the vehicle may or may not hold the new value: read it back before going on",
             )
         got = P.decode_value(P.value_bytes(echo), int(echo.param_type), self._encoding())
-        if self._conv is not None and name in self._conv.param_names():
+        if any(
+            name in c.param_names() or name in (getattr(c, "acc_id", ""),)
+            for c in self._convs.values()
+        ):
             # whatever the vehicle now holds is what it applies to its stream
             self._refresh_correction_from_cache()
         if P.same_value(got, expected, ptype):
@@ -955,13 +1281,190 @@ class MavlinkDriver(Driver):
     def set_corrected_output(self, corrected: bool) -> None:
         self._corrected_output = bool(corrected)
 
-    def convention(self, imu: int = 0) -> CalibrationConvention | None:
-        return self._conv
+    def convention(self, imu: int | None = None) -> CalibrationConvention | None:
+        """The calibration parameters of IMU ``imu`` (default: the first streamed);
+        None for an IMU this connection does not stream."""
+        return self._convs.get(self.imu if imu is None else imu)
 
     @property
     def correction(self) -> Correction | None:
-        """The correction the vehicle applies now (from its params), un-applied from samples."""
-        return self._correction
+        """The correction the vehicle applies now to the first IMU (from its params)."""
+        return self._corrections.get(self.imu)
+
+    def correction_of(self, imu: int) -> Correction | None:
+        """The correction the vehicle applies now to IMU ``imu``."""
+        return self._corrections.get(imu)
+
+    def board_rotation(self) -> np.ndarray | None:
+        """R, stored frame → vehicle frame, as the vehicle applies it (None: identity)."""
+        return None if self._rotation is None else self._rotation.copy()
+
+    # ---------------------------------------------------------- reboot, checks
+    def reboot(self, timeout_s: float = 60.0) -> DeviceInfo:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 = 1: reboot the autopilot), wait for
+        the link to drop (TCP/serial closed, or ``REBOOT_SILENCE_S`` s without a byte),
+        reconnect (TCP/serial reopened; UDP: listen again until it speaks), identify it
+        again and restart streaming if it was streaming. Returns the new DeviceInfo.
+
+        Raises WriteRefused when the vehicle refuses the command (e.g. armed),
+        DeviceTimeout when it does not go down or does not come back within ``timeout_s``.
+        """
+        was_streaming, rate = self.streaming, self._stream_rate
+        deadline = time.monotonic() + float(timeout_s)
+        self.stop()
+        self._expect_drop.set()
+        self._dropped.clear()
+        result = self._command(MAV.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1, 0)
+        if result is not None and result not in (
+            MAV.MAV_RESULT_ACCEPTED,
+            MAV.MAV_RESULT_IN_PROGRESS,
+        ):
+            self._expect_drop.clear()
+            raise WriteRefused(
+                "(reboot)",
+                1.0,
+                f"the vehicle refused MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (MAV_RESULT {result})",
+                hint="disarm the vehicle, then reboot it (or power-cycle it)",
+            )
+        while not self._dropped.wait(0.05):
+            if time.monotonic() > deadline:
+                self._expect_drop.clear()
+                raise DeviceTimeout(
+                    f"the vehicle on {self.spec.target} did not restart within {timeout_s:g} s "
+                    "of the reboot command (its link never dropped)",
+                    hint="power-cycle it to apply parameters that take effect at boot",
+                )
+        self.close()
+        last: DriverError | None = None
+        while time.monotonic() < deadline:
+            try:
+                info = self.open()
+                break
+            except DriverError as exc:  # not back yet: port closed, no HEARTBEAT yet
+                last = exc
+                time.sleep(0.3)
+        else:
+            raise DeviceTimeout(
+                f"the vehicle on {self.spec.target} did not come back within {timeout_s:g} s "
+                f"of the reboot ({last.message if last else 'no answer'})",
+                hint="check it powers up and its link; the written parameters are stored on it",
+            )
+        self._count(reboots=1)
+        if was_streaming:
+            self.start(rate)
+        return info
+
+    def device_checks(self) -> list[dict[str, Any]]:
+        """The vehicle's own pre-arm verdict, asked for now.
+
+        MAV_CMD_RUN_PREARM_CHECKS (ArduPilot GCS_Common.cpp handle_command_run_prearm_checks;
+        PX4 commander) makes it run its checks and report each failure as a STATUSTEXT
+        ("PreArm: …" ArduPilot AP_Arming check_failed, "Preflight Fail: …" PX4
+        HealthAndArmingChecks). SYS_STATUS then carries the verdict:
+        MAV_SYS_STATUS_PREARM_CHECK (0x10000000) set in onboard_control_sensors_health
+        when the checks pass. ArduPilot's accelerometer rule (AP_Arming.cpp ins_checks ->
+        AP_InertialSensor::accel_calibrated_ok_all): every detected accel's saved
+        INS_ACCn_ID matches it (compared at boot), its offsets are not all exactly 0 and
+        its scale not 0, else "3D Accel calibration needed". PX4's
+        (accelerometerCheck.cpp): a CAL_ACCn_ID holds the sensor's id, else
+        "Accel n uncalibrated".
+
+        Returns ``[{"name", "pass", "message"}]``: ``prearm`` (the SYS_STATUS bit and
+        every failure text), ``imu_calibration`` (no failure text about accels, gyros or
+        IMUs), then one ``prearm_text`` entry per failure text.
+        """
+        mark = self._status_seq
+        result = self._command(MAV.MAV_CMD_RUN_PREARM_CHECKS)
+        time.sleep(0)  # the replies follow the ACK
+        deadline = time.monotonic() + PREARM_TEXT_S
+        texts: list[str] = []
+        while time.monotonic() < deadline:
+            texts = [
+                text
+                for seq, _, text in list(self._statustexts)
+                if seq > mark and text.startswith(CHECK_PREFIXES)
+            ]
+            time.sleep(0.05)
+        status = self._request_message(MAV.MAVLINK_MSG_ID_SYS_STATUS, "SYS_STATUS")
+        bit = MAV.MAV_SYS_STATUS_PREARM_CHECK
+        healthy = None if status is None else bool(status.onboard_control_sensors_health & bit)
+        texts = list(dict.fromkeys(texts))
+        imu_texts = [t for t in texts if any(w in t.lower() for w in IMU_CHECK_WORDS)]
+        if healthy is None:
+            verdict = "no SYS_STATUS from the vehicle"
+        else:
+            verdict = "pre-arm checks pass" if healthy else "pre-arm checks fail"
+        checks: list[dict[str, Any]] = [
+            {
+                "name": "prearm",
+                "pass": bool(healthy) and not texts,
+                "message": "; ".join([verdict, *texts])
+                + (
+                    ""
+                    if result in (None, MAV.MAV_RESULT_ACCEPTED)
+                    else f" (MAV_CMD_RUN_PREARM_CHECKS: MAV_RESULT {result})"
+                ),
+            },
+            {
+                "name": "imu_calibration",
+                "pass": not imu_texts and healthy is not None,
+                "message": "; ".join(imu_texts)
+                or ("the vehicle reports no IMU check failing" if healthy is not None else verdict),
+            },
+        ]
+        checks += [{"name": "prearm_text", "pass": False, "message": t} for t in texts]
+        return checks
+
+    #: settings that override written calibration values: (param, effect when on, keep)
+    _OVERRIDES: ClassVar[dict[str, list[tuple[str, Callable[[float], bool], str, float]]]] = {
+        "ardupilot": [
+            (
+                "INS_GYR_CAL",
+                lambda v: int(v) == 1,
+                "ArduPilot re-learns the gyro offsets at every boot and replaces the written "
+                "INS_GYR*OFFS_* (AP_InertialSensor.cpp init_gyro, 'Startup only')",
+                0.0,
+            ),
+        ],
+        "px4": [
+            (
+                "SENS_IMU_AUTOCAL",
+                lambda v: int(v) != 0,
+                "PX4 saves the estimator's learned IMU biases into CAL_ACCn_*OFF / "
+                "CAL_GYROn_*OFF while disarmed, over the written values "
+                "(src/modules/sensors/sensors.cpp, vehicle_imu)",
+                0.0,
+            ),
+            (
+                "TC_A_ENABLE",
+                lambda v: int(v) != 0,
+                "accelerometer thermal compensation on: PX4's six-point calibration writes "
+                "its offsets to TC_A*_X0 and CAL_ACCn offsets are applied on top of TC_A* "
+                "(src/modules/sensors/temperature_compensation)",
+                0.0,
+            ),
+            (
+                "TC_G_ENABLE",
+                lambda v: int(v) != 0,
+                "gyro thermal compensation on: gyro offsets go to TC_G*_X0 and "
+                "CAL_GYROn offsets are applied on top of TC_G*",
+                0.0,
+            ),
+        ],
+    }
+
+    def firmware_overrides(self) -> list[dict[str, Any]]:
+        """Settings of this vehicle that will override or bypass the written
+        calibration: ``[{"param", "value", "effect", "keep"}]`` (``keep``: the value
+        that keeps the written parameters). Parameters the vehicle lacks are skipped."""
+        table = self._OVERRIDES.get(self.profile or "", [])
+        values = self._read_many([name for name, *_ in table])
+        out = []
+        for name, active, effect, keep in table:
+            value = values.get(name)
+            if value is not None and active(value):
+                out.append({"param": name, "value": value, "effect": effect, "keep": keep})
+        return out
 
     def statustexts(self) -> list[str]:
         """Recent STATUSTEXT messages, oldest first."""
