@@ -488,6 +488,9 @@ class MavlinkDriver(Driver):
         """Find the vehicle's IMUs (or the selected ones), their conventions, the board
         rotation and the corrections the vehicle applies now."""
         imus, convs = self._ardupilot_imus() if self.profile == "ardupilot" else self._px4_imus()
+        if self.imu_select is None and self.msg_pref in ("highres", "raw"):
+            # HIGHRES_IMU carries the primary IMU only, RAW_IMU instance 0 (module docstring)
+            imus = imus[:1]
         if self.imu_select is not None:
             known = {i.instance for i in imus}
             absent = [n for n in self.imu_select if n not in known]

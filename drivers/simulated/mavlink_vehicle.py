@@ -7,20 +7,41 @@ behaviour on top:
 
 * HEARTBEAT at 1 Hz; AUTOPILOT_VERSION on MAV_CMD_REQUEST_MESSAGE (or
   REQUEST_AUTOPILOT_CAPABILITIES); COMMAND_ACK for every COMMAND_LONG.
-* HIGHRES_IMU (float, µs) for each IMU, SCALED_IMU/2/3 (int16 mG and mrad/s,
-  ms, filled by a C cast = truncation toward zero), RAW_IMU (ArduPilot: the
-  same mG values, µs); rates set by MAV_CMD_SET_MESSAGE_INTERVAL.
+* Several IMUs (ArduPilot 3, PX4 2 by default; ``imus``), each with its own
+  intrinsics (truth), device ids and temperature. The messages each firmware
+  really streams per instance (see drivers/mavlink/driver.py's docstring for the
+  firmware sources): HIGHRES_IMU (float, µs) of the *primary* IMU only (id 0;
+  temperature = the barometer's; PX4: minus an estimator bias
+  ``px4_ekf_accel_bias``), SCALED_IMU/2/3 for instances 0/1/2 (int16 mG and
+  mrad/s, ms, C cast = truncation toward zero, temperature c°C), RAW_IMU
+  (ArduPilot only, instance 0, µs); rates set by MAV_CMD_SET_MESSAGE_INTERVAL.
 * Streamed values are *corrected with the current parameters* by the
   firmware's formula (written out here, independent of the driver's code):
-  ArduPilot ``a = S ⊙ (a_raw − INS_ACCOFFS)``, PX4 ``a = (a_raw − OFF) ⊙ SCALE``,
-  gyro ``w = w_raw − offset``; optionally low-pass filtered (``lowpass_hz``).
+  ArduPilot ``a = S ⊙ (a_raw − INS_ACCOFFS)``, PX4 ``a = (a_raw − OFF) ⊙ SCALE``
+  (PX4: the slot whose CAL_ACCn_ID is the sensor's id; none = no correction),
+  gyro ``w = w_raw − offset``, then rotated by the board rotation (ArduPilot
+  AHRS_ORIENTATION incl. custom CUST_ROTn_* / old AHRS_CUSTOM_*, PX4
+  SENS_BOARD_ROT with SENS_BOARD_X/Y/Z_OFF; tables in drivers/board_rotation.py);
+  optionally low-pass filtered (``lowpass_hz``).
 * A parameter table: PARAM_REQUEST_READ / _LIST / PARAM_SET with echo;
-  ArduPilot encodes ints as C-cast floats, PX4 bytewise. ArduPilot-like
-  refusals of out-of-range calibration values (old value echoed + STATUSTEXT).
+  ArduPilot encodes ints as C-cast floats, PX4 bytewise. **No range check** on
+  PARAM_SET (neither firmware checks one); every set value is also saved.
+* Reboot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, param1 = 1): ACK, the link drops
+  (TCP closed and no new client; UDP silent) for ``reboot_s`` wall seconds, then
+  the vehicle comes back with the *saved* params, its clock restarted, ArduPilot
+  comparing each saved INS_ACCn_ID with the detected sensor's (a replaced sensor,
+  :meth:`MavlinkVehicle.replace_sensor`, gets a new id at the next boot) and, with
+  INS_GYR_CAL=1, re-learning its gyro offsets; ``reboot_hangs`` never comes back.
+* Pre-arm: MAV_CMD_RUN_PREARM_CHECKS answers with STATUSTEXT "PreArm: 3D Accel
+  calibration needed" (ArduPilot, AP_Arming.cpp ins_checks: a detected accel
+  whose saved id did not match at boot, or offsets all exactly 0, or scale 0) /
+  "Preflight Fail: Accel n uncalibrated" (PX4: no CAL_ACCn_ID holds its id), and
+  SYS_STATUS (1 Hz and on request) has MAV_SYS_STATUS_PREARM_CHECK set in its
+  health when nothing fails.
 * Faults for tests: refuse a given param, clamp one silently, ignore PARAM_SET
   of a given param (so the driver times out), leave params out of a list
-  reply, unplug after N s, hang (silent, nothing closed), reboot (clock
-  restarts, gyro offsets re-learnt).
+  reply, unplug after N s, hang (silent, nothing closed), :meth:`reboot`
+  (clock restarts in place, gyro offsets re-learnt).
 
 Transports, the same behaviour over each:
 
@@ -57,6 +78,7 @@ import numpy as np
 from pymavlink.dialects.v20 import all as mav
 from scipy.signal import lfilter, lfilter_zi
 
+from drivers.board_rotation import ardupilot_rotation_from_params, px4_rotation_from_params
 from drivers.simulated.device import OperatorConfig, SimulatedDevice
 from drivers.simulated.physics import ImuIntrinsics, NoiseModel, SimulatedImu
 
@@ -71,6 +93,11 @@ TICK_S = 0.004  # wall seconds between stream ticks
 FLIGHT_SW = {"ardupilot": (4, 5, 7), "px4": (1, 15, 2)}
 PX4_ACC_IDS = (1310988, 1442060, 2621450)  # device ids of the simulated IMUs
 PX4_GYRO_IDS = (2490380, 2621452, 3342346)
+AP_ACC_IDS = (2753028, 2753284, 2753540)  # ArduPilot INS_ACCn_ID of the simulated IMUs
+AP_GYRO_IDS = (2752772, 2753028, 2753284)
+REPLACED_ID_STEP = 65536  # a replaced sensor: another bus address, another id
+BARO_TEMP_C = 31.5  # the barometer's temperature (HIGHRES_IMU's temperature field)
+IMUS_DEFAULT = {"ardupilot": 3, "px4": 2}
 
 
 @dataclass
@@ -81,7 +108,7 @@ class VehicleConfig:
     rate_hz: float = 200.0  # IMU sample rate = the fastest stream rate
     speed: float = 1.0  # device clock / wall clock
     seed: int = 1
-    imus: int = 2
+    imus: int | None = None  # None: 3 (ArduPilot) or 2 (PX4)
     highres: bool = True  # sends HIGHRES_IMU (else it is "unsupported")
     fresh: bool = False  # factory params (offsets 0, scale 1) instead of an earlier calibration
     refuse: dict[str, str] = field(default_factory=dict)  # PARAM_SET name → STATUSTEXT reason
@@ -92,6 +119,12 @@ class VehicleConfig:
     # (UDP: fall silent this long after the first datagram sent, until resume())
     udp_pack: int = 0  # UDP: 0 = one message per datagram; N = pack messages up to N bytes
     px4_swap_slots: bool = False  # PX4: IMU 0 calibrated in slot 1 and IMU 1 in slot 0
+    board_rotation: int = 0  # AHRS_ORIENTATION / SENS_BOARD_ROT at start
+    custom_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)  # CUST_ROT1_* / AHRS_CUSTOM_*, deg
+    board_trims: tuple[float, float, float] = (0.0, 0.0, 0.0)  # PX4 SENS_BOARD_X/Y/Z_OFF, deg
+    reboot_s: float = 2.5  # wall seconds the link is down on a reboot command
+    reboot_hangs: bool = False  # a reboot command takes it down for good
+    px4_ekf_accel_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)  # subtracted in HIGHRES_IMU
     record_raw: bool = False  # keep every raw sample sent (tests compare against it)
     lowpass_hz: float | None = None  # ArduPilot-like low-pass of the streamed output (off)
     sysid: int = 1
@@ -124,6 +157,8 @@ class MavlinkVehicle:
             setattr(cfg, key, value)
         if cfg.flavour not in FLIGHT_SW:
             raise ValueError(f"flavour must be ardupilot or px4, not {cfg.flavour!r}")
+        if cfg.imus is None:
+            cfg.imus = IMUS_DEFAULT[cfg.flavour]
         if not 1 <= cfg.imus <= 3:
             raise ValueError("imus must be 1, 2 or 3")
         self.config = cfg
@@ -165,8 +200,19 @@ class MavlinkVehicle:
                     seed=int(self.rng.integers(2**31)),
                 )
             )
-        self.params: dict[str, list[Any]] = {}  # name → [value, type]
+        self.params: dict[str, list[Any]] = {}  # name → [value, type] (RAM)
+        #: the sensors' device ids as detected at boot (a replaced sensor gets a new one)
+        self.detected_acc: list[int] = []
+        self.detected_gyro: list[int] = []
+        self._replaced: set[int] = set()
         self._build_params()
+        self.saved: dict[str, float] = {k: v[0] for k, v in self.params.items()}  # "EEPROM"
+        #: ArduPilot: per IMU, the saved INS_ACCn_ID matched the sensor at the last boot
+        self.acc_id_ok: list[bool] = [True] * cfg.imus
+        self.boots = 1
+        self._reboot_at: float | None = None  # wall time the link goes down (reboot command)
+        self._down_until: float | None = None  # wall time it comes back (inf: never)
+        self.prearm_requests = 0
         self._names = list(self.params)
         self._mav = mav.MAVLink(None, srcSystem=cfg.sysid, srcComponent=cfg.compid)
         self._rx = mav.MAVLink(None)
@@ -201,9 +247,14 @@ class MavlinkVehicle:
     def _build_params(self) -> None:
         cfg, p, rng = self.config, self.params, self.rng
         if cfg.flavour == "ardupilot":
-            for i, intr in enumerate(self.intrinsics):
+            self.detected_acc = [AP_ACC_IDS[i] for i in range(cfg.imus)]
+            self.detected_gyro = [AP_GYRO_IDS[i] for i in range(cfg.imus)]
+            for i in range(3):  # the firmware has the params of 3 IMUs, sensors or not
                 n = "" if i == 0 else str(i + 1)
-                off, scale, goff = self._previous_calibration(intr)
+                if i < cfg.imus:
+                    off, scale, goff = self._previous_calibration(self.intrinsics[i])
+                else:
+                    off, scale, goff = np.zeros(3), np.ones(3), np.zeros(3)
                 for k, axis in enumerate("XYZ"):
                     p[f"INS_ACC{n}OFFS_{axis}"] = [_f32(off[k]), REAL32]
                 for k, axis in enumerate("XYZ"):
@@ -213,10 +264,22 @@ class MavlinkVehicle:
                         _f32(goff[k]),
                         REAL32,
                     ]
-                p[f"INS_ACC{n}_ID"] = [float(2753028 + 256 * i), INT32]
-                p[f"INS_GYR{n}_ID"] = [float(2752772 + 256 * i), INT32]
+                present = i < cfg.imus
+                p[f"INS_ACC{n}_ID"] = [float(AP_ACC_IDS[i] if present else 0), INT32]
+                p[f"INS_GYR{n}_ID"] = [float(AP_GYRO_IDS[i] if present else 0), INT32]
+            roll, pitch, yaw = cfg.custom_rpy
             extras = {
-                "AHRS_ORIENTATION": (0, INT8),
+                "AHRS_ORIENTATION": (cfg.board_rotation, INT8),
+                "AHRS_CUSTOM_ROLL": (roll, REAL32),  # firmware before Nov 2021 (value 100)
+                "AHRS_CUSTOM_PIT": (pitch, REAL32),
+                "AHRS_CUSTOM_YAW": (yaw, REAL32),
+                "CUST_ROT_ENABLE": (1 if cfg.board_rotation in (101, 102) else 0, INT8),
+                "CUST_ROT1_ROLL": (roll, REAL32),
+                "CUST_ROT1_PITCH": (pitch, REAL32),
+                "CUST_ROT1_YAW": (yaw, REAL32),
+                "CUST_ROT2_ROLL": (0.0, REAL32),
+                "CUST_ROT2_PITCH": (0.0, REAL32),
+                "CUST_ROT2_YAW": (0.0, REAL32),
                 "INS_GYR_CAL": (1, INT8),
                 "INS_ACC_BODYFIX": (2, INT8),
                 "INS_USE": (1, INT8),
@@ -225,6 +288,7 @@ class MavlinkVehicle:
                 "SYSID_THISMAV": (cfg.sysid, INT16),
                 "SR0_RAW_SENS": (10, INT16),
                 "ARMING_CHECK": (1, INT32),
+                "ARMING_ACCTHRESH": (0.75, REAL32),
                 "LOG_BITMASK": (176126, INT32),
                 "BATT_CAPACITY": (3300, INT32),
                 "FRAME_CLASS": (1, INT8),
@@ -234,7 +298,10 @@ class MavlinkVehicle:
                 "ATC_RAT_YAW_P": (0.18, REAL32),
                 "ATC_ACCEL_R_MAX": (110000.0, REAL32),
             }
+            slot_of = list(range(cfg.imus))
         else:
+            self.detected_acc = [PX4_ACC_IDS[i] for i in range(cfg.imus)]
+            self.detected_gyro = [PX4_GYRO_IDS[i] for i in range(cfg.imus)]
             slot_of = list(range(cfg.imus))
             if cfg.px4_swap_slots and cfg.imus >= 2:
                 slot_of[0], slot_of[1] = 1, 0
@@ -256,17 +323,23 @@ class MavlinkVehicle:
                     p[f"CAL_ACC{s}_{axis}OFF"][0] = _f32(off[k])
                     p[f"CAL_ACC{s}_{axis}SCALE"][0] = _f32(scale[k])
                     p[f"CAL_GYRO{s}_{axis}OFF"][0] = _f32(goff[k])
+            tx, ty, tz = cfg.board_trims
             extras = {
-                "SENS_BOARD_ROT": (0, INT32),
-                "SENS_BOARD_X_OFF": (0.0, REAL32),
+                "SENS_BOARD_ROT": (cfg.board_rotation, INT32),
+                "SENS_BOARD_X_OFF": (tx, REAL32),
+                "SENS_BOARD_Y_OFF": (ty, REAL32),
+                "SENS_BOARD_Z_OFF": (tz, REAL32),
                 "SENS_IMU_MODE": (1, INT32),
+                "SENS_IMU_AUTOCAL": (1, INT32),
+                "TC_A_ENABLE": (0, INT32),
+                "TC_G_ENABLE": (0, INT32),
                 "SYS_AUTOSTART": (4001, INT32),
                 "MAV_SYS_ID": (cfg.sysid, INT32),
                 "IMU_GYRO_CUTOFF": (40.0, REAL32),
                 "MC_ROLLRATE_P": (0.15, REAL32),
                 "COM_ARM_IMU_ACC": (0.7, REAL32),
             }
-        self.slot_of = list(range(cfg.imus)) if cfg.flavour == "ardupilot" else slot_of
+        self.slot_of = slot_of
         for name, (value, ptype) in extras.items():
             p[name] = [_f32(value) if ptype == REAL32 else float(value), ptype]
         # a realistic table is long: fillers so PARAM_REQUEST_LIST has work to do
@@ -284,6 +357,13 @@ class MavlinkVehicle:
         goff = -intr.gyro_bias + rng.normal(0, 0.002, 3)
         return off, scale, goff
 
+    def px4_slot(self, i: int) -> int | None:
+        """PX4: the slot whose CAL_ACCn_ID holds IMU ``i``'s detected id (None: none)."""
+        for slot in range(4):
+            if int(self.params[f"CAL_ACC{slot}_ID"][0]) == self.detected_acc[i]:
+                return slot
+        return None
+
     def _cal_names(self, i: int) -> tuple[list[str], list[str], list[str]]:
         if self.config.flavour == "ardupilot":
             n = "" if i == 0 else str(i + 1)
@@ -293,7 +373,8 @@ class MavlinkVehicle:
                 [f"INS_ACC{n}SCAL_{a}" for a in "XYZ"],
                 gyr,
             )
-        s = self.slot_of[i]
+        s = self.px4_slot(i)
+        s = self.slot_of[i] if s is None else s
         return (
             [f"CAL_ACC{s}_{a}OFF" for a in "XYZ"],
             [f"CAL_ACC{s}_{a}SCALE" for a in "XYZ"],
@@ -301,17 +382,101 @@ class MavlinkVehicle:
         )
 
     def current_calibration(self, i: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(accel offset, accel scale, gyro offset) the firmware applies to IMU ``i`` now."""
+        """(accel offset, accel scale, gyro offset) the firmware applies to IMU ``i`` now
+        (PX4: the slot holding its id; identity when none does)."""
+        if self.config.flavour == "px4" and self.px4_slot(i) is None:
+            return np.zeros(3), np.ones(3), np.zeros(3)
         names = self._cal_names(i)
         with self._lock:
             return tuple(np.array([self.params[k][0] for k in group]) for group in names)  # type: ignore[return-value]
 
+    def board_rotation(self) -> np.ndarray:
+        """(3, 3) the firmware's board rotation now (stored frame → vehicle frame)."""
+        with self._lock:
+            values = {k: float(v[0]) for k, v in self.params.items()}
+        if self.config.flavour == "ardupilot":
+            return ardupilot_rotation_from_params(values)
+        return px4_rotation_from_params(values)
+
     def correct(self, i: int, acc: np.ndarray, gyro: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The firmware's correction of raw (n, 3) samples of IMU ``i``."""
+        """The firmware's correction of raw (n, 3) samples of IMU ``i`` (before the board
+        rotation: the calibration is stored in the sensor frame)."""
         off, scale, goff = self.current_calibration(i)
         if self.config.flavour == "ardupilot":
             return scale * (acc - off), gyro - goff  # a = S ⊙ (a_raw − INS_ACCOFFS)
         return (acc - off) * scale, gyro - goff  # a = (a_raw − CAL_ACCn_OFF) ⊙ SCALE
+
+    def output(self, i: int, acc: np.ndarray, gyro: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """What the firmware streams for raw samples of IMU ``i``: corrected, then rotated
+        into the vehicle frame (v = R @ corrected)."""
+        a, g = self.correct(i, acc, gyro)
+        r = self.board_rotation()
+        if np.array_equal(r, np.eye(3)):
+            return a, g
+        return a @ r.T, g @ r.T
+
+    # ------------------------------------------------------------ boot, checks
+    def replace_sensor(self, i: int) -> None:
+        """A new accelerometer/gyro for IMU ``i`` (another id): detected at the next boot."""
+        self._replaced.add(i)
+
+    def prearm_failures(self) -> list[str]:
+        """The STATUSTEXTs the firmware's pre-arm IMU checks would send now."""
+        if self.config.flavour == "px4":
+            # accelerometerCheck.cpp: the sensor's calibration slot is found by its id
+            return [
+                f"Preflight Fail: Accel {i} uncalibrated"
+                for i in range(self.config.imus)
+                if self.px4_slot(i) is None
+            ]
+        for i in range(self.config.imus):
+            off, scale, _ = self.current_calibration(i)
+            # AP_InertialSensor::accel_calibrated_ok_all; ins_checks stops at the first
+            if not self.acc_id_ok[i] or not np.any(off) or not np.any(scale):
+                return ["PreArm: 3D Accel calibration needed"]
+        for i in range(self.config.imus, 3):
+            n = "" if i == 0 else str(i + 1)
+            if self.params[f"INS_ACC{n}_ID"][0]:  # a saved accel that is not there
+                return ["PreArm: 3D Accel calibration needed"]
+        return []
+
+    def _boot(self) -> None:
+        """Come back from a reboot: saved params, restarted clock, ids compared."""
+        cfg = self.config
+        with self._lock:
+            for name, value in self.saved.items():
+                self.params[name][0] = value
+            self._boot_t = self.device.imu.index / cfg.rate_hz
+            self._last_k.clear()
+            self._lp_state.clear()
+            for i in sorted(self._replaced):
+                self.detected_acc[i] += REPLACED_ID_STEP
+                self.detected_gyro[i] += REPLACED_ID_STEP
+            self._replaced.clear()
+            if cfg.flavour == "ardupilot":
+                for i in range(cfg.imus):
+                    n = "" if i == 0 else str(i + 1)
+                    # register_accel: the saved id must be the detected one, else the accel
+                    # needs calibrating; the param then holds the detected id (not saved)
+                    self.acc_id_ok[i] = int(self.saved[f"INS_ACC{n}_ID"]) == self.detected_acc[i]
+                    self.params[f"INS_ACC{n}_ID"][0] = float(self.detected_acc[i])
+                    self.params[f"INS_GYR{n}_ID"][0] = float(self.detected_gyro[i])
+                if int(self.params["AHRS_ORIENTATION"][0]) == 100:
+                    # AP_AHRS.cpp: ROTATION_CUSTOM_OLD → ROTATION_CUSTOM_1 (AHRS_CUSTOM_* copied)
+                    for old, new in zip(
+                        ("AHRS_CUSTOM_ROLL", "AHRS_CUSTOM_PIT", "AHRS_CUSTOM_YAW"),
+                        ("CUST_ROT1_ROLL", "CUST_ROT1_PITCH", "CUST_ROT1_YAW"),
+                        strict=True,
+                    ):
+                        self.params[new][0] = self.saved[new] = self.params[old][0]
+                    self.params["AHRS_ORIENTATION"][0] = self.saved["AHRS_ORIENTATION"] = 101.0
+                if self.params["INS_GYR_CAL"][0] == 1:
+                    for i, intr in enumerate(self.intrinsics):
+                        for name, b in zip(self._cal_names(i)[2], intr.gyro_bias, strict=True):
+                            self.params[name][0] = self.saved[name] = _f32(
+                                -b + float(self.rng.normal(0, 0.0005))
+                            )
+            self.boots += 1
 
     # ---------------------------------------------------------------- control
     @property
@@ -411,15 +576,30 @@ class MavlinkVehicle:
         return self._silent.is_set()
 
     def reboot(self) -> None:
-        """Restart the firmware: its clock starts again from 0; ArduPilot with
-        INS_GYR_CAL=1 re-learns its gyro offsets."""
-        with self._lock:
-            self._boot_t = self.device.imu.index / self.config.rate_hz
-            self._last_k.clear()
-            if self.config.flavour == "ardupilot" and self.params["INS_GYR_CAL"][0] == 1:
-                for i, intr in enumerate(self.intrinsics):
-                    for name, b in zip(self._cal_names(i)[2], intr.gyro_bias, strict=True):
-                        self.params[name][0] = _f32(-b + float(self.rng.normal(0, 0.0005)))
+        """Restart the firmware in place (the link stays up): its clock starts again
+        from 0, saved params are loaded, ArduPilot with INS_GYR_CAL=1 re-learns its gyro
+        offsets. A reboot *command* also drops the link (see the module docstring)."""
+        self._boot()
+
+    @property
+    def down(self) -> bool:
+        """Rebooting: the link is down."""
+        return self._down_until is not None
+
+    def _reboot_step(self, now: float) -> bool:
+        """Advance a commanded reboot; True while the vehicle is down (link dropped)."""
+        if self._reboot_at is not None and now >= self._reboot_at:
+            self._reboot_at = None
+            self._down_until = (
+                float("inf") if self.config.reboot_hangs else now + self.config.reboot_s
+            )
+        if self._down_until is None:
+            return False
+        if now < self._down_until:
+            return True
+        self._down_until = None
+        self._boot()
+        return False
 
     def raw_samples(self, i: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Raw samples of IMU ``i`` sent so far (needs ``record_raw``): time_usec (n,)
@@ -437,6 +617,11 @@ class MavlinkVehicle:
     # ------------------------------------------------------------------- loop
     def _run(self) -> None:
         while not self._stop.is_set():
+            if self._reboot_step(time.monotonic()):
+                # rebooting: nobody is accepted (a connection attempt waits in the backlog)
+                self._tick(None)
+                time.sleep(TICK_S)
+                continue
             try:
                 client, _ = self._server.accept()  # type: ignore[union-attr]
             except TimeoutError:
@@ -469,12 +654,15 @@ class MavlinkVehicle:
                 cfg.unplug_after_s is not None and now - connected >= cfg.unplug_after_s
             ):
                 return
+            if self._reboot_step(now):
+                return  # the reboot drops the connection
             out: list[bytes] = []
             silent = self._silent.is_set()  # hung: nothing out, what arrives is lost
             if now >= next_hb:
                 next_hb = now + 1.0
                 if not silent:
                     out.append(self._pack(self._heartbeat()))
+                    out.append(self._pack(self._sys_status()))
             ready, _, _ = select.select([client], [], [], TICK_S)
             if ready:
                 data = client.recv(65536)
@@ -503,12 +691,14 @@ class MavlinkVehicle:
                 and not self._unplug_now.is_set()
             ):
                 self.unplug()  # once; resume() lets it speak again
-            silent = self._silent.is_set()
+            silent = self._silent.is_set() or self._reboot_step(now)
             dests = self._udp_destinations()
             if now >= next_hb:
                 next_hb = now + 1.0
                 if dests and not silent:
-                    self._udp_send([self._pack(self._heartbeat())], dests)
+                    self._udp_send(
+                        [self._pack(self._heartbeat()), self._pack(self._sys_status())], dests
+                    )
             try:
                 ready, _, _ = select.select([sock], [], [], TICK_S)
             except (OSError, ValueError):
@@ -583,6 +773,16 @@ class MavlinkVehicle:
         self.messages_sent += 1
         return data
 
+    def _sys_status(self) -> Any:
+        """SYS_STATUS with the pre-arm verdict in its health bits (ArduPilot GCS_Common.cpp
+        / PX4 SYS_STATUS stream: MAV_SYS_STATUS_PREARM_CHECK set when the checks pass)."""
+        imu = mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+        present = imu | mav.MAV_SYS_STATUS_PREARM_CHECK
+        health = imu | (0 if self.prearm_failures() else mav.MAV_SYS_STATUS_PREARM_CHECK)
+        return mav.MAVLink_sys_status_message(
+            present, present, health, 100, 12600, -1, -1, 0, 0, 0, 0, 0, 0
+        )
+
     def _heartbeat(self) -> Any:
         autopilot = (
             mav.MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -625,10 +825,10 @@ class MavlinkVehicle:
             return []
         out: list[bytes] = []
         ms = np.floor(t_dev * 1e3 + 1e-6).astype(np.int64) & 0xFFFFFFFF
-        temp = s0["temp"]
-        corrected = [self.correct(i, s["accel"], s["gyro"]) for i, s in enumerate(samples)]
+        streamed = [self.output(i, s["accel"], s["gyro"]) for i, s in enumerate(samples)]
         if self.config.lowpass_hz:
-            corrected = [self._lowpass(i, a, g) for i, (a, g) in enumerate(corrected)]
+            streamed = [self._lowpass(i, a, g) for i, (a, g) in enumerate(streamed)]
+        temps = [s["temp"] for s in samples]
         for msg_id, interval in list(self.intervals.items()):
             if interval is None:
                 continue
@@ -637,15 +837,18 @@ class MavlinkVehicle:
                 continue
             self.last_sent_usec = int(usec[sel[-1]])
             if msg_id == mav.MAVLINK_MSG_ID_HIGHRES_IMU:
-                for i, (acc, gyr) in enumerate(corrected):
-                    out.extend(self._highres(i, usec[sel], acc[sel], gyr[sel], temp[sel]))
+                # the primary IMU only (GCS_Common.cpp send_highres_imu / PX4 HIGHRES_IMU.hpp)
+                acc, gyr = streamed[0]
+                if self.config.flavour == "px4":
+                    acc = acc - np.asarray(self.config.px4_ekf_accel_bias, float)
+                out.extend(self._highres(0, usec[sel], acc[sel], gyr[sel]))
             elif msg_id in self._scaled_ids():
                 i = self._scaled_ids().index(msg_id)
-                acc, gyr = corrected[i]
-                out.extend(self._scaled(msg_id, ms[sel], acc[sel], gyr[sel], temp[sel]))
+                acc, gyr = streamed[i]
+                out.extend(self._scaled(msg_id, ms[sel], acc[sel], gyr[sel], temps[i][sel]))
             elif msg_id == mav.MAVLINK_MSG_ID_RAW_IMU:
-                acc, gyr = corrected[0]
-                out.extend(self._raw(usec[sel], acc[sel], gyr[sel], temp[sel]))
+                acc, gyr = streamed[0]
+                out.extend(self._raw(usec[sel], acc[sel], gyr[sel], temps[0][sel]))
         return out
 
     def _lowpass(self, i: int, acc: np.ndarray, gyr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -670,15 +873,16 @@ class MavlinkVehicle:
         self._last_k[msg_id] = int(k[-1])
         return sel
 
-    def _highres(self, i, usec, acc, gyr, temp) -> list[bytes]:
+    def _highres(self, i, usec, acc, gyr) -> list[bytes]:
         rows = np.column_stack([acc, gyr]).tolist()
+        # temperature: the barometer's, as both firmwares fill it (fields_updated bit 12)
         return [
             self._pack(
                 mav.MAVLink_highres_imu_message(
-                    int(u), *row, 0.0, 0.0, 0.0, 1013.0, 0.0, 0.0, float(tc), 0x1E3F, i
+                    int(u), *row, 0.0, 0.0, 0.0, 1013.0, 0.0, 0.0, BARO_TEMP_C, 0x1E3F, i
                 )
             )
-            for u, row, tc in zip(usec.tolist(), rows, temp.tolist(), strict=True)
+            for u, row in zip(usec.tolist(), rows, strict=True)
         ]
 
     @staticmethod
@@ -760,7 +964,7 @@ class MavlinkVehicle:
             new = float(struct.unpack("<i", buf[head : head + 4].ljust(4, b"\0"))[0])
         else:
             new = float(round(msg.param_value))
-        reason = self.config.refuse.get(name) or self._range_error(name, new)
+        reason = self.config.refuse.get(name)  # no range check: neither firmware has one
         if reason:
             text = reason[:50].encode()
             return [
@@ -772,16 +976,8 @@ class MavlinkVehicle:
             new = _f32(min(max(new, lo), hi))
         with self._lock:
             self.params[name][0] = new
+            self.saved[name] = new  # both firmwares store a parameter when it is set
         return [self._param_value(name)]
-
-    def _range_error(self, name: str, value: float) -> str | None:
-        if self.config.flavour != "ardupilot" or not name.startswith("INS_ACC"):
-            return None
-        if "OFFS" in name and not -3.5 <= value <= 3.5:
-            return f"{name} {value:g} out of range -3.5..3.5"
-        if "SCAL" in name and not 0.8 <= value <= 1.2:
-            return f"{name} {value:g} out of range 0.8..1.2"
-        return None
 
     def _command(self, msg: Any) -> list[bytes]:
         cmd = int(msg.command)
@@ -802,10 +998,27 @@ class MavlinkVehicle:
                 mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION
             ):
                 out.append(self._pack(self._autopilot_version()))
+            elif int(msg.param1) == mav.MAVLINK_MSG_ID_SYS_STATUS:
+                out.append(self._pack(self._sys_status()))
             else:
                 result = mav.MAV_RESULT_UNSUPPORTED
         elif cmd == mav.MAV_CMD_PREFLIGHT_STORAGE:
             self.saves += 1
+        elif cmd == mav.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
+            if int(msg.param1) == 1:
+                self._reboot_at = time.monotonic() + 0.05  # after the ACK has gone out
+            else:
+                result = mav.MAV_RESULT_UNSUPPORTED
+        elif cmd == mav.MAV_CMD_RUN_PREARM_CHECKS:
+            self.prearm_requests += 1
+            for text in self.prearm_failures():
+                out.append(
+                    self._pack(
+                        mav.MAVLink_statustext_message(
+                            mav.MAV_SEVERITY_CRITICAL, text.encode()[:50]
+                        )
+                    )
+                )
         else:
             result = mav.MAV_RESULT_UNSUPPORTED
         out.append(self._pack(mav.MAVLink_command_ack_message(cmd, result)))

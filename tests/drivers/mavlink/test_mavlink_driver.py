@@ -63,7 +63,9 @@ def test_no_vehicle_is_device_not_found() -> None:
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_highres_stream_unapplied_equals_raw(make_vehicle, connect, flavour) -> None:
     vehicle = make_vehicle(flavour=flavour, record_raw=True)
-    driver = connect(vehicle, profile=flavour)
+    # PX4 streams HIGHRES_IMU of its primary IMU only (asked for: not its default)
+    options = {"msg": "highres"} if flavour == "px4" else {}
+    driver = connect(vehicle, profile=flavour, **options)
     driver.start(200)
     batch = collect(driver, 1000)
     assert driver.source == "HIGHRES_IMU"
@@ -76,7 +78,7 @@ def test_highres_stream_unapplied_equals_raw(make_vehicle, connect, flavour) -> 
     # and the vehicle's correction is not small: un-applying it matters
     corrected, _ = vehicle.correct(0, acc, gyr)
     assert np.abs(corrected - acc).max() > 1e-3
-    assert batch.temp is not None
+    assert batch.temp is None  # HIGHRES_IMU's temperature is the barometer's, not the IMU's
     assert driver.stats.gaps == 0 and driver.stats.malformed == 0
 
 
@@ -118,9 +120,11 @@ def test_second_imu_instance(make_vehicle, connect, highres) -> None:
     assert driver.convention().param_names()[0] == "INS_ACC2OFFS_X"
     driver.start(200)
     batch = collect(driver, 400)
-    assert driver.source == ("HIGHRES_IMU" if highres else "SCALED_IMU2")
+    # ArduPilot's HIGHRES_IMU carries the primary IMU only: IMU 1 comes in SCALED_IMU2
+    assert driver.source == "SCALED_IMU2"
+    assert batch.imu == 1 and batch.temp is not None  # SCALED_IMU2 carries IMU 1's temperature
     acc, _gyr = match_raw(vehicle, batch, imu=1)
-    tol = 5e-6 if highres else 0.01  # int16 mG: within one LSB
+    tol = 0.0099  # int16 mG: within one LSB
     assert np.abs(batch.accel - acc).max() < tol
     other, _ = match_raw(vehicle, batch, imu=0)
     # really that sensor, not IMU 0 (different noise and bias)
@@ -134,8 +138,9 @@ def test_px4_slot_found_by_device_id(make_vehicle, connect) -> None:
     assert (conv.accel_slot, conv.gyro_slot) == (1, 1)
     driver.start()
     batch = collect(driver, 300)
+    assert driver.source == "SCALED_IMU"  # PX4 streams each IMU in SCALED_IMU*
     acc, _ = match_raw(vehicle, batch)
-    assert np.abs(batch.accel - acc).max() < 5e-6
+    assert np.abs(batch.accel - acc).max() < 0.0099  # within one int16 mG step
 
 
 def test_param_read_list_and_set_verified(make_vehicle, connect) -> None:
@@ -180,10 +185,11 @@ def test_refused_write_carries_statustext(make_vehicle, connect) -> None:
     assert info.value.code == "write_refused"
     assert vehicle.params["INS_ACCSCAL_X"][0] == old
     assert driver.get_param("INS_ACCSCAL_X") == pytest.approx(old)
-    # ArduPilot-like range check: offsets beyond ±3.5 m/s²
-    with pytest.raises(WriteRefused, match="out of range"):
-        driver.set_param("INS_ACCOFFS_Z", 5.0)
-    assert driver.correction.accel_offset[2] == pytest.approx(vehicle.params["INS_ACCOFFS_Z"][0])
+    # no range check on the vehicle (neither firmware has one): 5 m/s² lands, which is
+    # why the station checks the documented range before sending (station params set)
+    assert driver.set_param("INS_ACCOFFS_Z", 5.0) == 5.0
+    assert vehicle.params["INS_ACCOFFS_Z"][0] == 5.0
+    assert driver.correction.accel_offset[2] == pytest.approx(5.0)
 
 
 def test_write_without_echo_times_out_after_three_tries(make_vehicle, connect) -> None:
@@ -226,7 +232,7 @@ def test_unknown_parameter(make_vehicle, connect) -> None:
 
 def test_unplug_mid_stream_drains_then_disconnects(make_vehicle, connect) -> None:
     vehicle = make_vehicle(unplug_after_s=1.0)
-    driver = connect(vehicle)
+    driver = connect(vehicle, imu=0)
     driver.start()
     batches = []
     with pytest.raises(DeviceDisconnected):
@@ -273,14 +279,6 @@ def test_reboot_detected_and_correction_reread(make_vehicle, connect) -> None:
     while time.monotonic() < deadline and not np.allclose(driver.correction.gyro_offset, goff):
         time.sleep(0.05)
     np.testing.assert_allclose(driver.correction.gyro_offset, goff)
-
-
-def test_rotated_board_is_refused(make_vehicle) -> None:
-    vehicle = make_vehicle()
-    vehicle.params["AHRS_ORIENTATION"][0] = 2.0
-    driver = open_driver(vehicle.device_string(param_timeout=0.3))
-    with pytest.raises(UnsupportedOperation, match="AHRS_ORIENTATION is 2"):
-        driver.open()
 
 
 def test_full_ardupilot_calibration_write(make_vehicle, connect) -> None:

@@ -41,7 +41,7 @@ def collect_for(driver: MavlinkDriver, seconds: float) -> SampleBatch:
     batches, deadline = [], time.monotonic() + seconds
     while time.monotonic() < deadline:
         b = driver.read(timeout=0.2)
-        if b is not None:
+        if b is not None and b.imu == driver.imu:  # the first IMU's (others dropped)
             batches.append(b)
     return SampleBatch.concat(batches)
 
@@ -139,7 +139,7 @@ def test_identify_over_udpout_to_a_listening_vehicle(udp_vehicle, connect) -> No
 def test_highres_stream_at_set_rate_without_gaps(udp_vehicle, connect, mode, pack) -> None:
     """3 s wall (real time) of HIGHRES_IMU at 250 Hz, asked for by SET_MESSAGE_INTERVAL."""
     vehicle = udp_vehicle(mode=mode, rate_hz=500.0, speed=1.0, record_raw=True, udp_pack=pack)
-    driver = connect(vehicle)
+    driver = connect(vehicle, imu=0)  # the primary IMU's HIGHRES_IMU only
     driver.start(250)
     collect(driver, 1)  # streaming at the new rate
     batch = collect_for(driver, 3.0)
@@ -197,8 +197,8 @@ def test_denied_write_is_write_refused(udp_vehicle, connect) -> None:
     assert info.value.code == "write_refused"
     assert vehicle.params["INS_ACCSCAL_X"][0] == old
     assert driver.get_param("INS_ACCSCAL_X") == pytest.approx(old)
-    with pytest.raises(WriteRefused, match="out of range"):  # ArduPilot's range check
-        driver.set_param("INS_ACCOFFS_Z", 5.0)
+    # no range check on PARAM_SET (neither firmware has one): the station checks before
+    assert driver.set_param("INS_ACCOFFS_Z", 5.0) == 5.0
 
 
 def test_write_without_echo_times_out(udp_vehicle, connect) -> None:
@@ -224,7 +224,7 @@ def test_silent_vehicle_is_a_disconnect_after_link_timeout(udp_vehicle, connect,
         deadline = t0 + 10
         while time.monotonic() < deadline:
             b = driver.read(timeout=0.2)
-            if b is not None:
+            if b is not None and b.imu == driver.imu:
                 batches.append(b)
     waited = time.monotonic() - t0
     assert 1.4 < waited < 4.0, waited  # the driver's link_timeout, not before, not much later
