@@ -127,6 +127,10 @@ ENCODING: dict[str, P.Encoding] = {"ardupilot": "ccast", "px4": "bytewise", "mav
 GCS_SYSID, GCS_COMPID = 255, MAV.MAV_COMP_ID_MISSIONPLANNER
 BATCH_WALL_S = 0.02  # hand a batch over at least every 20 ms
 PENDING_MAX = 20000  # messages kept per source before the source is chosen
+ROTATION_PARAMS = frozenset(
+    {"AHRS_ORIENTATION", "AHRS_CUSTOM_ROLL", "AHRS_CUSTOM_PIT", "AHRS_CUSTOM_YAW", "SENS_BOARD_ROT"}
+    | set(BR.PX4_TRIMS)
+)
 REBOOT_SILENCE_S = 1.5  # after a reboot command: this long without a byte = it went down
 PREARM_TEXT_S = 1.5  # s to collect the STATUSTEXT replies to MAV_CMD_RUN_PREARM_CHECKS
 #: STATUSTEXT prefixes of a failed check (ArduPilot AP_Arming check_failed: "PreArm: ";
@@ -1246,6 +1250,8 @@ class MavlinkDriver(Driver):
         ):
             # whatever the vehicle now holds is what it applies to its stream
             self._refresh_correction_from_cache()
+        elif name in ROTATION_PARAMS or name.startswith("CUST_ROT"):
+            self._load_correction()  # the board rotation the vehicle applies changed
         if P.same_value(got, expected, ptype):
             return got
         if P.same_value(got, old, ptype):

@@ -3,6 +3,13 @@
 Every write is confirmed by the value the device holds afterwards (read back);
 a refused, mismatched or unanswered write stops the command with its typed
 error after saying which writes went through before it.
+
+Before anything is sent, every value of ``set`` is checked against the
+parameter's documented range (the device's calibration conventions'
+``limits()``; for ArduPilot and PX4 the firmware's parameter metadata,
+drivers/mavlink/param_meta.py): one value outside it refuses the whole command
+with one line and exit 2, nothing written, unless ``--force`` (neither
+firmware checks ranges itself on PARAM_SET).
 """
 
 from __future__ import annotations
@@ -11,6 +18,8 @@ import argparse
 import json
 import math
 import sys
+
+from station.errors import InputError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -24,6 +33,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("action", choices=("get", "set", "list", "save"))
     p.add_argument("items", nargs="*", metavar="NAME|NAME=VALUE")
     p.add_argument("--save", action="store_true", help="save after the writes (set)")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="write values outside the parameter's documented range (set)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -46,6 +60,50 @@ def parse_assignments(items: list[str]) -> list[tuple[str, float]]:
             raise InputError(f"cannot read {item!r} as NAME=VALUE", hint="e.g. ACC_OFF_X=0.12")
         out.append((name.strip(), value))
     return out
+
+
+class ParamOutOfRange(InputError):
+    """A value outside the parameter's documented range (nothing was written)."""
+
+    code = "out_of_range"
+
+
+def param_limits(drv: object) -> dict[str, tuple[float, float, str]]:
+    """``{name: (lo, hi, description)}``: the ranges of every parameter the device's
+    conventions know (each IMU's; for ArduPilot and PX4 their documented ranges)."""
+    out: dict[str, tuple[float, float, str]] = {}
+    info = getattr(drv, "info", None)
+    instances = info.imu_instances() if info is not None else [0]
+    for imu in instances:
+        conv = drv.convention(imu)  # type: ignore[attr-defined]
+        if conv is None:
+            continue
+        described = conv.ranges() if callable(getattr(conv, "ranges", None)) else {}
+        for name, (lo, hi) in conv.limits().items():
+            r = described.get(name)
+            out[name] = (lo, hi, r.describe() if r is not None else f"{lo:g}..{hi:g}")
+
+    return out
+
+
+def check_ranges(
+    writes: list[tuple[str, float]], limits: dict[str, tuple[float, float, str]]
+) -> list[str]:
+    """One line per value outside its range (empty: all in range or unknown)."""
+    from drivers.mavlink.param_meta import param_range
+
+    bad = []
+    for name, value in writes:
+        entry = limits.get(name)
+        if entry is None:  # a calibration parameter of an IMU not streamed: the metadata's
+            r = param_range(name)
+            entry = None if r is None else (r.lo, r.hi, r.describe())
+        if entry is None:
+            continue
+        lo, hi, text = entry
+        if not lo <= value <= hi:
+            bad.append(f"{name}={_fmt(value)} is outside {text}")
+    return bad
 
 
 def run(args: argparse.Namespace) -> int:
@@ -73,8 +131,14 @@ def run(args: argparse.Namespace) -> int:
             drv.save_params()
             result, lines = {"saved": True}, ["saved"]
         else:
+            bad = check_ranges(writes, param_limits(drv))
+            if bad and not args.force:
+                raise ParamOutOfRange(
+                    "; ".join(bad) + ": nothing written",
+                    hint="check the value, or add --force to write it anyway",
+                )
             done: list[dict[str, float | str]] = []
-            lines = []
+            lines = [f"warning (--force): {line}" for line in bad]
             try:
                 for name, value in writes:
                     old = drv.get_param(name)

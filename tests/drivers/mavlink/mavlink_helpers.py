@@ -37,3 +37,19 @@ def collect_all(driver: MavlinkDriver, n: int, timeout: float = 10.0) -> dict[in
             assert b.imu in got, f"a batch of IMU {b.imu}, not streamed"
             got[b.imu].append(b)
     return {i: SampleBatch.concat(bs) for i, bs in got.items()}
+
+
+def match_raw(vehicle, batch: SampleBatch, imu: int | None = None):
+    """The simulator's raw samples of the batch's IMU at its device timestamps
+    (the last ones sent at each time, so a clock restarted by a reboot still matches)."""
+    import numpy as np
+
+    usec, acc, gyr = vehicle.raw_samples(batch.imu if imu is None else imu)
+    want = np.rint(batch.t * 1e6).astype(np.int64)
+    # after a reboot the clock restarts: look only at the samples of the latest epoch
+    restarts = np.flatnonzero(np.diff(usec) < 0)
+    start = int(restarts[-1]) + 1 if restarts.size else 0
+    usec, acc, gyr = usec[start:], acc[start:], gyr[start:]
+    idx = np.searchsorted(usec, want)
+    assert np.all(idx < len(usec)) and np.array_equal(usec[idx], want)
+    return acc[idx], gyr[idx]

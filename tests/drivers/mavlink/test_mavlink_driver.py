@@ -15,7 +15,6 @@ from drivers.errors import (
     DeviceNotFound,
     DeviceTimeout,
     UnknownParameter,
-    UnsupportedOperation,
     WriteMismatch,
     WriteRefused,
 )
