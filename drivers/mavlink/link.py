@@ -39,6 +39,7 @@ from pymavlink import mavutil
 from drivers.errors import DeviceDisconnected, DeviceNotFound
 
 CHUNK = 65536
+TCP_CONNECT_S = 3.0  # s to wait for a TCP connection to be accepted
 UDP_MAX = 65535
 UDP_RCVBUF = 4 * 1024 * 1024  # asked for; the kernel caps it (net.core.rmem_max)
 UDP_DRAIN_MAX = 4096  # datagrams taken in one read (the rest waits for the next)
@@ -77,6 +78,9 @@ class Link:
         if self.udp is not None:
             self._open_udp()
             return
+        if self.url.startswith("tcp:"):
+            self._open_tcp()
+            return
         try:
             # pymavlink prints retry chatter; one attempt, quietly
             with contextlib.redirect_stdout(io.StringIO()):
@@ -95,6 +99,28 @@ class Link:
         elif port is not None and hasattr(port, "in_waiting"):
             self._serial = port
             port.timeout = 0.05
+
+    # ---------------------------------------------------------------- TCP
+    def _open_tcp(self) -> None:
+        """Connect with a bounded wait (pymavlink's connect has none: a peer whose
+        listen backlog is full — a vehicle rebooting — would block for minutes)."""
+        host, sep, port = self.url[4:].rpartition(":")
+        if not sep or not port.isdigit():
+            raise DeviceNotFound(
+                f"{self.url!r} is not a TCP address", hint="e.g. mavlink:tcp:127.0.0.1:5760"
+            )
+        try:
+            sock = socket.create_connection((host, int(port)), timeout=TCP_CONNECT_S)
+        except OSError as exc:
+            raise DeviceNotFound(
+                f"cannot open MAVLink connection {self.url!r}: {exc.strerror or exc}",
+                hint="is the vehicle (or `station simulate mavlink`) running, and the "
+                "address/port right?",
+            ) from None
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.setblocking(False)
+        self._sock = sock
+        self.conn = sock
 
     # ---------------------------------------------------------------- UDP
     def _udp_address(self) -> Address:

@@ -508,17 +508,20 @@ class MavlinkVehicle:
     def start(self) -> MavlinkVehicle:
         if self.transport == "udp":
             return self._start_udp()
-        server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        server.bind((self.host, self._want_port))
-        server.listen(1)
-        self._bound_port = server.getsockname()[1]
-        server.settimeout(0.1)
-        self._server = server
+        self._listen()
         self.device.reset_clock()
         self._thread = threading.Thread(target=self._run, name="sim-mavlink", daemon=True)
         self._thread.start()
         return self
+
+    def _listen(self) -> None:
+        server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        server.bind((self.host, self._bound_port or self._want_port))
+        server.listen(1)
+        self._bound_port = server.getsockname()[1]
+        server.settimeout(0.1)
+        self._server = server
 
     def _start_udp(self) -> MavlinkVehicle:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -618,10 +621,20 @@ class MavlinkVehicle:
     def _run(self) -> None:
         while not self._stop.is_set():
             if self._reboot_step(time.monotonic()):
-                # rebooting: nobody is accepted (a connection attempt waits in the backlog)
+                # rebooting: the port is closed (a connection attempt is refused)
+                if self._server is not None:
+                    with contextlib.suppress(OSError):
+                        self._server.close()
+                    self._server = None
                 self._tick(None)
                 time.sleep(TICK_S)
                 continue
+            if self._server is None:
+                try:
+                    self._listen()  # back from a reboot: the same port again
+                except OSError:
+                    time.sleep(0.1)
+                    continue
             try:
                 client, _ = self._server.accept()  # type: ignore[union-attr]
             except TimeoutError:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import time
 
 from drivers.base import SampleBatch
@@ -40,16 +41,15 @@ def collect_all(driver: MavlinkDriver, n: int, timeout: float = 10.0) -> dict[in
 
 
 def match_raw(vehicle, batch: SampleBatch, imu: int | None = None):
-    """The simulator's raw samples of the batch's IMU at its device timestamps
-    (the last ones sent at each time, so a clock restarted by a reboot still matches)."""
+    """The simulator's raw samples of the batch's IMU at its device timestamps. A
+    reboot restarts the device clock: the epoch (latest first) holding them all is used."""
     import numpy as np
 
     usec, acc, gyr = vehicle.raw_samples(batch.imu if imu is None else imu)
     want = np.rint(batch.t * 1e6).astype(np.int64)
-    # after a reboot the clock restarts: look only at the samples of the latest epoch
-    restarts = np.flatnonzero(np.diff(usec) < 0)
-    start = int(restarts[-1]) + 1 if restarts.size else 0
-    usec, acc, gyr = usec[start:], acc[start:], gyr[start:]
-    idx = np.searchsorted(usec, want)
-    assert np.all(idx < len(usec)) and np.array_equal(usec[idx], want)
-    return acc[idx], gyr[idx]
+    cuts = [0, *(np.flatnonzero(np.diff(usec) < 0) + 1).tolist(), len(usec)]
+    for a, b in reversed(list(itertools.pairwise(cuts))):
+        idx = a + np.searchsorted(usec[a:b], want)
+        if np.all(idx < b) and np.array_equal(usec[idx], want):
+            return acc[idx], gyr[idx]
+    raise AssertionError("the batch's timestamps are not those of samples the vehicle sent")

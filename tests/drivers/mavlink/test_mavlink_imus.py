@@ -165,6 +165,7 @@ def test_rotated_board_is_unrotated_as_the_firmware_rotates(
     np.testing.assert_allclose(corrected @ r.T, streamed, atol=max(tol, 1e-4) * 2)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_every_rotation_of_the_table_live(make_vehicle, connect, flavour) -> None:
     """Each table entry set on the vehicle, and the stream still the raw samples."""
@@ -174,21 +175,15 @@ def test_every_rotation_of_the_table_live(make_vehicle, connect, flavour) -> Non
     table = BR.ARDUPILOT_ROTATIONS if flavour == "ardupilot" else BR.PX4_ROTATIONS
     driver.start(200)
     for value in sorted(table):
-        driver.set_param(name, value)
+        driver.set_param(name, value)  # returns once the new rotation is read back
         r = driver.board_rotation()
         assert (r is None) == (value == 0)
-        deadline_batches = 0
-        while deadline_batches < 50:
+        mark = vehicle.last_sent_usec / 1e6  # samples after this are rotated by both anew
+        for _ in range(100):
             b = driver.read(timeout=1.0)
             assert b is not None
-            deadline_batches += 1
-            if b.t[0] > vehicle.last_sent_usec / 1e6 - 0.02:
-                break  # sent after the change
-        good = None
-        for _ in range(6):  # a batch wholly after the change
-            b = driver.read(timeout=1.0)
-            acc, _ = match_raw(vehicle, b)
-            good = np.abs(b.accel - acc).max()
-            if good < 5e-6:
+            if b.t[0] > mark + 0.011:
                 break
-        assert good is not None and good < 5e-6, (value, good)
+        acc, _ = match_raw(vehicle, b)
+        err = np.abs(b.accel - acc).max()
+        assert err < 5e-6, (value, err)
