@@ -288,6 +288,7 @@ class MavlinkDriver(Driver):
         self._pending: dict[tuple[str, int], list[Any]] = {}
         self._pending_since = 0.0
         self._trackers: dict[tuple[str, int], ClockTracker] = {}
+        self._seen_imu_types: set[str] = set()
         self._expect_drop = threading.Event()  # reboot: a lost link is expected
         self._dropped = threading.Event()
         self._batches: queue.SimpleQueue[SampleBatch | DriverError] = queue.SimpleQueue()
@@ -862,6 +863,7 @@ class MavlinkDriver(Driver):
             if t in IMU_TYPES:
                 if not streaming:
                     continue
+                self._seen_imu_types.add(t)
                 inst = self._imu_instance(m, t)
                 wanted = candidates.get(inst)
                 if wanted is None or t not in wanted:
@@ -1054,6 +1056,7 @@ class MavlinkDriver(Driver):
                         if other != present[0]:
                             self._pending.pop((other, inst), None)
             if len(self._sources) == len(self._candidates):
+                self._stop_unused_streams()
                 return
             time.sleep(0.01)
         missing = sorted(set(self._candidates) - set(self._sources))
@@ -1062,6 +1065,18 @@ class MavlinkDriver(Driver):
             f"the vehicle sends none of the messages for {names} within {self.timeout:g} s",
             hint="check the imu= option and the vehicle's stream rates (SRn_RAW_SENS / MAV_n_MODE)",
         )
+
+    def _stop_unused_streams(self) -> None:
+        """Ask the vehicle to stop the IMU messages no IMU uses (MAV_CMD_SET_MESSAGE_INTERVAL
+        −1): a vehicle streaming HIGHRES_IMU and SCALED_IMU* at full rate would spend
+        the link (and this process) on messages thrown away."""
+        used = set(self._sources.values())
+        unused = set(self._seen_imu_types) - used
+        for candidates in self._candidates.values():
+            unused |= set(candidates) - used
+        for msg_type in sorted(unused):
+            with contextlib.suppress(DriverError):
+                self._command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MSG_IDS[msg_type], -1, wait=False)
 
     @property
     def source(self) -> str | None:

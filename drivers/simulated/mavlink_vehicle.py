@@ -242,6 +242,7 @@ class MavlinkVehicle:
         self.param_set_requests = 0  # every PARAM_SET received, dropped ones included
         self.messages_sent = 0
         self.last_sent_usec: int | None = None  # time_usec of the last IMU sample sent
+        self.board_rotation()  # a value not in the firmware's table: DriverError now
 
     # ------------------------------------------------------------ param table
     def _build_params(self) -> None:

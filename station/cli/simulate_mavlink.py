@@ -42,7 +42,36 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--rate", type=float, default=200.0, help="IMU sample rate, Hz (200)")
     parser.add_argument("--speed", type=float, default=1.0, help="device clock / wall clock (1)")
     parser.add_argument("--seed", type=int, default=1, help="random seed of the IMU errors (1)")
-    parser.add_argument("--imus", type=int, default=2, choices=(1, 2, 3), help="IMU count (2)")
+    parser.add_argument(
+        "--imus", type=int, default=None, choices=(1, 2, 3), help="IMU count (ArduPilot 3, PX4 2)"
+    )
+    parser.add_argument(
+        "--board-rotation",
+        type=int,
+        default=0,
+        metavar="N",
+        help="AHRS_ORIENTATION / SENS_BOARD_ROT (0; ArduPilot 100-102 = custom)",
+    )
+    parser.add_argument(
+        "--custom-rpy",
+        default="0,0,0",
+        metavar="R,P,Y",
+        help="ArduPilot custom rotation roll,pitch,yaw in degrees (CUST_ROT1_* / AHRS_CUSTOM_*)",
+    )
+    parser.add_argument(
+        "--board-trims",
+        default="0,0,0",
+        metavar="X,Y,Z",
+        help="PX4 SENS_BOARD_X/Y/Z_OFF in degrees",
+    )
+    parser.add_argument(
+        "--px4-swap-slots",
+        action="store_true",
+        help="PX4: IMU 0 calibrated in slot 1 and IMU 1 in slot 0 (connect with accel_id=)",
+    )
+    parser.add_argument(
+        "--reboot-s", type=float, default=2.5, help="seconds the link is down on a reboot (2.5)"
+    )
     parser.add_argument(
         "--no-highres", action="store_true", help="send no HIGHRES_IMU (SCALED_IMU* only)"
     )
@@ -80,6 +109,14 @@ def run(args: argparse.Namespace) -> int:
                 f"--udp-out {args.udp_out!r}: give HOST:PORT", hint="e.g. --udp-out 127.0.0.1:14550"
             )
         udp_out = (host, int(port))
+
+    def triple(text: str, option: str) -> tuple[float, float, float]:
+        try:
+            a, b, c = (float(x) for x in text.split(","))
+        except ValueError:
+            raise InputError(f"{option} {text!r}: give three numbers, e.g. 0,0,90") from None
+        return a, b, c
+
     config = VehicleConfig(
         flavour=args.flavour,
         rate_hz=args.rate,
@@ -91,6 +128,11 @@ def run(args: argparse.Namespace) -> int:
         refuse={name: f"{name} is locked" for name in args.refuse},
         unplug_after_s=args.unplug_after,
         lowpass_hz=args.lowpass,
+        board_rotation=args.board_rotation,
+        custom_rpy=triple(args.custom_rpy, "--custom-rpy"),
+        board_trims=triple(args.board_trims, "--board-trims"),
+        px4_swap_slots=args.px4_swap_slots,
+        reboot_s=args.reboot_s,
     )
     try:
         vehicle = MavlinkVehicle(
@@ -119,9 +161,13 @@ def run(args: argparse.Namespace) -> int:
             where += f" (also listening: mavlink:{vehicle.listen_url}?profile={args.flavour})"
     else:
         where = f"on UDP, listening on {args.host}:{vehicle.port}"
+    options = f"profile={args.flavour}"
+    if args.flavour == "px4":  # PX4 has no parameter with its sensors' ids: give them
+        options += "&accel_id=" + ",".join(str(i) for i in vehicle.detected_acc)
+        options += "&gyro_id=" + ",".join(str(i) for i in vehicle.detected_gyro)
     print(
-        f"simulated {args.flavour} vehicle {where} ({args.imus} IMU, {args.rate:g} Hz, "
-        f"speed {args.speed:g}); device string: mavlink:{vehicle.url}?profile={args.flavour}",
+        f"simulated {args.flavour} vehicle {where} ({vehicle.config.imus} IMU, {args.rate:g} Hz, "
+        f"speed {args.speed:g}); device string: mavlink:{vehicle.url}?{options}",
         flush=True,
     )
 

@@ -99,7 +99,7 @@ def test_scaled_imu_truncation_compensated(make_vehicle, connect) -> None:
     )
     errs = {}
     for trunc in (1, 0):
-        driver = connect(vehicle, trunc=trunc)
+        driver = connect(vehicle, trunc=trunc, imu=0)
         driver.start(200)
         batch = collect(driver, 3000)
         assert driver.source == "SCALED_IMU"
@@ -265,7 +265,7 @@ def test_reconnect_when_asked(make_vehicle, connect) -> None:
 
 def test_reboot_detected_and_correction_reread(make_vehicle, connect) -> None:
     vehicle = make_vehicle(record_raw=True)
-    driver = connect(vehicle)
+    driver = connect(vehicle, imu=0)
     driver.start()
     collect(driver, 200)
     vehicle.reboot()  # clock restarts; ArduPilot re-learns its gyro offsets
