@@ -57,11 +57,14 @@ class DeviceSpec:
             ) from None
 
 
-def parse_device_string(text: str) -> DeviceSpec:
+def parse_device_string(text: str, *, check: bool = True) -> DeviceSpec:
     """Split a device string into scheme, target and options.
 
     The query string is the part after the *last* ``?`` so that targets such as
-    ``tcp:127.0.0.1:5760`` or ``/dev/ttyACM0`` stay intact.
+    ``tcp:127.0.0.1:5760`` or ``/dev/ttyACM0`` stay intact. With ``check`` (the
+    default) every option is checked against its scheme's table
+    (:mod:`drivers.options`): unknown names are refused with the valid ones,
+    values with what a valid value looks like (:class:`BadDeviceString`).
     """
     if not isinstance(text, str) or not text.strip():
         raise BadDeviceString(
@@ -76,5 +79,59 @@ def parse_device_string(text: str) -> DeviceSpec:
             "or names a profile in configs/devices/",
         )
     target, _, query = rest.rpartition("?") if "?" in rest else (rest, "", "")
-    options = dict(parse_qsl(query, keep_blank_values=True))
+    pairs = parse_qsl(query, keep_blank_values=True)
+    options = dict(pairs)
+    if len(options) != len(pairs):
+        twice = sorted({k for k, _ in pairs if sum(1 for j, _ in pairs if j == k) > 1})
+        raise BadDeviceString(
+            f"option {', '.join(twice)} given more than once in {text!r}",
+            hint="give each option once",
+        )
+    if query and not pairs:
+        raise BadDeviceString(
+            f"cannot read the options {query!r} in {text!r}",
+            hint="options are a query string: KEY=VALUE&KEY=VALUE",
+        )
+    if check:
+        check_target(scheme, target, text)
+        from drivers.options import check_options
+
+        try:
+            check_options(scheme, options, text)
+        except DriverError as exc:
+            raise BadDeviceString(exc.message, hint=exc.hint) from None
     return DeviceSpec(scheme=scheme, target=target, options=options, text=text)
+
+
+def check_target(scheme: str, target: str, text: str) -> None:
+    """The part between the scheme and the options, in the shape each scheme needs."""
+    if scheme == "sim" and target:
+        raise BadDeviceString(
+            f"sim: takes no target ({target!r} in {text!r})", hint="e.g. sim:?seed=3"
+        )
+    if scheme == "mavlink":
+        kind, sep, rest = target.partition(":")
+        if kind in ("tcp", "tcpin", "udp", "udpin", "udpout", "udpbcast") and sep:
+            host, sep2, port = rest.rpartition(":")
+            if not sep2 or not host or not port.isdigit() or not 0 < int(port) < 65536:
+                raise BadDeviceString(
+                    f"MAVLink address {target!r} in {text!r} needs {kind}:HOST:PORT "
+                    "with a port 1..65535",
+                    hint="e.g. mavlink:tcp:127.0.0.1:5760 or mavlink:udpin:0.0.0.0:14550",
+                )
+        elif not target:
+            raise BadDeviceString(
+                f"no MAVLink connection in {text!r}",
+                hint="e.g. mavlink:tcp:127.0.0.1:5760 or mavlink:/dev/ttyACM0?baud=115200",
+            )
+    if scheme == "can":
+        interface, sep, channel = target.partition(":")
+        if not sep or not interface or not channel:
+            raise BadDeviceString(
+                f"CAN device {text!r} needs INTERFACE:CHANNEL",
+                hint="e.g. can:virtual:0?protocol=dronecan&node=42 or can:socketcan:can0?dbc=...",
+            )
+    if scheme == "serial" and not target:
+        raise BadDeviceString(
+            f"no port in {text!r}", hint="e.g. serial:/dev/ttyUSB0?format=vectornav"
+        )

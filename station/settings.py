@@ -103,6 +103,13 @@ class Settings(BaseModel):
             raise ValueError("log_level must be one of critical, error, warning, info, debug")
         return value
 
+    @field_validator("database_url")
+    @classmethod
+    def _database_url(cls, value: str | None) -> str | None:
+        if value is None or value.strip() == "":
+            return None
+        return value.strip()
+
     # ------------------------------------------------------------------ derived
     @property
     def resolved_database_url(self) -> str:
@@ -127,6 +134,10 @@ class Settings(BaseModel):
     def loopback(self) -> bool:
         return is_loopback(self.host)
 
+    def check_database(self) -> None:
+        """The database URL names a database the station can open (SettingsError)."""
+        check_database_url(self.resolved_database_url)
+
     def check_bind(self) -> None:
         """Refuse a non-loopback bind without a token (DESIGN section 6)."""
         if not self.loopback and not self.token:
@@ -135,6 +146,71 @@ class Settings(BaseModel):
                 hint="set STATION_TOKEN (clients then send 'Authorization: Bearer TOKEN'), "
                 "or bind to 127.0.0.1",
             )
+
+
+#: DB-API module → what to install for it (the station's own engine is synchronous)
+_DBAPI_PACKAGES = {
+    "psycopg": "psycopg[binary]",
+    "psycopg2": "psycopg2-binary",
+    "MySQLdb": "mysqlclient",
+    "pymysql": "PyMySQL",
+    "mysql": "mysql-connector-python",
+    "pg8000": "pg8000",
+    "oracledb": "oracledb",
+    "pyodbc": "pyodbc",
+}
+_URL_EXAMPLES = "sqlite:///data/station.db or postgresql+psycopg://user:password@host/db"
+
+
+def _redact(url: str) -> str:
+    """The URL without its password (for messages)."""
+    try:
+        from sqlalchemy.engine import make_url
+
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:  # not even a URL: show it as given, it holds no parsable password
+        return url
+
+
+def check_database_url(url: str) -> None:
+    """Refuse a database URL the station cannot use, in one line naming the fix.
+
+    Checks the URL's syntax, that SQLAlchemy knows its dialect, that the dialect
+    is synchronous and that its DB-API driver is installed. Connecting (a server
+    that is down, a wrong password) is the store's job. Raises SettingsError.
+    """
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import ArgumentError, NoSuchModuleError
+
+    shown = _redact(url)
+    try:
+        parsed = make_url(url)
+    except ArgumentError:
+        raise SettingsError(
+            f"database URL {shown!r} is not a database URL",
+            hint=f"set STATION_DATABASE_URL to e.g. {_URL_EXAMPLES}",
+        ) from None
+    try:
+        dialect = parsed.get_dialect()
+    except NoSuchModuleError:
+        raise SettingsError(
+            f"database URL {shown!r}: no database kind {parsed.drivername!r}",
+            hint=f"use sqlite or postgresql, e.g. {_URL_EXAMPLES}",
+        ) from None
+    if getattr(dialect, "is_async", False):
+        raise SettingsError(
+            f"database URL {shown!r}: {parsed.drivername!r} is an asyncio driver",
+            hint=f"the station needs a synchronous driver, e.g. {_URL_EXAMPLES}",
+        )
+    try:
+        dialect.import_dbapi()
+    except ImportError as exc:
+        module = (getattr(exc, "name", None) or str(exc)).split(".")[0]
+        package = _DBAPI_PACKAGES.get(module, module)
+        raise SettingsError(
+            f"database URL {shown!r} needs the Python driver {module!r}, which is not installed",
+            hint=f"install it (pip install {package}) or use another URL, e.g. {_URL_EXAMPLES}",
+        ) from None
 
 
 def is_loopback(host: str) -> bool:
@@ -199,8 +275,19 @@ def load_settings(
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first.get("loc", ())) or "settings"
         env_name = next((v for v, k in ENV_VARS.items() if k == where), None)
+        if first.get("type") == "extra_forbidden":
+            import difflib
+
+            close = difflib.get_close_matches(where, Settings.model_fields, n=1, cutoff=0.6)
+            raise SettingsError(
+                f"unknown setting {where!r}" + (f" (did you mean {close[0]!r}?)" if close else ""),
+                hint="settings: " + ", ".join(sorted(Settings.model_fields)),
+            ) from None
+        given = first.get("input")
+        shown = "" if where == "token" or isinstance(given, dict) else f"={given!r}"
+        msg = str(first.get("msg", "invalid")).replace("Value error, ", "")
         raise SettingsError(
-            f"bad setting {where}: {first.get('msg')}",
+            f"bad setting {where}{shown}: {msg[:1].lower() + msg[1:]}",
             hint=f"check {env_name} or the settings file"
             if env_name
             else "check the settings file",

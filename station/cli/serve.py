@@ -30,6 +30,48 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def bind_socket(host: str, port: int):  # -> socket.socket
+    """Bind the listening socket before anything claims to be serving.
+
+    Raises SettingsError (one line, exit 2) when the address is in use, not
+    this machine's, or needs privileges."""
+    import errno
+    import socket
+
+    from station.settings import SettingsError
+
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as exc:
+        raise SettingsError(
+            f"cannot listen on {host!r}: {exc.strerror}", hint="check --host / STATION_HOST"
+        ) from None
+    family, _, _, _, addr = infos[0]
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn: TIME_WAIT is fine
+    try:
+        sock.bind(addr)
+        sock.listen(2048)
+    except OSError as exc:
+        sock.close()
+        if exc.errno == errno.EADDRINUSE:
+            raise SettingsError(
+                f"port {port} on {host} is already in use (another station or program)",
+                hint="stop it, or choose another port with --port / STATION_PORT (0: any free)",
+            ) from None
+        if exc.errno == errno.EACCES:
+            raise SettingsError(
+                f"not allowed to listen on {host} port {port}",
+                hint="ports below 1024 need privileges: use e.g. --port 8000",
+            ) from None
+        raise SettingsError(
+            f"cannot listen on {host} port {port}: {exc.strerror or exc}",
+            hint="check --host / STATION_HOST (an address of this machine) and --port",
+        ) from None
+    sock.set_inheritable(True)
+    return sock
+
+
 def run(args: argparse.Namespace) -> int:
     import logging
     import sys
@@ -45,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
         log_level=args.log_level,
     )
     settings.check_bind()  # SettingsError → "station serve: error: ..." and exit 2
+    settings.check_database()  # an unusable URL or a missing driver: one line, exit 2
+    sock = bind_socket(settings.host, settings.port)  # the port in use: one line, exit 2
 
     logging.getLogger("alembic").setLevel(logging.WARNING)  # migrations: quiet unless wrong
 
@@ -59,7 +103,11 @@ def run(args: argparse.Namespace) -> int:
     )
     # open (and migrate) the database before serving: a bad URL or a server that is
     # down is a one-line error and exit 2, not a traceback from the app's start-up
-    store = Store(settings.resolved_database_url)
+    try:
+        store = Store(settings.resolved_database_url)
+    except BaseException:
+        sock.close()
+        raise
     app = create_app(settings, store=store)
     config = uvicorn.Config(
         app,
@@ -81,14 +129,16 @@ def run(args: argparse.Namespace) -> int:
             await super().shutdown(sockets)
 
     server = StationServer(config)
+    port = sock.getsockname()[1]
     print(
-        f"station: serving on {settings.host} port {settings.port or '(any free)'} "
+        f"station: serving on {settings.host} port {port} "
         f"(data {settings.data_dir}, token {'set' if settings.token else 'not set'})",
         file=sys.stderr,
         flush=True,
     )
     try:
-        server.run()
+        server.run(sockets=[sock])
     finally:
         store.close()
+        sock.close()
     return 0 if server.started else 1
