@@ -15,12 +15,21 @@ Options (device string):
   speaks its parameter protocol), ``none``, or ``auto`` (probe with ``$PINFO``).
 * ``param_timeout`` (0.5 s per try, 3 tries); ``open_timeout`` (3 s for the
   first good samples).
+* ``reader`` (process): ``process`` — the port is read, parsed and stamped in
+  a small process of its own (:mod:`drivers.serial.reader`), so that neither
+  samples nor parameter replies wait for the station's busy interpreter —
+  or ``thread`` (the same code on a thread of this process).
+* ``clock`` (auto): streams without device time are stamped by sample index
+  at ``rate``; ``auto`` disciplines that index by the arrival times
+  (:mod:`drivers.serial.clock`: samples lost whole are found and inserted as
+  gaps), ``index`` does not. How the clock was made is in
+  ``DeviceInfo.details["clock"]`` (kept up to date while streaming).
 
-Reading is in bulk (``read(in_waiting or 1)`` with a short timeout), never
-``readline()``. One port-reader thread parses everything, routes protocol
-replies to the waiting caller, stamps samples with the device clock
-(:mod:`drivers.serial.timing`) and un-applies the firmware's correction at the
-exact sample where a parameter change took effect on the device.
+Reading is in bulk (``read(in_waiting or 1)``), never ``readline()``. The
+reader routes protocol replies to the waiting caller at once, on their own
+pipe, and hands stamped numpy blocks to the driver, which un-applies the
+firmware's correction at the exact sample where a parameter change took
+effect on the device.
 """
 
 from __future__ import annotations
@@ -28,8 +37,11 @@ from __future__ import annotations
 import contextlib
 import os
 import queue
+import subprocess
+import sys
 import threading
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 
@@ -46,9 +58,7 @@ from drivers.errors import (
     WriteRefused,
 )
 from drivers.serial import station_protocol as sp
-from drivers.serial.frames import Parsed
 from drivers.serial.param_client import ParamClient, answers_kind, answers_name
-from drivers.serial.timing import Timeline
 
 FORMATS = ("csv", "vectornav", "witmotion")
 TEXT_FORMATS = ("csv", "vectornav")
@@ -81,6 +91,67 @@ def make_parser(spec: DeviceSpec):
     )
 
 
+def wrap_seconds(spec: DeviceSpec) -> float | None:
+    """Modulus of the stream's device clock in seconds (None: it never wraps)."""
+    fmt = spec.opt("format", "csv")
+    if fmt == "vectornav":
+        from drivers.serial.vectornav import TIME_WRAP_S
+
+        return TIME_WRAP_S
+    if fmt == "witmotion":
+        from drivers.serial.witmotion import DAY_S
+
+        return DAY_S
+    wrap = spec.opt_float("wrap", 0.0)
+    if wrap and fmt == "csv":
+        from drivers.serial.csv_format import TIME_UNITS
+
+        wrap *= TIME_UNITS.get(spec.opt("t_unit", "s"), 1.0)
+    return wrap or None
+
+
+#: seconds to wait for the reader process to start (Python + numpy start-up)
+READER_START_S = 15.0
+
+
+class _Interim:
+    """Reads the port into memory while the reader process starts (a pty that
+    closes meanwhile would discard what was not read). ``stop()`` → (bytes, arrival)."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.buf = bytearray()
+        self.arrival: float | None = None
+        self._halt = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="serial-interim", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import select
+        import time
+
+        os.set_blocking(self.fd, False)
+        while not self._halt.is_set():
+            r, _, _ = select.select([self.fd], [], [], 0.02)
+            if not r:
+                continue
+            try:
+                data = os.read(self.fd, 1 << 16)
+            except BlockingIOError:
+                continue
+            except OSError:
+                return
+            if not data:
+                return
+            self.buf += data
+            self.arrival = time.monotonic()
+
+    def stop(self) -> tuple[bytes, float | None]:
+        self._halt.set()
+        self._thread.join(timeout=1.0)
+        return bytes(self.buf), self.arrival
+
+
 class SerialDriver(Driver):
     scheme = "serial"
 
@@ -106,9 +177,15 @@ class SerialDriver(Driver):
             )
         self.param_timeout = spec.opt_float("param_timeout", 0.5)
         self.open_timeout = spec.opt_float("open_timeout", 3.0)
-        make_parser(spec)  # validate the format options now, not on the reader thread
+        self.reader_mode = spec.opt("reader", "process")
+        make_parser(spec)  # validate the format options now, not in the reader
+        self._proc: subprocess.Popen | None = None
         self._ser = None
-        self._io: threading.Thread | None = None
+        self._reader_thread: threading.Thread | None = None
+        self._threads: list[threading.Thread] = []
+        self._data = None  # Connection: blocks from the reader
+        self._ctl = None  # Connection: replies from / writes to the reader
+        self._ctl_lock = threading.Lock()
         self._closing = threading.Event()
         self._handoff: queue.Queue[SampleBatch | DriverError] = queue.Queue()
         self._streaming = False
@@ -119,39 +196,28 @@ class SerialDriver(Driver):
         self._has_params = False
         self._convention = None
         self._correction = None
+        self._stream_values: dict[str, float] = {}
+        self._clock: dict = {"source": "unknown"}
         self.client: ParamClient | None = None
-        self._timeline: Timeline | None = None
+        self._timeline_state: dict | None = None  # kept across reopens: time stays monotonic
 
     # ------------------------------------------------------------- lifecycle
     def open(self) -> DeviceInfo:
-        import serial
-
-        if self._io is not None:
+        if self._data is not None:
             self.close()
         self._closing.clear()
         self._first_data.clear()
         self._link_error = None
         self._handoff = queue.Queue()  # nothing of an earlier connection leaks into this one
         self._has_params, self._convention, self._correction = False, None, None
-        self._parser = make_parser(self.spec)
-        if getattr(self, "_timeline", None) is None:
-            # kept across reconnects: the stream's time stays monotonic (a device that
-            # restarted meanwhile shows as a reboot)
-            self._timeline = Timeline(self.rate_hz, self._wrap_s())
-        try:
-            self._ser = serial.Serial(self.port, self.baud, timeout=0.05, write_timeout=1.0)
-        except (serial.SerialException, OSError, ValueError) as exc:
-            if not os.path.exists(self.port):
-                raise DeviceNotFound(
-                    f"no serial port {self.port}",
-                    hint="check the cable and the port name (station devices lists ports)",
-                ) from None
+        self._stream_values = {}
+        if not os.path.exists(self.port):
             raise DeviceNotFound(
-                f"cannot open {self.port}: {exc}", hint="is another program using the port?"
-            ) from None
-        self.client = ParamClient(self._write, self.param_timeout, 3, self._on_value)
-        self._io = threading.Thread(target=self._io_loop, name="serial-io", daemon=True)
-        self._io.start()
+                f"no serial port {self.port}",
+                hint="check the cable and the port name (station devices lists ports)",
+            )
+        self.client = ParamClient(self._write, self.param_timeout, 3)
+        self._start_reader()
         try:
             self._await_first_data()
             details: dict = {"port": self.port, "format": self.fmt, "baud": self.baud}
@@ -165,37 +231,130 @@ class SerialDriver(Driver):
             self.close()
             raise
         details["params"] = self._has_params
+        details["reader"] = self.reader_mode
+        details["clock"] = self._clock  # live: updated by the data thread
         self.info = DeviceInfo(f"serial-{self.fmt}", uid, firmware, name, details)
         return self.info
+
+    def _open_port(self):
+        import serial
+
+        try:
+            return serial.Serial(self.port, self.baud, timeout=0, write_timeout=1.0)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            if not os.path.exists(self.port):
+                raise DeviceNotFound(
+                    f"no serial port {self.port}",
+                    hint="check the cable and the port name (station devices lists ports)",
+                ) from None
+            raise DeviceNotFound(
+                f"cannot open {self.port}: {exc}", hint="is another program using the port?"
+            ) from None
+
+    def _start_reader(self) -> None:
+        """Open the port, start the reader (process or thread) on it, wait until it reads."""
+        from multiprocessing import Pipe
+        from urllib.parse import urlencode
+
+        from drivers.serial import reader
+
+        text = f"serial:{self.port}?{urlencode(self.spec.options)}"  # also for hand-built specs
+        self._ser = self._open_port()
+        fd = self._ser.fileno()
+        data_r, data_w = Pipe(duplex=False)
+        ctl, ctl_child = Pipe(duplex=True)
+        self._data, self._ctl = data_r, ctl
+        if self.reader_mode == "thread":
+            self._reader_thread = threading.Thread(
+                target=reader.serve,
+                args=(text, self._timeline_state, data_w, ctl_child, fd),
+                name="serial-reader",
+                daemon=True,
+            )
+            self._reader_thread.start()
+        else:
+            prefix = _Interim(fd)  # reads the port while the child starts
+            root = str(Path(__file__).resolve().parents[2])
+            env = dict(os.environ)
+            env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+            fds = (data_w.fileno(), ctl_child.fileno(), fd)
+            try:
+                self._proc = subprocess.Popen(
+                    [sys.executable, "-m", "drivers.serial.reader", *map(str, fds)],
+                    pass_fds=fds,
+                    stdin=subprocess.DEVNULL,
+                    env=env,
+                    cwd=root,
+                )
+            except OSError as exc:
+                prefix.stop()
+                self.close()
+                raise DeviceNotFound(f"cannot start the serial reader: {exc}") from None
+            data_w.close()
+            ctl_child.close()
+            ready = ctl.poll(READER_START_S)
+            buffered, arrival = prefix.stop()
+            if not ready:
+                self.close()
+                raise DeviceTimeout(
+                    f"the serial reader for {self.port} did not start in {READER_START_S:g} s",
+                    hint="the machine may be overloaded; try again",
+                )
+            with contextlib.suppress(EOFError, OSError):
+                ctl.recv()  # ("ready",)
+                ctl.send(("init", text, self._timeline_state, buffered, arrival))
+        if not ctl.poll(READER_START_S):
+            self.close()
+            raise DeviceTimeout(f"the serial reader for {self.port} did not start")
+        try:
+            first = ctl.recv()
+        except (EOFError, OSError):
+            first = ("error", "open", "the reader stopped", None)
+        if first[0] != "opened":
+            self.close()
+            raise DeviceNotFound(
+                f"cannot read {self.port}: {first[2]}", hint="is another program using the port?"
+            )
+        self._threads = [
+            threading.Thread(target=self._reply_loop, name="serial-replies", daemon=True),
+            threading.Thread(target=self._data_loop, name="serial-data", daemon=True),
+        ]
+        for t in self._threads:
+            t.start()
 
     def close(self) -> None:
         self._closing.set()
         if self.client is not None:  # a caller waiting for a reply must not wait 3 timeouts
             self.client.fail(DeviceDisconnected(f"{self.port} was closed"))
-        io = self._io
-        if io is not None and io is not threading.current_thread():
-            io.join(timeout=2.0)
-        self._io = None
+        if self._ctl is not None:
+            with contextlib.suppress(Exception), self._ctl_lock:
+                self._ctl.send(("close",))
+        proc, self._proc = self._proc, None
+        if proc is not None:
+            try:
+                proc.wait(timeout=3.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()  # our own child only
+                proc.wait(timeout=3.0)
+        rt, self._reader_thread = self._reader_thread, None
+        if rt is not None and rt is not threading.current_thread():
+            rt.join(timeout=2.0)
+        for t in self._threads:
+            if t is not threading.current_thread():
+                t.join(timeout=2.0)
+        self._threads = []
+        for conn in (self._data, self._ctl):
+            if conn is not None:
+                with contextlib.suppress(Exception):
+                    conn.close()
+        self._data = self._ctl = None
         if self._ser is not None:
             with contextlib.suppress(Exception):  # closing a vanished port may fail
                 self._ser.close()
             self._ser = None
 
     def _wrap_s(self) -> float | None:
-        if self.fmt == "vectornav":
-            from drivers.serial.vectornav import TIME_WRAP_S
-
-            return TIME_WRAP_S
-        if self.fmt == "witmotion":
-            from drivers.serial.witmotion import DAY_S
-
-            return DAY_S
-        wrap = self.spec.opt_float("wrap", 0.0)
-        if wrap and self.fmt == "csv":
-            from drivers.serial.csv_format import TIME_UNITS
-
-            wrap *= TIME_UNITS.get(self.spec.opt("t_unit", "s"), 1.0)
-        return wrap or None
+        return wrap_seconds(self.spec)
 
     def _await_first_data(self) -> None:
         if not self._first_data.wait(self.open_timeout):
@@ -219,6 +378,9 @@ class SerialDriver(Driver):
     def _probe_firmware(self) -> tuple[str, str, str] | None:
         """PINFO then PLIST; None when the device does not answer (auto mode)."""
         assert self.client is not None
+        # a device of the station's firmware answers in milliseconds; allow a loaded host
+        # 0.5 s a try all the same, or a busy moment at open would hide its parameters
+        timeout, self.client.timeout = self.client.timeout, max(self.client.timeout, 0.5)
         try:
             msg, _ = self.client.request(
                 ("PINFO",), answers_kind("PINFO"), tries=3 if self.param_mode == "station" else 2
@@ -230,6 +392,8 @@ class SerialDriver(Driver):
                     hint="flash the station firmware or use params=none",
                 ) from None
             return None
+        finally:
+            self.client.timeout = timeout
         if msg.kind != "PINFO":
             return None
         from drivers.sim import StationConvention
@@ -246,39 +410,55 @@ class SerialDriver(Driver):
 
     # ------------------------------------------------------------- port I/O
     def _write(self, data: bytes) -> None:
-        import serial
-
-        ser = self._ser
-        if ser is None:
-            raise DeviceDisconnected(f"{self.port} is closed", hint="open the device first")
+        ctl = self._ctl
+        if ctl is None or self._link_error is not None:
+            raise self._link_error or DeviceDisconnected(
+                f"{self.port} is closed", hint="open the device first"
+            )
         try:
-            ser.write(data)
-        except (serial.SerialException, OSError) as exc:
+            with self._ctl_lock:
+                ctl.send(("write", data))
+        except (OSError, ValueError) as exc:
             raise DeviceDisconnected(f"write to {self.port} failed: {exc}") from None
 
-    def _io_loop(self) -> None:
-        import serial
-
-        ser = self._ser
+    def _reply_loop(self) -> None:
+        """Protocol replies, straight from the reader: they never wait behind samples."""
+        ctl = self._ctl
         try:
-            while not self._closing.is_set():
-                try:
-                    data = ser.read(ser.in_waiting or 1)
-                except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
-                    if self._closing.is_set():
-                        return
-                    self._lost(f"{self.port}: {exc}")
+            while True:
+                msg = ctl.recv()
+                if msg[0] == "reply":
+                    decoded = sp.decode(msg[1])
+                    if decoded is not None and self.client is not None:
+                        self.client.feed(decoded)
+                elif msg[0] == "lost":
+                    self._lost(msg[1])
                     return
-                if not data:
-                    if not os.path.exists(self.port):
-                        self._lost(f"{self.port} vanished")
-                        return
-                    continue
-                self._handle(self._parser.feed(data))
+        except (EOFError, OSError, ValueError):
+            if not self._closing.is_set():
+                self._lost("the serial reader stopped")
         except Exception as exc:  # a bug must not hang callers: report it as typed
+            self._lost(f"serial replies stopped: {exc!r}")
+
+    def _data_loop(self) -> None:
+        data = self._data
+        try:
+            while True:
+                msg = data.recv()
+                if msg[0] == "block":
+                    self._handle(msg[1])
+                elif msg[0] == "lost":
+                    self._lost(msg[1])
+                    return
+        except (EOFError, OSError, ValueError):
+            if not self._closing.is_set():
+                self._lost("the serial reader stopped")
+        except Exception as exc:
             self._lost(f"serial reader stopped: {exc!r}")
 
     def _lost(self, why: str) -> None:
+        if self._closing.is_set() or self._link_error is not None:
+            return
         err = DeviceDisconnected(
             f"device disconnected ({why})", hint="check the cable, then reconnect"
         )
@@ -288,52 +468,67 @@ class SerialDriver(Driver):
             self.client.fail(err)
         self._handoff.put(err)
 
-    def _handle(self, parsed: Parsed) -> None:
-        """Stamp, un-correct and queue samples; route replies at their place."""
+    def _handle(self, block) -> None:  # block: drivers.serial.reader.Block
+        """Un-correct and queue a stamped block; apply parameter changes at their place."""
+        self._timeline_state = block.timeline
+        if block.clock is not None:
+            self._clock.update(block.clock)
+        elif self._clock.get("source") == "unknown" and len(block):
+            self._clock.update(
+                source="sample_index" if block.raw_unstamped else "device",
+                rate_hz=self.rate_hz,
+            )
         streaming = self._streaming
-        if streaming and parsed.malformed:
-            self._count(malformed=parsed.malformed)
+        if streaming and block.malformed:
+            self._count(malformed=block.malformed)
+        if streaming:
+            self._count(gaps=block.gaps, lost_samples=block.lost, reboots=block.reboots)
         pos = 0
-        for at, line in parsed.replies:
-            self._samples(parsed, pos, at, streaming)
+        for at, line in block.replies:
+            self._samples(block, pos, at, streaming)
             pos = at
             msg = sp.decode(line)
             if msg is None:
                 if streaming:
                     self._count(malformed=1)
-            elif self.client is not None:
-                self.client.feed(msg)
-        self._samples(parsed, pos, len(parsed), streaming)
+            elif msg.kind == "PVAL":
+                self._on_value(msg.field(0), msg.field(1))
+        self._samples(block, pos, len(block), streaming)
 
-    def _samples(self, p: Parsed, a: int, b: int, streaming: bool) -> None:
-        if b <= a:
+    def _samples(self, b, lo: int, hi: int, streaming: bool) -> None:
+        if hi <= lo:
             return
         if not self._first_data.is_set():
-            self._first_unstamped = bool(np.isnan(p.t[a:b]).all())
+            self._first_unstamped = bool(b.raw_unstamped)
             self._first_data.set()
-        s = self._timeline.stamp(p.t[a:b], p.k[a:b])
         if not streaming:
             return
-        keep = s.keep
+        keep = b.keep[lo:hi]
         unstamped = int(np.count_nonzero(~keep))
-        self._count(gaps=s.gaps, lost_samples=s.lost, reboots=s.reboots, malformed=unstamped)
-        acc, gyr = p.accel[a:b][keep], p.gyro[a:b][keep]
+        if unstamped:
+            self._count(malformed=unstamped)
+        acc, gyr = b.accel[lo:hi][keep], b.gyro[lo:hi][keep]
         if self._correction is not None and not self._corrected:
             acc, gyr = self._correction.unapply(acc, gyr)
-        temp = p.temp[a:b][keep] if p.temp is not None else None
-        self._handoff.put(SampleBatch(s.t[keep], acc, gyr, temp))
+        temp = b.temp[lo:hi][keep] if b.temp is not None else None
+        self._handoff.put(SampleBatch(b.t[lo:hi][keep], acc, gyr, temp))
 
-    def _on_value(self, name: str, value: float) -> None:
-        """A PVAL in the stream: the device now applies this value (reader thread)."""
-        conv, client = self._convention, self.client
-        if conv is not None and client is not None and name in conv.param_names():
-            self._correction = conv.correction(client.values)
+    def _on_value(self, name: str, text: str) -> None:
+        """A PVAL in the stream: the device applies this value from here on (data thread)."""
+        try:
+            value = sp.parse_value(text)
+        except ValueError:
+            return
+        self._stream_values[name] = value
+        conv = self._convention
+        if conv is not None and name in conv.param_names():
+            self._correction = conv.correction(dict(self._stream_values))
 
     # ------------------------------------------------------------- streaming
     def start(self, rate_hz: float | None = None) -> None:
         """Start delivering batches. The device's rate is set on the device
         itself (``rate_hz`` is not sent: the formats have no rate command)."""
-        if self._io is None:
+        if self._data is None:
             raise DeviceDisconnected(f"{self.port} is not open", hint="call open() first")
         super().start(rate_hz)
 

@@ -103,12 +103,15 @@ class Lines:
 
     ``starts``/``ends`` (m,) index ``arr``: a line is ``arr[start:end]`` without
     its CR/LF, starting at its last ``$`` when it holds one (so a line that
-    follows garbage without a newline is still found).
+    follows garbage without a newline is still found). ``segs`` (m,): where the
+    line's newline-delimited segment began (before any garbage or torn line
+    that ``starts`` skipped), so that a parser can count what was lost there.
     """
 
     arr: np.ndarray
     starts: np.ndarray
     ends: np.ndarray
+    segs: np.ndarray | None = None
 
     @classmethod
     def split(cls, block: bytes) -> Lines:
@@ -118,13 +121,14 @@ class Lines:
         ends = nl.copy()
         has_cr = (ends > starts) & (arr[np.maximum(ends - 1, 0)] == CR)
         ends = ends - has_cr
+        segs = starts
         dollars = np.flatnonzero(arr == DOLLAR)
         if dollars.size:
             j = np.searchsorted(dollars, ends) - 1
             cand = dollars[np.maximum(j, 0)]
             starts = np.where((j >= 0) & (cand >= starts), cand, starts)
-        keep = ends > starts
-        return cls(arr, starts[keep], ends[keep])
+        keep = ends > segs
+        return cls(arr, starts[keep], ends[keep], segs[keep])
 
     def __len__(self) -> int:
         return int(self.starts.shape[0])
@@ -225,6 +229,7 @@ class LineParser:
                     run = []
                 if j > 0 and raw[:j].strip():
                     malformed += 1  # garbage before the reply on the same line
+                    self._slot += self._junk_slots(raw[:j])  # a torn sample lost there
                 parts.append(Parsed.empty(0, self.has_temp))
                 parts[-1].replies.append((0, raw[j:].strip()))
             elif raw.strip():
@@ -239,6 +244,11 @@ class LineParser:
 
     def _decode(self, lines: Lines) -> Parsed:
         raise NotImplementedError
+
+    def _junk_slots(self, junk: bytes) -> int:
+        """Samples the device sent whose remains are ``junk`` (bytes before a protocol
+        reply on one line). Text formats without such evidence count none."""
+        return 0
 
     def _slots(self, m: int) -> np.ndarray:
         """Counter values for the next ``m`` data lines."""

@@ -4,6 +4,13 @@
 gauss, accel in m/s², gyro in rad/s, temperature in °C, pressure in kPa;
 CS = XOR of the bytes between ``$`` and ``*`` (two hex digits).
 
+Every sample the device sent counts, good or not (the sample counter ``k``
+stamps streams without time): a line with a bad checksum is one sample; a
+torn line — its end lost with its newline, so the next line follows on the
+same line — is one more ``$V`` in that line; a line whose start was lost
+leaves a tail ending in ``*HH``; garbage bytes before a line or on a line of
+their own are no sample (:meth:`VectorNavParser.fragment_slots`).
+
 VNIMU carries no time. Two ways to stamp it (docs/serial-protocol.md):
 
 * a twelfth field ``T<µs>`` appended after the pressure (the device's
@@ -22,6 +29,7 @@ import numpy as np
 
 from drivers.serial.frames import (
     COMMA,
+    DOLLAR,
     HEX_VALUE,
     NUMERIC,
     STAR,
@@ -37,6 +45,7 @@ BASE_FIELDS = 11  # mag 3, accel 3, gyro 3, temp, pressure
 TIME_WRAP_S = 2**32 * 1e-6  # the time field's 32-bit µs counter wraps here
 _ALLOWED = charset(NUMERIC + b"T")
 _T = ord("T")
+_V = ord("V")
 
 
 class VectorNavParser(LineParser):
@@ -55,7 +64,11 @@ class VectorNavParser(LineParser):
             return Parsed.empty(0, True)
         arr, s, e = lines.arr, lines.starts, lines.ends
         n = arr.shape[0]
-        slots = self._slots(m)
+        per_line = self.fragment_slots(lines)
+        total = int(per_line.sum())
+        # the good sample of a line is its last fragment: k = slots before it + its own - 1
+        slots = self._slot + np.cumsum(per_line) - 1
+        self._slot += total
         star = e - 3
         ok = lines.starts_with(PREFIX) & (star > s + len(PREFIX))
         star_c = np.clip(star, 0, n - 1)
@@ -97,8 +110,36 @@ class VectorNavParser(LineParser):
             values[:, 0:3].copy(),
             values[:, 3:6].copy(),
             values[:, 6].copy(),
-            malformed=int(m - good.size),
+            malformed=int(total - good.size + np.count_nonzero(per_line == 0)),
         )
+
+    @staticmethod
+    def fragment_slots(lines: Lines) -> np.ndarray:
+        """(m,) samples the device sent in each newline-delimited line: its ``$V``
+        starts (each a sample, torn or whole) plus one when the bytes before its
+        first ``$`` end like a line (``*HH``: the tail of a sample whose start was
+        lost). Garbage without either counts 0."""
+        arr, e = lines.arr, lines.ends
+        seg = lines.segs if lines.segs is not None else lines.starts
+        n = arr.shape[0]
+        dv = np.zeros(n, bool)
+        dv[:-1] = (arr[:-1] == DOLLAR) & (arr[1:] == _V)
+        starts_v = lines.prefix_count(dv)
+        count = starts_v[e] - starts_v[seg]
+        dollars = np.append(np.flatnonzero(arr == DOLLAR), n)  # n: "no $ after here"
+        first = dollars[np.searchsorted(dollars, seg)]
+        head_end = np.minimum(first, e)
+        h3 = np.maximum(head_end - 3, 0)
+        tail = (head_end - seg >= 3) & (arr[h3] == STAR)
+        tail &= (HEX_VALUE[arr[np.minimum(h3 + 1, n - 1)]] >= 0) & (
+            HEX_VALUE[arr[np.minimum(h3 + 2, n - 1)]] >= 0
+        )
+        return count + tail
+
+    def _junk_slots(self, junk: bytes) -> int:
+        lines = Lines(np.frombuffer(junk + b"\n", np.uint8), np.zeros(1, np.int64),
+                      np.array([len(junk.rstrip(b"\r"))]), np.zeros(1, np.int64))  # fmt: skip
+        return int(self.fragment_slots(lines)[0])
 
     @staticmethod
     def _numbers(

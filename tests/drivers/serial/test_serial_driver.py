@@ -109,7 +109,8 @@ def test_uncorrected_output_follows_param_changes_exactly(serial_pair) -> None:
 
 
 def test_unplug_mid_stream_drains_then_raises(serial_pair) -> None:
-    peer, drv = serial_pair("vectornav", unplug_after=1.0, speed=2.0)
+    # the device unplugs 4 s (wall) after it starts: the reader process is up by then
+    peer, drv = serial_pair("vectornav", unplug_after=8.0, speed=2.0)
     drv.start()
     got = []
     deadline = time.monotonic() + 20.0  # batches are small: count time, not reads
@@ -120,7 +121,7 @@ def test_unplug_mid_stream_drains_then_raises(serial_pair) -> None:
                 got.append(b)
     assert peer.unplugged.is_set()
     t = np.concatenate([b.t for b in got])
-    assert t[-1] == pytest.approx(1.0 - 1 / 400)  # everything sent before the unplug
+    assert t[-1] == pytest.approx(8.0 - 1 / 400)  # everything sent before the unplug
     assert np.allclose(np.diff(t), 1 / 400)
     with pytest.raises(DeviceDisconnected):
         drv.get_param("ACC_M11")
@@ -189,10 +190,11 @@ def test_follow_prompt_reaches_the_simulated_device(serial_pair) -> None:
 def test_device_reboot_is_detected_and_params_reloaded(serial_pair) -> None:
     """A reboot: the clock restarts (counted, time stays monotonic) and the unsaved
     value is lost; the device's boot announcement keeps the un-correction exact."""
-    peer, drv = serial_pair("vectornav", reboot_after=1.0, speed=2.0)
+    peer, drv = serial_pair("vectornav", reboot_after=5.0, speed=2.0)
     drv.start()
     drv.set_param("ACC_OFF_X", 1.0)  # not saved: gone after the reboot
-    b = collect(drv, 800)
+    assert peer.reboots == 0  # the reboot comes while streaming
+    b = collect(drv, 2400, timeout=10.0)
     assert peer.reboots == 1 and drv.stats.reboots == 1
     assert np.all(np.diff(b.t) > 0) and drv.stats.gaps == 0
     # uncorrected x stays put across the write and the reboot (a step would be 1 m/s²)
@@ -207,7 +209,7 @@ def test_reconnect_after_replug(tmp_path) -> None:
     from drivers.simulated.serial_peer import SerialPeer
 
     link = tmp_path / "ttyIMU"
-    first = SerialPeer("csv", rate_hz=200, speed=4.0, unplug_after=0.5)
+    first = SerialPeer("csv", rate_hz=200, speed=4.0, unplug_after=16.0)
     os.symlink(first.start(), link)
     second = None
     drv = open_driver(f"serial:{link}?format=csv&param_timeout=0.15")
