@@ -216,7 +216,7 @@ class SerialDriver(Driver):
                 f"no serial port {self.port}",
                 hint="check the cable and the port name (station devices lists ports)",
             )
-        self.client = ParamClient(self._write, self.param_timeout, 3)
+        self.client = ParamClient(self._write, self.param_timeout, 3, pump=self._pump)
         self._start_reader()
         try:
             self._await_first_data()
@@ -315,10 +315,7 @@ class SerialDriver(Driver):
             raise DeviceNotFound(
                 f"cannot read {self.port}: {first[2]}", hint="is another program using the port?"
             )
-        self._threads = [
-            threading.Thread(target=self._reply_loop, name="serial-replies", daemon=True),
-            threading.Thread(target=self._data_loop, name="serial-data", daemon=True),
-        ]
+        self._threads = [threading.Thread(target=self._data_loop, name="serial-data", daemon=True)]
         for t in self._threads:
             t.start()
 
@@ -421,24 +418,32 @@ class SerialDriver(Driver):
         except (OSError, ValueError) as exc:
             raise DeviceDisconnected(f"write to {self.port} failed: {exc}") from None
 
-    def _reply_loop(self) -> None:
-        """Protocol replies, straight from the reader: they never wait behind samples."""
-        ctl = self._ctl
-        try:
-            while True:
+    def _pump(self, pending, timeout: float) -> bool:
+        """Read replies straight from the reader on the caller's thread until ``pending``
+        is answered (True) or ``timeout`` s pass: a reply never waits behind samples,
+        nor for another thread of this busy interpreter to hand it over."""
+        import time
+
+        ctl, client = self._ctl, self.client
+        deadline = time.monotonic() + timeout
+        while not pending.done.is_set():
+            left = deadline - time.monotonic()
+            if left <= 0 or ctl is None:
+                break
+            try:
+                if not ctl.poll(min(left, 0.02)):
+                    continue
                 msg = ctl.recv()
-                if msg[0] == "reply":
-                    decoded = sp.decode(msg[1])
-                    if decoded is not None and self.client is not None:
-                        self.client.feed(decoded)
-                elif msg[0] == "lost":
-                    self._lost(msg[1])
-                    return
-        except (EOFError, OSError, ValueError):
-            if not self._closing.is_set():
+            except (EOFError, OSError, ValueError):
                 self._lost("the serial reader stopped")
-        except Exception as exc:  # a bug must not hang callers: report it as typed
-            self._lost(f"serial replies stopped: {exc!r}")
+                break
+            if msg[0] == "reply":
+                decoded = sp.decode(msg[1])
+                if decoded is not None and client is not None:
+                    client.feed(decoded)
+            elif msg[0] == "lost":
+                self._lost(msg[1])
+        return pending.done.is_set()
 
     def _data_loop(self) -> None:
         data = self._data

@@ -58,8 +58,12 @@ class ParamClient:
         timeout: float = 0.5,
         tries: int = 3,
         on_value: Callable[[str, float], None] | None = None,
+        pump: Callable[[_Pending, float], bool] | None = None,
     ) -> None:
         self._write = write
+        #: reads replies on the caller's own thread until the request is answered or
+        #: ``timeout`` s pass (one thread hand-over less than a reader thread + feed)
+        self.pump = pump
         self.timeout = timeout
         self.tries = tries
         self.on_value = on_value
@@ -93,7 +97,10 @@ class ParamClient:
                         raise self._error
                     self._pending = pending
                 self._write(line)
-                answered = pending.done.wait(self.timeout)
+                if self.pump is not None:
+                    answered = self.pump(pending, self.timeout)
+                else:
+                    answered = pending.done.wait(self.timeout)
                 with self._guard:
                     self._pending = None
                     if self._error is not None and pending.answer is None:

@@ -27,17 +27,15 @@ def test_session_over_serial_writes_the_truth(tmp_path: Path) -> None:
     settings = Settings(data_dir=tmp_path, station_id="serial-test")
     store = Store(settings.resolved_database_url)
     # the simulated operator follows the station's prompts ($PPOSE), like a person at the bench
-    # 50 Hz at 10x = 500 lines/s through one process (peer, reader, fit and the
-    # session share the GIL): at 750-1500 lines/s the parameter replies were seen to
-    # queue seconds behind the samples on a loaded machine (a real 400 Hz device sends 400)
-    peer = SerialPeer("vectornav", rate_hz=50, speed=10, seed=3, scripted=False)
+    # 50 Hz at 20x = 1000 lines/s: the port is read in its own process
+    # (drivers/serial/reader.py), so neither the samples nor the parameter replies wait
+    # for this interpreter (the simulated peer, the fit and the session threads share it)
+    peer = SerialPeer("vectornav", rate_hz=50, speed=20, seed=3, scripted=False)
     manager = SessionManager(settings, store, {})
     try:
         path = peer.start()
-        # parameter replies share the line with the samples: allow them time under load
-        req = CreateSession(
-            device=f"serial:{path}?format=vectornav&param_timeout=3", poses=24, warmup_s=30
-        )
+        # the driver's own parameter timeout (0.5 s a try): what a device needs
+        req = CreateSession(device=f"serial:{path}?format=vectornav", poses=24, warmup_s=30)
         s = run_to_review(manager, req, timeout=90)
         snap = s.snapshot()
         assert snap["review"]["pass"], snap["review"]["checks"]
