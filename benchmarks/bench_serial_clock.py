@@ -130,6 +130,7 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=200.0)
     ap.add_argument("--corrupt", type=float, default=0.01)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--compare-index", action="store_true", help="also without the arrival clock")
     args = ap.parse_args()
     RATE = args.rate
     intr, clean_lines, chunks, emit, fate = make_stream(
@@ -150,7 +151,7 @@ def main() -> int:
     clean = run_decoder(clean_lines, emit, read_t, "auto")
     errs_clean = fit_errors(clean[0], clean[1], clean[2], intr)
     figures.update({f"clean_{k}": v for k, v in errs_clean.items()})
-    for clock in ("auto", "index"):
+    for clock in ("auto", "index") if args.compare_index else ("auto",):
         t, acc, gyr, lost, state = run_decoder(chunks, emit, read_t, clock)
         assert t.size == good.size, (t.size, good.size)
         # the device's own clock: sample index × its period (what a perfect station stamps)

@@ -130,9 +130,26 @@ def _use_error_body_in_openapi(app: FastAPI) -> None:
             "description": "error",
             "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ErrorBody"}}},
         }
-        for item in spec.get("paths", {}).values():
+        declared = {
+            "404": "unknown id",
+            "409": "the session is not in a state that allows this "
+            "(recording: none yet, it starts once the device is connected)",
+            "422": "bad request: the body or a parameter is not valid (error.code says which)",
+        }
+        for path, item in spec.get("paths", {}).items():
             for op in item.values():
                 responses = op.setdefault("responses", {})
+                params = op.get("parameters", [])
+                # every answer the route can give is declared, not only covered by "default"
+                wanted = []
+                if params or "requestBody" in op:
+                    wanted.append("422")
+                if any(p.get("in") == "path" for p in params):
+                    wanted.append("404")
+                if path.endswith("/recording"):
+                    wanted.append("409")
+                for status in wanted:
+                    responses.setdefault(status, {"description": declared[status]})
                 for status, answer in responses.items():
                     if not status.startswith("2"):  # errors are JSON whatever the route serves
                         answer["content"] = error["content"]

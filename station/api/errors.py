@@ -117,10 +117,19 @@ def status_for(exc: Exception) -> int:
     return 422
 
 
-def _typed_error(_: Request, exc: Exception) -> JSONResponse:
+def _typed_error(request: Request, exc: Exception) -> JSONResponse:
     status = status_for(exc)
     code = getattr(exc, "code", "error")
     message = getattr(exc, "message", str(exc))
+    if code == "recording_not_found" and _live_session(request) is not None:
+        # the session exists and is live: its recording starts once the device streams
+        sid = request.path_params.get("session_id", "")
+        return error_response(
+            409,
+            "recording_not_started",
+            f"session {sid} has no recording yet: it starts once the device is connected",
+            f"retry in a moment (GET /api/sessions/{sid} shows the state)",
+        )
     if status >= 500:
         log.warning("%s: %s", code, message)
     return error_response(status, code, message, getattr(exc, "hint", None))
@@ -154,12 +163,56 @@ def _validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
     return JSONResponse(body, status_code=422)
 
 
-def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+def _live_session(request: Request) -> Any:
+    sid = request.path_params.get("session_id")
+    services = getattr(request.app.state, "services", None)
+    if not sid or services is None:
+        return None
+    try:
+        return services.live_session(sid)
+    except Exception:  # only a better status is at stake: never fail the error answer
+        return None
+
+
+def allowed_methods(request: Request) -> list[str]:
+    """The methods the API documents at this path (HEAD with GET), for ``Allow``;
+    elsewhere the bench page's static files (the catch-all mount) take GET and HEAD."""
+    import re
+
+    methods: set[str] = set()
+    try:
+        paths = request.app.openapi().get("paths", {})
+    except Exception:  # only the header is at stake
+        paths = {}
+    for template, item in paths.items():
+        pattern = "^" + re.sub(r"\\\{[^/]+?\\\}", "[^/]+", re.escape(template)) + "$"
+        if re.match(pattern, request.url.path):
+            methods |= {m.upper() for m in item if m.lower() in _HTTP_METHODS}
+    if not methods:
+        methods = {"GET", "HEAD"}
+    if "GET" in methods:
+        methods.add("HEAD")
+    order = ["GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS"]
+    return sorted(methods, key=lambda m: order.index(m) if m in order else len(order))
+
+
+_HTTP_METHODS = {"get", "head", "post", "put", "patch", "delete", "options", "trace"}
+
+
+def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
     code = _HTTP_CODES.get(exc.status_code, "error")
     message = exc.detail if isinstance(exc.detail, str) else code.replace("_", " ")
     if exc.status_code == 404 and message == "Not Found":
         message = "no such resource"
-    return error_response(exc.status_code, code, message, headers=getattr(exc, "headers", None))
+    headers = dict(getattr(exc, "headers", None) or {})
+    if exc.status_code == 405:
+        # RFC 9110 §15.5.6: a 405 lists the methods the resource takes (the static-files
+        # mount that catches unknown methods would otherwise say GET, HEAD everywhere)
+        allow = allowed_methods(request)
+        headers = {k: v for k, v in headers.items() if k.lower() != "allow"}
+        headers["Allow"] = ", ".join(allow)
+        message = f"{request.method} is not allowed here; use {' or '.join(allow)}"
+    return error_response(exc.status_code, code, message, headers=headers or None)
 
 
 def _internal_error(_: Request, exc: Exception) -> JSONResponse:
@@ -186,6 +239,7 @@ def responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
         401: "no token (when STATION_TOKEN is set)",
         403: "wrong token",
         404: "unknown id",
+        405: "method not allowed (the Allow header lists the methods)",
         409: "the session is not in a state that allows this",
         413: "request body too large",
         422: "bad request",
