@@ -199,6 +199,156 @@ def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(cos))
 
 
+#: relative tolerance below which two candidates' criteria count as equal: far above
+#: the rounding of any BLAS (~1e-12 here), far below a difference that matters
+DECISION_RTOL = 1e-6
+
+
+def pick_deterministic(
+    primary: np.ndarray, *secondary: np.ndarray, rtol: float = DECISION_RTOL
+) -> int:
+    """Index of the smallest ``primary`` with ties decided without floating-point noise.
+
+    Candidates within ``rtol`` (relative to the spread of scale, at least 1e-300)
+    of the best primary value count as equal; among them each ``secondary`` key
+    (same length, smaller is better) filters the same way in turn; the lowest
+    index of what is left wins. So a decision can only flip when a value sits
+    within ~1e-12 of a tolerance boundary, never between two candidates whose
+    criteria differ by rounding.
+
+    Args:
+        primary: (k,) finite criterion, smaller is better.
+        secondary: (k,) further criteria, smaller is better.
+    Returns:
+        index into the arrays.
+    """
+    keep = np.arange(np.asarray(primary).shape[0])
+    if keep.size == 0:
+        raise ValueError("no candidates to choose from")
+    for key in (primary, *secondary):
+        vals = np.asarray(key, float)[keep]
+        best = float(vals.min())
+        tol = rtol * max(abs(best), float(np.abs(vals).max()) * 1e-3, 1e-300)
+        keep = keep[vals <= best + tol]
+        if keep.size == 1:
+            break
+    return int(keep[0])
+
+
+def posterior_covariance(
+    gravity_dirs: np.ndarray,
+    samples_per_pose: np.ndarray | float = 300.0,
+    noise_std: float = 0.01,
+    prior_std: np.ndarray = DEFAULT_PRIOR_STD,
+    gravity: float = 9.80665,
+) -> np.ndarray:
+    """(9, 9) covariance of the accel intrinsics (physical units) after the poses.
+
+    A proper Gaussian prior of std ``prior_std`` (9,) makes it finite from the
+    first pose: ``C = diag(p) (I + diag(p) F diag(p))^-1 diag(p)``.
+    """
+    prior_std = np.asarray(prior_std, float)
+    dirs = np.asarray(gravity_dirs, float).reshape(-1, 3)
+    info = _normalised_information(dirs, samples_per_pose, noise_std, prior_std, gravity)
+    ncov = _spd_inverse(info + np.eye(9))
+    return ncov * np.outer(prior_std, prior_std)
+
+
+def _spd_inverse(m: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric positive definite matrix, symmetric to the last bit."""
+    m = 0.5 * (m + m.T)
+    inv = np.linalg.inv(m)
+    return 0.5 * (inv + inv.T)
+
+
+def _candidate_variances(
+    ncov: np.ndarray, jac_n: np.ndarray, weight: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised posterior variances (k, 9) after adding each candidate, and the
+    D-optimal increment log(1 + w j^T C j) (k,) (rank-1 Sherman–Morrison, all at once)."""
+    cj = jac_n @ ncov  # (k, 9)
+    quad = np.clip(np.einsum("ij,ij->i", jac_n, cj), 0.0, None)
+    new_var = np.diag(ncov)[None, :] - cj * cj / (1.0 / weight + quad)[:, None]
+    return np.clip(new_var, 0.0, None), np.log1p(weight * quad)
+
+
+def _soft_worst(var: np.ndarray, scale2: np.ndarray, p: float) -> np.ndarray:
+    """log of the p-norm of var / scale² over the last axis: a smooth "worst parameter"
+    (p = 4 weighs the worst ~3x more than a plain sum; max would flip between parameters)."""
+    r = var / scale2
+    top = r.max(axis=-1, keepdims=True)
+    top = np.where(top > 0, top, 1.0)
+    return (np.log(top[..., 0]) + np.log(((r / top) ** p).sum(axis=-1)) / p) * 0.5
+
+
+def choose_next(
+    gravity_dirs: np.ndarray,
+    candidates: np.ndarray,
+    *,
+    current: np.ndarray | None = None,
+    min_separation_deg: float = 20.0,
+    samples_per_pose: float = 300.0,
+    noise_std: float = 0.01,
+    prior_std: np.ndarray = DEFAULT_PRIOR_STD,
+    target_std: np.ndarray | None = None,
+    gravity: float = 9.80665,
+    turn_rate_deg_s: float | None = None,
+    pose_overhead_s: float = 5.0,
+    p: float = 4.0,
+    d_weight: float = 0.5,
+) -> int | None:
+    """Index of the candidate gravity direction to prompt next (None: none is allowed).
+
+    Criterion (smaller is better), well defined from the first pose because the
+    prior ``prior_std`` is proper: the log soft-worst std
+    ``0.5 log ||var_i / t_i^2||_p`` of the 9 accelerometer parameters after
+    adding the candidate, ``t = target_std`` (9,) (default: the prior, i.e.
+    prior-normalised). With ``turn_rate_deg_s`` the information is weighed
+    against the time the pose costs: the criterion becomes minus the
+    reduction per second, ``-(before - after) / (pose_overhead_s + turn / rate)``,
+    the turn being the shortest rotation from ``current``. Ties (see
+    :func:`pick_deterministic`) go to the larger D-optimal increment, then the
+    smaller turn, then the lower candidate index, so the choice does not depend
+    on rounding.
+
+    Args:
+        gravity_dirs: (m, 3) accepted poses' gravity directions (m may be 0).
+        candidates: (k, 3) directions to choose from (normalised here); those
+            closer than ``min_separation_deg`` to an accepted pose are excluded.
+        current: (3,) present gravity direction (default: the last pose).
+        samples_per_pose: samples averaged per pose; noise_std: white noise per
+            sample (m/s²); gravity: m/s².
+        pose_overhead_s: seconds a pose costs besides the turn (react, settle, hold).
+    """
+    dirs = np.asarray(gravity_dirs, float).reshape(-1, 3)
+    cand = _unit_rows(candidates)
+    prior_std = np.asarray(prior_std, float)
+    tgt = prior_std if target_std is None else np.asarray(target_std, float)
+    scale2 = (tgt / prior_std) ** 2  # targets in prior-normalised units
+    allowed = np.ones(cand.shape[0], bool)
+    if dirs.shape[0]:
+        # 1e-9° slack: a candidate exactly at the separation stays allowed on any machine
+        allowed = angle_deg(cand, dirs).min(axis=1) >= min_separation_deg - 1e-9
+    idx = np.flatnonzero(allowed)
+    if idx.size == 0:
+        return None
+    info = _normalised_information(dirs, samples_per_pose, noise_std, prior_std, gravity)
+    ncov = _spd_inverse(info + np.eye(9))
+    jac_n = accel_jacobian(cand[idx], gravity=gravity) * prior_std[None, :]
+    new_var, d_gain = _candidate_variances(ncov, jac_n, samples_per_pose / noise_std**2)
+    after = _soft_worst(new_var, scale2, p)
+    if current is None and dirs.shape[0]:
+        current = dirs[-1]
+    turn = np.zeros(idx.size)
+    if current is not None:
+        turn = angle_deg(cand[idx], np.asarray(current, float).reshape(1, 3))[:, 0]
+    crit = after - d_weight * d_gain / 18.0
+    if turn_rate_deg_s is not None:
+        before = float(_soft_worst(np.diag(ncov)[None, :], scale2, p)[0])
+        crit = -(before - crit) / (pose_overhead_s + turn / turn_rate_deg_s)
+    return int(idx[pick_deterministic(crit, -d_gain, turn)])
+
+
 def next_best_direction(
     gravity_dirs: np.ndarray,
     *,
@@ -209,42 +359,31 @@ def next_best_direction(
     noise_std: float = 0.01,
     prior_std: np.ndarray = DEFAULT_PRIOR_STD,
     gravity: float = 9.80665,
-    gyro_tie_tolerance: float = 0.05,
+    target_std: np.ndarray | None = None,
+    turn_rate_deg_s: float | None = None,
 ) -> np.ndarray:
-    """The gravity direction (3,) to prompt next.
+    """The gravity direction (3,) to prompt next (see :func:`choose_next`).
 
-    Among candidates (default: 1000 directions evenly over the sphere) at least
-    ``min_separation_deg`` + 5° from every earlier pose, take the one that after
-    adding it minimises the largest prior-normalised posterior std of the 9
-    accelerometer parameters (rank-1 Sherman–Morrison update for all
-    candidates at once). Candidates within ``gyro_tie_tolerance`` (relative)
-    of the best are then ranked by gyro excitation: the smallest eigenvalue of
-    the sum of (angle · axis)(angle · axis)^T over the rotations so far plus
-    the rotation from ``current`` (the present gravity direction) to the
-    candidate, so consecutive motions turn about all three gyro axes.
+    Candidates (default: 1000 directions evenly over the sphere) at least
+    ``min_separation_deg`` + 5° from every earlier pose when any is, else at
+    least ``min_separation_deg``, else all.
     """
     dirs = np.asarray(gravity_dirs, float).reshape(-1, 3)
     cand = fibonacci_sphere(1000) if candidates is None else _unit_rows(candidates)
-    prior_std = np.asarray(prior_std, float)
-    if dirs.shape[0]:
-        far = angle_deg(cand, dirs).min(axis=1) >= min_separation_deg + 5.0
-        if not far.any():
-            far = angle_deg(cand, dirs).min(axis=1) >= min_separation_deg
-        if far.any():
-            cand = cand[far]
-    info = _normalised_information(dirs, samples_per_pose, noise_std, prior_std, gravity)
-    cov = np.linalg.inv(info + np.eye(9))
-    jac = accel_jacobian(cand, gravity=gravity) * prior_std[None, :]  # normalised columns
-    w = samples_per_pose / noise_std**2
-    cj = jac @ cov  # (k, 9)
-    denom = 1.0 / w + np.einsum("ij,ij->i", jac, cj)
-    new_var = np.diag(cov)[None, :] - cj * cj / denom[:, None]
-    crit = np.sqrt(np.clip(new_var, 0.0, None)).max(axis=1)
-    best = crit.min()
-    near = np.flatnonzero(crit <= best * (1.0 + gyro_tie_tolerance) + 1e-15)
-    if current is None or near.size == 1 or dirs.shape[0] == 0:
-        return cand[near[np.argmin(crit[near])]]
-    return cand[near[_most_gyro_excitation(dirs, np.asarray(current, float), cand[near])]]
+    kwargs = dict(
+        current=current,
+        samples_per_pose=samples_per_pose,
+        noise_std=noise_std,
+        prior_std=prior_std,
+        gravity=gravity,
+        target_std=target_std,
+        turn_rate_deg_s=turn_rate_deg_s,
+    )
+    for sep in (min_separation_deg + 5.0, min_separation_deg, 0.0):
+        i = choose_next(dirs, cand, min_separation_deg=sep, **kwargs)  # type: ignore[arg-type]
+        if i is not None:
+            return cand[i].copy()
+    raise AssertionError("unreachable: separation 0 allows every candidate")
 
 
 def rotation_vectors(path: np.ndarray) -> np.ndarray:

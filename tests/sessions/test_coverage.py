@@ -115,3 +115,59 @@ def test_fixed_plan_prompts_targets_in_order():
 )
 def test_prompt_words(u, words):
     assert describe_direction(np.array(u, float)) == words
+
+
+def _natural26() -> np.ndarray:
+    """Faces, edges and corners of a cube: many candidates tie by symmetry."""
+    g = np.array(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1])).reshape(3, -1).T
+    g = g[np.abs(g).sum(axis=1) > 0].astype(float)
+    return g / np.linalg.norm(g, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("turn_rate", [None, 90.0])
+def test_choice_does_not_flip_with_rounding(turn_rate):
+    """Perturbing every input by ~1e-12 never changes the choice (many situations,
+    symmetric ones included, where only a tie-break separates the candidates)."""
+    rng = np.random.default_rng(7)
+    nat = _natural26()
+    grid = cov.fibonacci_sphere(300)
+    checked = 0
+    for trial in range(160):
+        m = int(rng.integers(0, 16))
+        if trial % 2:  # poses exactly on faces/edges/corners: symmetric ties
+            dirs = nat[rng.choice(len(nat), size=m, replace=False)]
+            cands = nat
+        else:
+            dirs = rng.normal(size=(m, 3))
+            dirs /= np.linalg.norm(dirs, axis=1, keepdims=True) if m else 1.0
+            cands = grid
+        current = dirs[-1] if m else np.array([0.0, 0.0, 1.0])
+        kwargs = dict(min_separation_deg=20.0, turn_rate_deg_s=turn_rate)
+        base = cov.choose_next(dirs, cands, current=current, **kwargs)
+        for _ in range(3):
+            eps = rng.normal(size=dirs.shape) * 1e-12
+            got = cov.choose_next(
+                dirs + eps,
+                cands + rng.normal(size=cands.shape) * 1e-12,
+                current=current + rng.normal(size=3) * 1e-12,
+                noise_std=0.01 * (1 + 1e-12 * rng.normal()),
+                **kwargs,
+            )
+            assert got == base, (trial, m, base, got)
+        checked += base is not None
+    assert checked > 100
+
+
+def test_ties_go_to_the_lowest_index():
+    # from +Z every face and edge neighbour is equivalent by symmetry: the lowest index wins,
+    # whatever order the candidates come in
+    nat = _natural26()
+    first = cov.choose_next(np.array([[0.0, 0.0, 1.0]]), nat)
+    rev = cov.choose_next(np.array([[0.0, 0.0, 1.0]]), nat[::-1])
+    assert first is not None and rev is not None
+    a, b = nat[first], nat[::-1][rev]
+    # the same kind of pose (same angle from +Z), each the lowest index of its order
+    assert abs(a[2] - b[2]) < 1e-9
+    assert cov.pick_deterministic(np.array([1.0, 1.0 + 1e-13, 0.5 + 1e-3, 0.5])) == 3
+    assert cov.pick_deterministic(np.array([0.5 + 1e-13, 0.5, 2.0])) == 0
+    assert cov.pick_deterministic(np.array([1.0, 1.0]), np.array([3.0, 2.0])) == 1
