@@ -408,3 +408,130 @@ def _most_gyro_excitation(dirs: np.ndarray, current: np.ndarray, cand: np.ndarra
     v = axis / np.where(sin > 1e-12, sin, 1.0)[:, None] * ang[:, None]
     mats = base[None, :, :] + v[:, :, None] * v[:, None, :]
     return int(np.argmax(np.linalg.eigvalsh(mats)[:, 0]))
+
+
+# ------------------------------------------------------------------ stop when good enough
+#: parameter groups of the accelerometer model (indices into :data:`ACCEL_PARAMETERS`)
+ACCEL_GROUPS: dict[str, tuple[int, int, int]] = {
+    "misalignment": (0, 1, 2),  # rad
+    "scale": (3, 4, 5),  # relative (1 = 100 %)
+    "bias": (6, 7, 8),  # m/s² (raw units)
+}
+
+
+def predicted_std(
+    gravity_dirs: np.ndarray,
+    samples_per_pose: np.ndarray | float = 300.0,
+    noise_std: float = 0.01,
+    prior_std: np.ndarray = DEFAULT_PRIOR_STD,
+    gravity: float = 9.80665,
+) -> np.ndarray:
+    """(9,) predicted 1σ of the accelerometer parameters from static poses.
+
+    ``gravity_dirs``: (m, 3) poses so far; ``samples_per_pose``: scalar or (m,)
+    samples averaged per pose; ``noise_std``: white noise per sample and axis
+    (m/s², as measured in the warm-up). Units per :data:`ACCEL_GROUPS`. With
+    fewer than 9 well-spread poses some entries stay near the prior.
+    """
+    cov = posterior_covariance(gravity_dirs, samples_per_pose, noise_std, prior_std, gravity)
+    return np.sqrt(np.clip(np.diag(cov), 0.0, None))
+
+
+def group_std(std: np.ndarray) -> dict[str, float]:
+    """The worst (largest) 1σ of each group of :data:`ACCEL_GROUPS` from a (9,) std."""
+    std = np.asarray(std, float)
+    return {name: float(std[list(idx)].max()) for name, idx in ACCEL_GROUPS.items()}
+
+
+def target_vector(target_std: dict[str, float]) -> np.ndarray:
+    """(9,) per-parameter target 1σ from ``{group: 1σ}`` (absent groups: no target, inf)."""
+    unknown = set(target_std) - set(ACCEL_GROUPS) - {"gyro_bias"}
+    if unknown:
+        raise ValueError(f"unknown parameter groups {sorted(unknown)}")
+    out = np.full(9, np.inf)
+    for name, idx in ACCEL_GROUPS.items():
+        if name in target_std:
+            value = float(target_std[name])
+            if not value > 0:
+                raise ValueError(f"target 1σ of {name} must be > 0, not {value}")
+            out[list(idx)] = value
+    return out
+
+
+def target_ratio(std: np.ndarray, target_std: dict[str, float]) -> float:
+    """max over parameters of predicted 1σ / target 1σ (<= 1: the target is reached)."""
+    return float(np.max(np.asarray(std, float) / target_vector(target_std)))
+
+
+#: the detector needs a static interval of min_interval_s (1.5 s) after trimming up to
+#: 0.25 s at both ends (station.calibration.static_detection.DetectorConfig)
+MIN_HOLD_S = 2.0
+
+
+def hold_time_needed(
+    poses: int,
+    noise_std: float,
+    rate_hz: float,
+    target_std: dict[str, float],
+    *,
+    hold_min_s: float = MIN_HOLD_S,
+    hold_max_s: float = 10.0,
+    prior_std: np.ndarray = DEFAULT_PRIOR_STD,
+    gravity: float = 9.80665,
+) -> float:
+    """Seconds to hold each pose so that ``poses`` well-spread poses reach ``target_std``.
+
+    With white noise the variance of every parameter falls as 1 / (samples per
+    pose) once the design is full rank (the prior is then negligible), so the
+    hold scales with ``(predicted 1σ / target)²``; a few poses more cost more
+    time (reaction, turn, settling) than a longer hold, hence "fewest poses,
+    hold as long as the noise needs". The design is the Fibonacci sphere of
+    ``poses`` points (>= 9), a stand-in for the plan's spread poses.
+
+    Args:
+        poses: planned number of poses; noise_std: accel white noise per
+            sample, m/s²; rate_hz: sample rate; target_std: ``{group: 1σ}``.
+    Returns:
+        the hold, s, within [hold_min_s, hold_max_s].
+    """
+    if poses < 9:
+        raise ValueError("hold_time_needed: the accelerometer model needs at least 9 poses")
+    if not (noise_std > 0 and rate_hz > 0):
+        raise ValueError("hold_time_needed: noise_std and rate_hz must be > 0")
+    ref_s = 1.0
+    std = predicted_std(fibonacci_sphere(poses), ref_s * rate_hz, noise_std, prior_std, gravity)
+    need = ref_s * target_ratio(std, target_std) ** 2
+    return float(min(max(need, hold_min_s), hold_max_s))
+
+
+def warmup_time_needed(
+    rate_hz: float,
+    *,
+    gyro_noise_std: np.ndarray | float | None = None,
+    target_gyro_bias_std: float | None = None,
+    noise_rel_precision: float = 0.1,
+    warmup_min_s: float = 5.0,
+    warmup_max_s: float = 60.0,
+) -> float:
+    """Seconds of still warm-up the measured noise needs (at least ``warmup_min_s``).
+
+    Two needs: the still variance that sets the detector's threshold, known to
+    ``noise_rel_precision`` (relative std of a variance from n samples is
+    sqrt(2 / n)); and, with ``target_gyro_bias_std`` (rad/s), the gyro bias of
+    the still period to that 1σ: ``n = (gyro noise per sample / target)²``.
+    Call it again as the noise estimate improves; the warm-up may end once the
+    elapsed still time reaches the answer.
+
+    Args:
+        rate_hz: sample rate; gyro_noise_std: (3,) or scalar gyro white noise per
+            sample, rad/s (measured so far).
+    Returns:
+        seconds within [warmup_min_s, warmup_max_s].
+    """
+    if not rate_hz > 0:
+        raise ValueError("warmup_time_needed: rate_hz must be > 0")
+    n = 2.0 / noise_rel_precision**2
+    if target_gyro_bias_std is not None and gyro_noise_std is not None:
+        worst = float(np.max(np.asarray(gyro_noise_std, float)))
+        n = max(n, (worst / target_gyro_bias_std) ** 2)
+    return float(min(max(n / rate_hz, warmup_min_s), warmup_max_s))
