@@ -281,6 +281,126 @@ def _soft_worst(var: np.ndarray, scale2: np.ndarray, p: float) -> np.ndarray:
     return (np.log(top[..., 0]) + np.log(((r / top) ** p).sum(axis=-1)) / p) * 0.5
 
 
+def _allowed(cand: np.ndarray, dirs: np.ndarray, min_separation_deg: float) -> np.ndarray:
+    """(k,) candidates at least ``min_separation_deg`` from every row of ``dirs``."""
+    if dirs.shape[0] == 0:
+        return np.ones(cand.shape[0], bool)
+    # 1e-9° slack: a candidate exactly at the separation stays allowed on any machine
+    return angle_deg(cand, dirs).min(axis=1) >= min_separation_deg - 1e-9
+
+
+def plan_design(
+    gravity_dirs: np.ndarray,
+    candidates: np.ndarray,
+    size: int,
+    *,
+    min_separation_deg: float = 20.0,
+    samples_per_pose: float = 300.0,
+    noise_std: float = 0.01,
+    prior_std: np.ndarray = DEFAULT_PRIOR_STD,
+    target_std: np.ndarray | None = None,
+    gravity: float = 9.80665,
+    p: float = 4.0,
+    d_weight: float = 0.5,
+    max_passes: int = 8,
+) -> np.ndarray:
+    """Indices of candidates that best complete the poses so far to ``size`` poses.
+
+    The design criterion is the one :func:`choose_next` reduces, for the whole
+    set: ``0.5 log ||var / t²||_4 - d_weight · log det(I + F_n) / 18``. A greedy
+    start, then exchanges (Fedorov): each planned pose is replaced by the
+    candidate that lowers the criterion most, while any does by more than
+    :data:`DECISION_RTOL`; ties go to the lower index. Planned poses keep
+    ``min_separation_deg`` from the poses so far and from each other.
+
+    Returns:
+        (j,) int indices into ``candidates``, j <= size - len(gravity_dirs)
+        (fewer when too few candidates are allowed), in planning order.
+    """
+    dirs = np.asarray(gravity_dirs, float).reshape(-1, 3)
+    cand = _unit_rows(candidates)
+    prior_std = np.asarray(prior_std, float)
+    tgt = prior_std if target_std is None else np.asarray(target_std, float)
+    scale2 = (tgt / prior_std) ** 2
+    w = samples_per_pose / noise_std**2
+    jac_n = accel_jacobian(cand, gravity=gravity) * prior_std[None, :]
+    info0 = _normalised_information(dirs, samples_per_pose, noise_std, prior_std, gravity)
+    info0 = info0 + np.eye(9)
+    sep_ok = angle_deg(cand, cand) >= min_separation_deg - 1e-9  # (k, k)
+    free = _allowed(cand, dirs, min_separation_deg)
+
+    def totals(base: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        # criterion of base + each candidate idx (rank-1, all at once)
+        ncov = _spd_inverse(base)
+        new_var, d_gain = _candidate_variances(ncov, jac_n[idx], w)
+        logdet = np.linalg.slogdet(base)[1]
+        return _soft_worst(new_var, scale2, p) - d_weight * (logdet + d_gain) / 18.0
+
+    def available(chosen: list[int], skip: int | None = None) -> np.ndarray:
+        ok = free.copy()
+        for k, c in enumerate(chosen):
+            if k != skip:
+                ok &= sep_ok[c]
+                ok[c] = False
+        return np.flatnonzero(ok)
+
+    chosen: list[int] = []
+    info = info0.copy()
+    for _ in range(max(0, size - dirs.shape[0])):
+        idx = available(chosen)
+        if idx.size == 0:
+            break
+        c = int(idx[pick_deterministic(totals(info, idx))])
+        chosen.append(c)
+        info = info + w * np.outer(jac_n[c], jac_n[c])
+    if not chosen:
+        return np.zeros(0, int)
+    current = float(totals(info - w * np.outer(jac_n[chosen[0]], jac_n[chosen[0]]),
+                           np.array([chosen[0]]))[0])  # fmt: skip
+    for _ in range(max_passes):
+        improved = False
+        for k in range(len(chosen)):
+            base = info - w * np.outer(jac_n[chosen[k]], jac_n[chosen[k]])
+            idx = available(chosen, skip=k)
+            if idx.size == 0:
+                continue
+            vals = totals(base, idx)
+            j = pick_deterministic(vals)
+            if vals[j] < current - DECISION_RTOL * max(abs(current), 1.0):
+                chosen[k] = int(idx[j])
+                info = base + w * np.outer(jac_n[chosen[k]], jac_n[chosen[k]])
+                current = float(vals[j])
+                improved = True
+        if not improved:
+            break
+    return np.array(chosen, int)
+
+
+#: a pose this close to a planned one counts as that planned pose (degrees)
+PLAN_MATCH_DEG = 10.0
+
+
+def _planned_rest(dirs: np.ndarray, cand: np.ndarray, horizon: int, **kwargs: object) -> np.ndarray:
+    """The planned poses still to take (indices into ``cand``).
+
+    The plan is made from the first pose alone and kept while every later pose
+    matches a planned one (within :data:`PLAN_MATCH_DEG`): re-planning at every
+    step from a different partial set lands in other local optima and loses
+    what the first plan had. A pose off the plan re-plans from all poses so far.
+    Stateless, so the same poses always give the same answer.
+    """
+    plan = plan_design(dirs[:1], cand, horizon, **kwargs)  # type: ignore[arg-type]
+    later = dirs[1:]
+    if later.shape[0] and plan.size:
+        ang = angle_deg(later, cand[plan])  # (m-1, j)
+        if np.all(ang.min(axis=1) <= PLAN_MATCH_DEG):
+            return plan[ang.min(axis=0) > PLAN_MATCH_DEG]
+        return plan_design(dirs, cand, horizon, **kwargs)  # type: ignore[arg-type]
+    if later.shape[0]:
+        return plan_design(dirs, cand, horizon, **kwargs)  # type: ignore[arg-type]
+    return plan
+
+
 def choose_next(
     gravity_dirs: np.ndarray,
     candidates: np.ndarray,
@@ -294,6 +414,7 @@ def choose_next(
     gravity: float = 9.80665,
     turn_rate_deg_s: float | None = None,
     pose_overhead_s: float = 5.0,
+    horizon: int | None = None,
     p: float = 4.0,
     d_weight: float = 0.5,
 ) -> int | None:
@@ -303,13 +424,18 @@ def choose_next(
     prior ``prior_std`` is proper: the log soft-worst std
     ``0.5 log ||var_i / t_i^2||_p`` of the 9 accelerometer parameters after
     adding the candidate, ``t = target_std`` (9,) (default: the prior, i.e.
-    prior-normalised). With ``turn_rate_deg_s`` the information is weighed
-    against the time the pose costs: the criterion becomes minus the
+    prior-normalised), minus ``d_weight`` × the D-optimal increment
+    ``log(1 + w j^T C j) / 18`` (keeps the design well conditioned for every
+    parameter, not only the worst). With ``turn_rate_deg_s`` the information is
+    weighed against the time the pose costs: the criterion becomes minus the
     reduction per second, ``-(before - after) / (pose_overhead_s + turn / rate)``,
-    the turn being the shortest rotation from ``current``. Ties (see
-    :func:`pick_deterministic`) go to the larger D-optimal increment, then the
-    smaller turn, then the lower candidate index, so the choice does not depend
-    on rounding.
+    the turn being the shortest rotation from ``current``. With ``horizon``
+    (poses) and fewer poses so far, the choice is limited to the poses of
+    :func:`plan_design` for that count, so that the first ``horizon`` poses
+    form a good set together (a greedy choice alone is myopic), the order
+    among them still chosen as above. Ties (see :func:`pick_deterministic`) go
+    to the larger D-optimal increment, then the smaller turn, then the lower
+    candidate index, so the choice does not depend on rounding.
 
     Args:
         gravity_dirs: (m, 3) accepted poses' gravity directions (m may be 0).
@@ -325,13 +451,18 @@ def choose_next(
     prior_std = np.asarray(prior_std, float)
     tgt = prior_std if target_std is None else np.asarray(target_std, float)
     scale2 = (tgt / prior_std) ** 2  # targets in prior-normalised units
-    allowed = np.ones(cand.shape[0], bool)
-    if dirs.shape[0]:
-        # 1e-9° slack: a candidate exactly at the separation stays allowed on any machine
-        allowed = angle_deg(cand, dirs).min(axis=1) >= min_separation_deg - 1e-9
-    idx = np.flatnonzero(allowed)
+    idx = np.flatnonzero(_allowed(cand, dirs, min_separation_deg))
     if idx.size == 0:
         return None
+    if horizon is not None and dirs.shape[0] < horizon:
+        planned = _planned_rest(
+            dirs, cand, horizon, min_separation_deg=min_separation_deg,
+            samples_per_pose=samples_per_pose, noise_std=noise_std, prior_std=prior_std,
+            target_std=target_std, gravity=gravity, p=p, d_weight=d_weight,
+        )  # fmt: skip
+        planned = planned[np.isin(planned, idx)]
+        if planned.size:
+            idx = np.sort(planned)
     info = _normalised_information(dirs, samples_per_pose, noise_std, prior_std, gravity)
     ncov = _spd_inverse(info + np.eye(9))
     jac_n = accel_jacobian(cand[idx], gravity=gravity) * prior_std[None, :]

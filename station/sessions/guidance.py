@@ -160,16 +160,17 @@ class Guide:
             target_std=self._target_vec(),
             turn_rate_deg_s=self.plan.turn_rate_deg_s,
             pose_overhead_s=self._pose_overhead_s(),
+            horizon=self.min_poses if self.plan.candidates else None,
         )
         sep = self.plan.min_separation_deg
         if self.plan.candidates:
-            # named poses not yet covered (within their tolerance) nor too near a pose
-            open_ = ~self._covered(self._tile_dirs, self._tile_tol, poses)
-            cand = self._tile_dirs[open_]
-            if len(cand):
-                i = choose_next(poses, cand, min_separation_deg=sep, **kwargs)
-                if i is not None:
-                    return cand[i].copy()
+            # named poses not too near a pose so far (the whole list every time: the
+            # plan of the first poses is made over it and must not change with what is left)
+            i = choose_next(
+                poses, self._tile_dirs, min_separation_deg=max(sep, self._tile_tol.max()), **kwargs
+            )
+            if i is not None:
+                return self._tile_dirs[i].copy()
         grid = fibonacci_sphere(1000)
         for s in (sep + 5.0, sep, 0.0):  # every named pose used: anywhere on the sphere
             i = choose_next(poses, grid, min_separation_deg=s, **kwargs)
