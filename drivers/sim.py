@@ -14,6 +14,9 @@ Device string options (all optional)::
   (the still start at first) and holds it again (the station refuses it as too
   close), then takes the next prompted pose.
 * ``noise`` (1): multiplies the default white noise (0.01 m/s², 0.002 rad/s).
+* ``operator=human``: a person following the prompts instead (drivers/simulated/operator.py:
+  ``react`` 1 s, ``turn_rate`` 90 °/s peak, ``miss`` 0°, ``tremor`` 0.02°, ``start=level``);
+  starts level and holds until prompted (no scripted poses, no fixed warm-up).
 * fault injection: ``unplug_after`` device seconds; ``refuse`` (writes of these
   parameters are refused with a reason); ``mismatch`` (the device stores a
   different value than written); ``silent`` (writes get no answer: DeviceTimeout).
@@ -179,13 +182,19 @@ class SimDriver(Driver):
         self._open = False
         self._unplugged = False
         self._known_correction = self.firmware.correction
+        self._operator = None  # drivers.simulated.operator.HumanOperator with operator=human
 
     # ---------------------------------------------------------------- lifecycle
     def _build_device(self, rate_hz: float) -> None:
         from drivers.simulated.device import OperatorConfig, SimulatedDevice
+        from drivers.simulated.operator import operator_from_options
         from drivers.simulated.physics import NoiseModel
 
         o = self.spec
+        try:
+            self._operator = operator_from_options(o.options, self.seed)
+        except ValueError as exc:
+            raise BadDeviceString(f"{exc} in {o.text!r}", hint="e.g. sim:?operator=human") from None
         hold = o.opt_float("hold", 5.5)
         move = o.opt_float("move", 2.0)
         noise = o.opt_float("noise", 1.0)
@@ -193,7 +202,7 @@ class SimDriver(Driver):
             warmup_s=o.opt_float("warmup", 35.0),
             hold_s=(hold, hold * 1.1),
             move_s=(move * 0.8, move * 1.2),
-            scripted=o.opt_int("scripted", 1) != 0,
+            scripted=o.opt_int("scripted", 1) != 0 and self._operator is None,
             repeat=max(0, o.opt_int("repeat", 0)),
         )
         self._device = SimulatedDevice(
@@ -203,6 +212,8 @@ class SimDriver(Driver):
             noise=NoiseModel(acc_std=0.01 * noise, gyro_std=0.002 * noise),
             operator=operator,
         )
+        if self._operator is not None:
+            self._operator.attach(self._device)
         self.rate_hz = rate_hz
 
     def open(self) -> DeviceInfo:
@@ -263,6 +274,8 @@ class SimDriver(Driver):
             else:
                 next_wall = time.monotonic()  # fell behind: do not try to catch up in bursts
             with self._lock:
+                if self._operator is not None:
+                    self._operator.tick(dev)
                 s = dev.due_samples()
                 t = s["t"]
                 cut = t < self.unplug_after
@@ -321,4 +334,7 @@ class SimDriver(Driver):
         return self.firmware.convention
 
     def follow_prompt(self, target_gravity: np.ndarray | None) -> None:
-        self.device.request_pose(target_gravity)
+        if self._operator is not None:
+            self._operator.prompt(self.device, target_gravity)
+        else:
+            self.device.request_pose(target_gravity)

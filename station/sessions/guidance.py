@@ -265,22 +265,32 @@ class Guide:
         cov = coverage(poses, self.samples_per_pose, self.noise_std, gravity=self.gravity)
         return cov.as_dict()
 
-    def predicted_std(self, poses: np.ndarray) -> dict[str, float]:
+    def _samples(self, poses: np.ndarray, samples: np.ndarray | None) -> np.ndarray | float:
+        if samples is None:
+            return self.samples_per_pose
+        arr = np.asarray(samples, float).reshape(-1)
+        if arr.shape[0] != len(poses):
+            raise ValueError(f"samples has {arr.shape[0]} entries for {len(poses)} poses")
+        return arr
+
+    def predicted_std(
+        self, poses: np.ndarray, samples: np.ndarray | None = None
+    ) -> dict[str, float]:
         """Predicted worst 1σ per accelerometer group (misalignment rad, scale
         relative, bias m/s²) from the poses so far, the measured noise and the
-        samples per pose."""
-        std = predicted_std(
-            poses, self.samples_per_pose, self.noise_std, self.prior_std, self.gravity
-        )
-        return group_std(std)
-
-    def uncertainty(self, poses: np.ndarray) -> dict[str, Any]:
-        """``{"std": {group: 1σ}, "target": {group: 1σ} | None, "ratio": worst
-        1σ / target (None without a target), "reached": bool}``."""
+        samples per pose (``samples``: (m,) per pose, e.g. each still interval's
+        length × rate, the warm-up's included; default :attr:`samples_per_pose`)."""
         poses = np.asarray(poses, float).reshape(-1, 3)
-        std9 = predicted_std(
-            poses, self.samples_per_pose, self.noise_std, self.prior_std, self.gravity
-        )
+        n = self._samples(poses, samples)
+        return group_std(predicted_std(poses, n, self.noise_std, self.prior_std, self.gravity))
+
+    def uncertainty(self, poses: np.ndarray, samples: np.ndarray | None = None) -> dict[str, Any]:
+        """``{"std": {group: 1σ}, "target": {group: 1σ} | None, "ratio": worst
+        1σ / target (None without a target), "reached": bool}``; ``samples`` as
+        for :meth:`predicted_std`."""
+        poses = np.asarray(poses, float).reshape(-1, 3)
+        n = self._samples(poses, samples)
+        std9 = predicted_std(poses, n, self.noise_std, self.prior_std, self.gravity)
         target = self.plan.target_std
         accel_target = {k: v for k, v in (target or {}).items() if k != "gyro_bias"}
         ratio = target_ratio(std9, accel_target) if accel_target else None
@@ -291,36 +301,44 @@ class Guide:
             "reached": bool(ratio is not None and ratio <= 1.0 and len(poses) >= self.min_poses),
         }
 
-    def target_reached(self, poses: np.ndarray) -> bool:
+    def target_reached(self, poses: np.ndarray, samples: np.ndarray | None = None) -> bool:
         """The plan's target 1σ is reached (and there are enough poses to fit)."""
-        return bool(self.uncertainty(poses)["reached"])
+        return bool(self.uncertainty(poses, samples)["reached"])
 
-    def complete(self, poses: np.ndarray) -> bool:
-        """Enough poses (and coverage, or the target uncertainty) to fit by itself."""
+    def complete(self, poses: np.ndarray, samples: np.ndarray | None = None) -> bool:
+        """Enough poses (and coverage, or the target uncertainty) to fit by itself;
+        ``samples`` (m,) per pose for the adaptive stop (see :meth:`predicted_std`)."""
         if not self.plan.guided:
             return bool(self.covered_targets(poses).all())
         if len(poses) >= self.plan.pose_limit:
             return True
         if self.plan.adaptive:
-            return self.target_reached(poses)
+            return self.target_reached(poses, samples)
         if len(poses) < self.plan.poses:
             return False
         score = coverage(poses, self.samples_per_pose, self.noise_std, gravity=self.gravity).score
         return score >= self.plan.min_coverage
 
-    def poses_to_go(self, poses: np.ndarray, current: np.ndarray | None = None) -> int:
+    def poses_to_go(
+        self,
+        poses: np.ndarray,
+        current: np.ndarray | None = None,
+        samples: np.ndarray | None = None,
+    ) -> int:
         """Predicted poses still to take before :meth:`complete` (the guide's own
-        choices played ahead; for the time remaining: this × the pace so far)."""
-        poses = np.asarray(poses, float).reshape(-1, 3)
-        sim = poses.copy()
+        choices played ahead, each with :attr:`samples_per_pose`; for the time
+        remaining: this × the pace so far)."""
+        sim = np.asarray(poses, float).reshape(-1, 3).copy()
+        n = np.broadcast_to(np.asarray(self._samples(sim, samples), float), (len(sim),)).copy()
         cur = current
         for k in range(self.plan.pose_limit + 1):
-            if self.complete(sim):
+            if self.complete(sim, n):
                 return k
             nxt = self.next_target(sim, cur)
             if nxt is None:
                 return k
             sim = np.vstack([sim, nxt])
+            n = np.append(n, self.samples_per_pose)
             cur = nxt
         return self.plan.pose_limit
 

@@ -1,0 +1,103 @@
+"""The human-like operator model (drivers/simulated/operator.py) and ``sim:?operator=human``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from session_helpers import run_to_review
+
+from drivers.device_string import BadDeviceString, parse_device_string
+from drivers.sim import SimDriver
+from drivers.simulated.device import OperatorConfig, SimulatedDevice
+from drivers.simulated.operator import HumanConfig, HumanOperator
+from station.sessions import CreateSession
+
+pytestmark = pytest.mark.timeout(120)
+RATE = 200.0
+
+
+def _device(config: HumanConfig, seed: int = 1) -> tuple[SimulatedDevice, HumanOperator]:
+    dev = SimulatedDevice(
+        seed=seed, rate_hz=RATE, operator=OperatorConfig(warmup_s=0.0, scripted=False)
+    )
+    op = HumanOperator(config, seed)
+    op.attach(dev)
+    return dev, op
+
+
+def _run(dev: SimulatedDevice, op: HumanOperator, seconds: float) -> dict[str, np.ndarray]:
+    """Unpaced: tick then take 10 ms of samples at a time (what the sim driver does)."""
+    out = []
+    for _ in range(int(seconds * 100)):
+        op.tick(dev)
+        with dev._lock:
+            # the operator's clock is the samples so far when unpaced
+            dev._wall0 = float("inf")
+        out.append(dev.samples(int(RATE / 100)))
+    return {k: np.concatenate([o[k] for o in out]) for k in out[0]}
+
+
+def test_reacts_turns_at_most_90_deg_s_and_holds():
+    dev, op = _device(HumanConfig(tremor_deg=0.0, reaction_jitter_s=0.0))
+    np.testing.assert_allclose(dev.gravity_dir(), [0, 0, -1], atol=1e-12)  # starts level
+    _run(dev, op, 0.5)
+    target = np.array([0.0, 1.0, 0.0])  # left side down: a 90° turn
+    op.prompt(dev, target)
+    op.prompt(dev, target)  # the same prompt again changes nothing
+    assert len(op.log) == 1
+    entry = op.log[0]
+    assert entry["t_turn_start"] - entry["t_prompt"] == pytest.approx(1.0, abs=0.02)
+    assert entry["turn_deg"] == pytest.approx(90.0)
+    assert entry["t_turn_end"] - entry["t_turn_start"] == pytest.approx(1.875, rel=1e-6)
+    t = np.arange(0.0, 6.0, 0.001)
+    rot, rate = dev.schedule.evaluate(t)
+    speed = np.degrees(np.linalg.norm(rate, axis=1))
+    assert speed.max() <= 90.0 + 1e-6 and speed.max() > 85.0  # at the limit, not above
+    moving = t[speed > 1e-9]
+    assert moving.min() >= entry["t_turn_start"] - 1e-9
+    assert moving.max() <= entry["t_turn_end"] + 1e-9
+    # then it holds the target (until the next prompt)
+    g_end = rot[-1].inv().apply([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(g_end, target, atol=1e-9)
+
+
+def test_misses_by_at_most_miss_deg_and_sways_a_little():
+    dev, op = _device(HumanConfig(miss_deg=4.0, tremor_deg=0.02), seed=4)
+    s = _run(dev, op, 1.0)
+    assert np.abs(s["t"][1:] - s["t"][:-1] - 1 / RATE).max() < 1e-9
+    for k, target in enumerate(([1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0])):
+        op.prompt(dev, np.array(target))
+        _run(dev, op, 4.5)
+        assert 0.0 < op.log[k]["miss_deg"] <= 4.0
+    # sway while holding: small rates only (well below the detector's motion level)
+    t = np.arange(op.log[-1]["t_turn_end"] + 0.1, dev.schedule.t_end - 0.1, 0.002)
+    _, rate = dev.schedule.evaluate(t)
+    assert 0.0 < np.degrees(np.linalg.norm(rate, axis=1)).max() < 0.2
+
+
+def test_bad_operator_options_are_refused():
+    for text in (
+        "sim:?operator=robot",
+        "sim:?operator=human&react=fast",
+        "sim:?operator=human&miss=-1",
+    ):
+        drv = SimDriver(parse_device_string(text))
+        with pytest.raises(BadDeviceString):
+            drv.open()
+
+
+def test_session_with_a_human_on_named_box_poses(make_manager):
+    """A whole session on box18 by the human model: named poses, all reached, fit."""
+    m = make_manager()
+    s = run_to_review(
+        m,
+        CreateSession(device="sim:?operator=human&speed=40&seed=2", plan="box18", warmup_s=5),
+        timeout=90,
+    )
+    snap = s.snapshot()
+    assert snap["progress"]["poses_done"] == 18
+    log = s.driver._operator.log
+    assert len(log) >= 17
+    per_pose = np.diff([e["t_prompt"] for e in log])
+    # react ~1 s + a 45-60° turn + seeing stillness + the 3 s hold
+    assert 4.5 < np.median(per_pose) < 9.0
