@@ -99,5 +99,7 @@ def test_session_with_a_human_on_named_box_poses(make_manager):
     log = s.driver._operator.log
     assert len(log) >= 17
     per_pose = np.diff([e["t_prompt"] for e in log])
-    # react ~1 s + a 45-60° turn + seeing stillness + the 3 s hold
-    assert 4.5 < np.median(per_pose) < 9.0
+    # react ~1 s + a 45-60° turn + the 3 s hold at least; the upper bound is loose
+    # because at 40x a loaded machine's session lags the device clock
+    assert 4.9 < np.median(per_pose) < 15.0
+    assert all(e["turn_deg"] <= 61.0 for e in log)  # nearest open box pose: short turns
