@@ -16,13 +16,27 @@ is at least as good as that reference (the first pose is the warm-up, level):
   poses weighing information against the turn (the ``guided`` plan's rule).
 
 Also the worst 1σ at each count against the best fixed design of that count,
-and the mean turn per pose. Ends with one JSON line.
+and the mean turn per pose.
+
+With ``--sessions`` also whole sessions on ``sim:?operator=human`` (the
+human-like operator of drivers/simulated/operator.py: ~1 s to react, turns at
+<= 90°/s peak, holds until accepted) to review, at ``--speed`` (device clock /
+wall clock; 1 = real time): the guided plan (holds sized by
+``Guide.hold_needed`` for its target_std, the adaptive stop of ``Guide.complete``)
+against box18 (faces + edges), cube6 (six faces) and today's default (24 poses
+over the sphere, 30 s warm-up). Per plan: device seconds to review, poses, time
+per pose split into reaction / turn / station (stillness seen + hold), and the
+accelerometer 1σ and true error of the fit. Ends with one JSON line.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import tempfile
 import time
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -96,7 +110,102 @@ def turns(seq: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", seq[1:], seq[:-1]), -1, 1)))
 
 
+def session_figures(plan: str, speed: float, rate: float, warmup_s: float, plans_dir: Path) -> dict:
+    """One session by the human model to review; timings from the operator's log."""
+    from station.sessions import CreateSession, SessionManager
+
+    with tempfile.TemporaryDirectory() as d:
+        settings = SimpleNamespace(data_dir=Path(d), gravity=9.80665, station_id="bench")
+        m = SessionManager(settings, None, {}, plans_dir=plans_dir)
+        device = f"sim:?operator=human&speed={speed:g}&seed=3&rate={rate:g}"
+        t0 = time.monotonic()
+        s = m.create(CreateSession(device=device, plan=plan, warmup_s=warmup_s))
+        s.wait_for({"review", "failed"}, 600)
+        snap = s.snapshot()
+        log = s.driver._operator.log
+        truth = s.driver.device.intrinsics
+        result = s.result() or {}
+        m.close()
+    acc = result.get("accelerometer") or {}
+    prompts = np.array([e["t_prompt"] for e in log] + [snap["live"]["t_device"]])
+    react = np.array([e["t_turn_start"] - e["t_prompt"] for e in log])
+    turn = np.array([e["t_turn_end"] - e["t_turn_start"] for e in log])
+    station = prompts[1:] - np.array([e["t_turn_end"] for e in log])
+    err = {}
+    if acc:
+        err = {
+            "misalignment": float(np.abs(np.subtract(acc["misalignment"], truth.acc_misalignment)).max()),
+            "scale": float(np.abs(np.subtract(acc["scale"], truth.acc_scale)).max()),
+            "bias": float(np.abs(np.subtract(acc["bias"], truth.acc_bias)).max()),
+        }  # fmt: skip
+    std = {k: float(np.max(v)) for k, v in (acc.get("std") or {}).items()}
+    return {
+        "plan": plan,
+        "state": snap["state"],
+        "error": snap.get("error"),
+        "device_s_to_review": snap["live"]["t_device"],
+        "wall_s": round(time.monotonic() - t0, 1),
+        "poses": snap["progress"]["poses_done"],
+        "warmup_s": warmup_s,
+        "first_prompt_s": round(float(prompts[0]), 2) if log else None,
+        "pose_s": round(float(np.mean(np.diff(prompts))), 2) if log else None,
+        "react_s": round(float(react.mean()), 2) if log else None,
+        "turn_s": round(float(turn.mean()), 2) if log else None,
+        "turn_deg": round(float(np.mean([e["turn_deg"] for e in log])), 1) if log else None,
+        "station_s": round(float(station.mean()), 2) if log else None,
+        "accel_std": std,
+        "accel_error": err,
+    }
+
+
+#: still time per pose besides the hold, measured with the human model (box18 runs:
+#: ~1.5 s until the station sees stillness after the turn + ~1 s reaction to the next prompt)
+EXTRA_STILL_S = 2.5
+
+
+def sessions(speed: float, rate: float) -> list[dict]:
+    from station.sessions.guidance import Guide
+
+    with tempfile.TemporaryDirectory() as d:
+        plans_dir = Path(d)
+        src = Path(__file__).resolve().parents[1] / "configs" / "plans"
+        for p in src.glob("*.toml"):
+            (plans_dir / p.name).write_text(p.read_text())
+        # The guided plan as the session will run it once it sizes holds by
+        # Guide.hold_needed and counts each pose's whole still interval: emulated
+        # here by the sized hold and a target scaled by sqrt((hold + extra) / hold)
+        # (today's session counts hold × rate samples per pose only).
+        plan = load_plan("guided")
+        guide = Guide(plan)
+        guide.noise_std = 0.01
+        hold = guide.hold_needed(rate, extra_still_s=EXTRA_STILL_S)
+        k = ((hold + EXTRA_STILL_S) / hold) ** 0.5
+        tstd = ", ".join(f"{g} = {v * k:.3g}" for g, v in (plan.target_std or {}).items())
+        text = (src / "guided.toml").read_text()
+        text = text.replace("hold_s = 3.0", f"hold_s = {hold:.2f}")
+        text = text.replace('name = "guided"', 'name = "guided_sized"')
+        text = "\n".join(
+            f"target_std = {{ {tstd} }}" if line.startswith("target_std") else line
+            for line in text.splitlines()
+        )
+        (plans_dir / "guided_sized.toml").write_text(text)
+        kw = dict(speed=speed, rate=rate, plans_dir=plans_dir)
+        out = [
+            session_figures("guided_sized", warmup_s=5.0, **kw),
+            session_figures("box18", warmup_s=5.0, **kw),
+            session_figures("cube6", warmup_s=5.0, **kw),
+            session_figures("default", warmup_s=30.0, **{**kw, "speed": speed * 2}),
+        ]
+        out[0]["hold_s"] = round(hold, 2)
+    return out
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sessions", action="store_true", help="also run whole sessions (minutes)")
+    ap.add_argument("--speed", type=float, default=4.0, help="device clock / wall clock")
+    ap.add_argument("--rate", type=float, default=100.0, help="sim sample rate, Hz")
+    args = ap.parse_args()
     t0 = time.perf_counter()
     target = worst(cov.fibonacci_sphere(24))
     rand = []
@@ -173,8 +282,20 @@ def main() -> None:
         "guided_named_at_least_best_fixed_at_every_count_12_26": every_count,
         "per_count": per_count,
         "turn_deg_per_pose": turn,
-        "wall_s": round(time.perf_counter() - t0, 1),
     }
+    if args.sessions:
+        runs = sessions(args.speed, args.rate)
+        for r in runs:
+            print(
+                f"session {r['plan']:12s} {r['state']}: {r['device_s_to_review']:.1f} s to review, "
+                f"{r['poses']} poses, {r['pose_s']} s/pose (react {r['react_s']}, turn "
+                f"{r['turn_s']} for {r['turn_deg']}°, station {r['station_s']}), "
+                f"accel 1σ {r['accel_std']}, error {r['accel_error']}"
+            )
+        out["sessions"] = runs
+        out["session_speed"] = args.speed
+        out["session_rate_hz"] = args.rate
+    out["wall_s"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(out))
 
 

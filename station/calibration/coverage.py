@@ -607,6 +607,7 @@ def hold_time_needed(
     *,
     hold_min_s: float = MIN_HOLD_S,
     hold_max_s: float = 10.0,
+    extra_still_s: float = 0.0,
     prior_std: np.ndarray = DEFAULT_PRIOR_STD,
     gravity: float = 9.80665,
 ) -> float:
@@ -621,7 +622,11 @@ def hold_time_needed(
 
     Args:
         poses: planned number of poses; noise_std: accel white noise per
-            sample, m/s²; rate_hz: sample rate; target_std: ``{group: 1σ}``.
+            sample, m/s²; rate_hz: sample rate; target_std: ``{group: 1σ}``;
+            extra_still_s: still time each pose has besides the hold (the
+            fit uses the whole still interval: the time until stillness is
+            seen and the operator's reaction to the next prompt; measure it as
+            the mean still interval minus the hold of the poses so far).
     Returns:
         the hold, s, within [hold_min_s, hold_max_s].
     """
@@ -631,7 +636,7 @@ def hold_time_needed(
         raise ValueError("hold_time_needed: noise_std and rate_hz must be > 0")
     ref_s = 1.0
     std = predicted_std(fibonacci_sphere(poses), ref_s * rate_hz, noise_std, prior_std, gravity)
-    need = ref_s * target_ratio(std, target_std) ** 2
+    need = ref_s * target_ratio(std, target_std) ** 2 - max(0.0, extra_still_s)
     return float(min(max(need, hold_min_s), hold_max_s))
 
 

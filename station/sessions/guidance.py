@@ -342,16 +342,18 @@ class Guide:
             cur = nxt
         return self.plan.pose_limit
 
-    def hold_needed(self, rate_hz: float) -> float:
+    def hold_needed(self, rate_hz: float, extra_still_s: float = 0.0) -> float:
         """Seconds to hold each pose (adaptive plans: what the measured noise needs
-        for the target with :attr:`min_poses` poses; otherwise the plan's hold)."""
+        for the target with :attr:`min_poses` poses; otherwise the plan's hold).
+        ``extra_still_s``: still time per pose besides the hold (see
+        :func:`~station.calibration.coverage.hold_time_needed`)."""
         target = {k: v for k, v in (self.plan.target_std or {}).items() if k != "gyro_bias"}
         if not target:
             return self.plan.hold_s
         return hold_time_needed(
             self.min_poses, self.noise_std, rate_hz, target,
             hold_min_s=self.plan.hold_min_s, hold_max_s=max(self.plan.hold_s, self.plan.hold_min_s) * 3,
-            prior_std=self.prior_std, gravity=self.gravity,
+            extra_still_s=extra_still_s, prior_std=self.prior_std, gravity=self.gravity,
         )  # fmt: skip
 
     def warmup_needed(self, rate_hz: float, gyro_noise_std: np.ndarray | float | None) -> float:
