@@ -243,7 +243,7 @@ def main() -> None:
     }
     guided_needed = {k: needed(v, target) for k, v in guided.items()}
     per_count = {}
-    for n in range(12, 27):
+    for n in range(9, 27):
         fixed_at_n = {k: worst(v[:n]) / target for k, v in fixed.items()}
         fixed_at_n["fibonacci(n)"] = worst(cov.fibonacci_sphere(n)) / target
         per_count[n] = {
@@ -267,7 +267,7 @@ def main() -> None:
     for n, row in per_count.items():
         print(f"  {n:2d}: {row}")
     print(
-        "guided (named) at least as good as the best fixed design at every count 12-26:",
+        "guided (named) at least as good as the best fixed design at every count 12-26 (the fit needs >= 12):",
         every_count,
     )
     print("mean turn per pose until the reference, degrees:", turn)

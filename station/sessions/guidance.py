@@ -36,6 +36,10 @@ _AXES = ("X", "Y", "Z")
 #: the offline detector's default minimum of static intervals (warm-up included):
 #: station.calibration.static_detection.DetectorConfig.min_intervals
 DETECTOR_MIN_INTERVALS = 12
+#: the first poses of a guided plan over named candidates are planned as one set of
+#: this many (coverage.plan_design), then one at a time: 14 reaches the reference of
+#: bench_guidance.py in the fewest poses while beating every fixed design at each count
+PLAN_HORIZON = 14
 #: seconds a pose costs besides the turn for a person: ~1 s to react, ~0.8 s until
 #: stillness is seen, the hold (measured with drivers.simulated.operator; bench_guidance.py)
 POSE_OVERHEAD_S = 1.8
@@ -160,7 +164,7 @@ class Guide:
             target_std=self._target_vec(),
             turn_rate_deg_s=self.plan.turn_rate_deg_s,
             pose_overhead_s=self._pose_overhead_s(),
-            horizon=self.min_poses if self.plan.candidates else None,
+            horizon=max(self.min_poses, PLAN_HORIZON) if self.plan.candidates else None,
         )
         sep = self.plan.min_separation_deg
         if self.plan.candidates:
