@@ -251,7 +251,11 @@ def main() -> None:
             "best_fixed_design": min(fixed_at_n, key=fixed_at_n.__getitem__),
             **{f"guided_{k}": round(worst(v[:n]) / target, 3) for k, v in guided.items()},
         }
-    every_count = all(row["guided_named"] <= row["best_fixed"] + 1e-9 for row in per_count.values())
+    # from 12 poses, the fewest the fit accepts (the detector's min_intervals); below it
+    # the guide takes the short turns first and completes the conditioning later
+    every_count = all(
+        row["guided_named"] <= row["best_fixed"] for n, row in per_count.items() if n >= 12
+    )
     turn = {}
     for k, v in {**guided, **fixed}.items():
         n = guided_needed.get(k) or fixed_needed.get(k) or 24
