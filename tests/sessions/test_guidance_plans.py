@@ -165,9 +165,12 @@ def test_guided_beats_fixed_and_random_designs():
     fib_need = next(n for n in range(9, 60) if _worst(cov.fibonacci_sphere(n)) <= ref)
     ico_need = next(n for n in range(9, 60) if _worst(np.vstack([ico] * 5)[:n]) <= ref)
     assert need <= min(fib_need, ico_need)
-    assert _worst(seq[:12]) <= _worst(ico)
-    box = np.array([t.gravity for t in named[:18]])
-    assert _worst(seq[:18]) <= _worst(box)
+    # at least as good as every fixed design of the same count, from the fit's minimum (12)
+    box = np.array([t.gravity for t in named])
+    fixed = {12: [ico], 18: [box[:18]], 24: [np.vstack([ico, ico])], 26: [box]}
+    for n in range(12, 27):
+        designs = [cov.fibonacci_sphere(n), *fixed.get(n, [])]
+        assert _worst(seq[:n]) <= min(_worst(d) for d in designs), n
     turns = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", seq[1:], seq[:-1]), -1, 1)))
     assert turns[: need - 1].mean() < 80.0  # shorter turns than information alone (~90°)
 
