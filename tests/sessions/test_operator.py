@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from session_helpers import run_to_review
@@ -11,6 +13,7 @@ from drivers.sim import SimDriver
 from drivers.simulated.device import OperatorConfig, SimulatedDevice
 from drivers.simulated.operator import HumanConfig, HumanOperator
 from station.sessions import CreateSession
+from station.sessions.plans import box_poses
 
 pytestmark = pytest.mark.timeout(120)
 RATE = 200.0
@@ -103,3 +106,36 @@ def test_session_with_a_human_on_named_box_poses(make_manager):
     # because at 40x a loaded machine's session lags the device clock
     assert 4.9 < np.median(per_pose) < 15.0
     assert all(e["turn_deg"] <= 61.0 for e in log)  # nearest open box pose: short turns
+
+
+def test_adaptive_plan_stops_at_its_target_and_the_fit_meets_it(make_manager, tmp_path):
+    """A guided plan with target_std: the session fits as soon as the guide predicts
+    the target (Guide.complete), with named poses prompted by name, and the fit's own
+    1σ then meets the target (the prediction counts only the hold, so it is cautious).
+    Prompts by name need the session to call Guide.prompt (the lead's wiring)."""
+    src = (Path(__file__).resolve().parents[2] / "configs" / "plans" / "guided.toml").read_text()
+    text = "\n".join(
+        "target_std = { misalignment = 1.2e-4, scale = 1e-4, bias = 6e-4 }"
+        if line.startswith("target_std")
+        else line
+        for line in src.splitlines()
+    )
+    (tmp_path / "quick.toml").write_text(text.replace('name = "guided"', 'name = "quick"'))
+    m = make_manager(plans_dir=tmp_path)
+    s = run_to_review(
+        m,
+        CreateSession(device="sim:?operator=human&speed=40&seed=5", plan="quick", warmup_s=5),
+        timeout=90,
+    )
+    snap = s.snapshot()
+    done = snap["progress"]["poses_done"]
+    assert 12 <= done < 20  # not the 24 of a fixed count, not the plan's limit
+    targets = [e["target"] for e in s.events.history() if e["type"] == "prompt" and e["target"]]
+    box = np.array([t.gravity for t in box_poses()])
+    assert len(targets) >= done - 1
+    # every prompt is a named box pose (targets are rounded to 1e-6 in events)
+    assert (np.max(np.array(targets) @ box.T, axis=1) > 1 - 1e-5).all()
+    std = s.result()["accelerometer"]["std"]
+    assert max(std["misalignment"]) <= 1.2e-4
+    assert max(std["scale"]) <= 1e-4
+    assert max(std["bias"]) <= 6e-4
