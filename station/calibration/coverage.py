@@ -20,9 +20,13 @@ pose adds ``n / sigma^2 * J^T J`` to the Fisher information.
 * :func:`coverage` — D-efficiency of the poses so far against a uniform sphere
   (1.0 = as informative per pose as poses spread evenly over the sphere; 0 with
   fewer than 9 poses or all poses in one plane) and the least determined parameter.
-* :func:`next_best_direction` — the candidate gravity direction that most
-  reduces the largest (prior-normalised) parameter uncertainty, with gyro
-  excitation as the tie-breaker.
+* :func:`choose_next` / :func:`next_best_direction` — the candidate gravity
+  direction to prompt next (soft-worst 1σ + D-optimal increment, optionally per
+  second of the operator's turn, the first poses planned as a set by
+  :func:`plan_design`), ties decided by :func:`pick_deterministic`.
+* :func:`predicted_std`, :func:`group_std`, :func:`hold_time_needed`,
+  :func:`warmup_time_needed` — stop when good enough; holds and warm-up sized
+  by the measured noise.
 """
 
 from __future__ import annotations
@@ -527,18 +531,6 @@ def rotation_vectors(path: np.ndarray) -> np.ndarray:
     sin = np.linalg.norm(axis, axis=1)
     ang = np.arctan2(sin, np.einsum("ij,ij->i", a, b))
     return axis / np.where(sin > 1e-12, sin, 1.0)[:, None] * ang[:, None]
-
-
-def _most_gyro_excitation(dirs: np.ndarray, current: np.ndarray, cand: np.ndarray) -> int:
-    rv = rotation_vectors(dirs)
-    base = rv.T @ rv
-    cur = _unit_rows(current)[0]
-    axis = np.cross(np.broadcast_to(cur, cand.shape), cand)
-    sin = np.linalg.norm(axis, axis=1)
-    ang = np.arctan2(sin, cand @ cur)
-    v = axis / np.where(sin > 1e-12, sin, 1.0)[:, None] * ang[:, None]
-    mats = base[None, :, :] + v[:, :, None] * v[:, None, :]
-    return int(np.argmax(np.linalg.eigvalsh(mats)[:, 0]))
 
 
 # ------------------------------------------------------------------ stop when good enough
