@@ -171,3 +171,24 @@ def test_ties_go_to_the_lowest_index():
     assert cov.pick_deterministic(np.array([1.0, 1.0 + 1e-13, 0.5 + 1e-3, 0.5])) == 3
     assert cov.pick_deterministic(np.array([0.5 + 1e-13, 0.5, 2.0])) == 0
     assert cov.pick_deterministic(np.array([1.0, 1.0]), np.array([3.0, 2.0])) == 1
+
+
+def test_planned_choice_does_not_flip_with_rounding():
+    """The same with the first poses planned as a set (plan_design's exchanges)."""
+    rng = np.random.default_rng(11)
+    nat = _natural26()
+    for _ in range(40):
+        m = int(rng.integers(1, 13))
+        dirs = nat[rng.choice(len(nat), size=m, replace=False)]
+        if m > 3 and rng.random() < 0.5:  # an operator who missed a planned pose
+            dirs[-1] = dirs[-1] + rng.normal(size=3) * 0.2
+        kwargs = dict(horizon=14, turn_rate_deg_s=90.0)
+        base = cov.choose_next(dirs, nat, **kwargs)
+        got = cov.choose_next(
+            dirs + rng.normal(size=dirs.shape) * 1e-12,
+            nat + rng.normal(size=nat.shape) * 1e-12,
+            **kwargs,
+        )
+        assert got == base
+    plan = cov.plan_design(nat[:1], nat, 14)
+    assert len(set(plan.tolist())) == 13 and 0 not in plan
