@@ -19,6 +19,9 @@ Device string options (all optional)::
   ``thermal_rate`` °C/min to ``thermal_to``) or ``selfheat`` (exponential approach,
   ``thermal_tau`` s): the temperature channel follows it and the offsets (and accel
   scale) follow known curves plus drift; truth in ``driver.thermal.truth``.
+* ``operator=human``: a person following the prompts instead (drivers/simulated/operator.py:
+  ``react`` 1 s, ``turn_rate`` 90 °/s peak, ``miss`` 0°, ``tremor`` 0.02°, ``start=level``);
+  starts level and holds until prompted (no scripted poses, no fixed warm-up).
 * fault injection: ``unplug_after`` device seconds (``replug_s`` wall s until it can be
   opened again: a cable pulled and put back); ``refuse`` (writes of these
   parameters are refused with a reason); ``mismatch`` (the device stores a
@@ -209,13 +212,19 @@ class SimDriver(Driver):
         self._known_correction = self.firmware.correction
         self._known = [fw.correction for fw in self.firmwares]
         self.thermal = None  # ThermalModel with thermal=ramp|selfheat (set at build)
+        self._operator = None  # drivers.simulated.operator.HumanOperator with operator=human
 
     # ---------------------------------------------------------------- lifecycle
     def _build_device(self, rate_hz: float) -> None:
         from drivers.simulated.device import OperatorConfig, SimulatedDevice
+        from drivers.simulated.operator import operator_from_options
         from drivers.simulated.physics import NoiseModel
 
         o = self.spec
+        try:
+            self._operator = operator_from_options(o.options, self.seed)
+        except ValueError as exc:
+            raise BadDeviceString(f"{exc} in {o.text!r}", hint="e.g. sim:?operator=human") from None
         hold = o.opt_float("hold", 5.5)
         move = o.opt_float("move", 2.0)
         noise = o.opt_float("noise", 1.0)
@@ -223,7 +232,7 @@ class SimDriver(Driver):
             warmup_s=o.opt_float("warmup", 35.0),
             hold_s=(hold, hold * 1.1),
             move_s=(move * 0.8, move * 1.2),
-            scripted=o.opt_int("scripted", 1) != 0,
+            scripted=o.opt_int("scripted", 1) != 0 and self._operator is None,
             repeat=max(0, o.opt_int("repeat", 0)),
         )
         self._device = SimulatedDevice(
@@ -233,6 +242,8 @@ class SimDriver(Driver):
             noise=NoiseModel(acc_std=0.01 * noise, gyro_std=0.002 * noise),
             operator=operator,
         )
+        if self._operator is not None:
+            self._operator.attach(self._device)
         self.rate_hz = rate_hz
         # thermal=ramp|selfheat: a temperature channel and offsets that follow it (truth:
         # self.thermal.truth); see drivers/simulated/thermal.py ThermalModel.from_options
@@ -338,6 +349,8 @@ class SimDriver(Driver):
             else:
                 next_wall = time.monotonic()  # fell behind: do not try to catch up in bursts
             with self._lock:
+                if self._operator is not None:
+                    self._operator.tick(dev)
                 s = dev.due_samples()
                 t = s["t"]
                 if self.thermal is not None:
@@ -423,4 +436,7 @@ class SimDriver(Driver):
         return self.firmwares[imu].convention
 
     def follow_prompt(self, target_gravity: np.ndarray | None) -> None:
-        self.device.request_pose(target_gravity)
+        if self._operator is not None:
+            self._operator.prompt(self.device, target_gravity)
+        else:
+            self.device.request_pose(target_gravity)
