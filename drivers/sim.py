@@ -18,6 +18,12 @@ Device string options (all optional)::
   opened again: a cable pulled and put back); ``refuse`` (writes of these
   parameters are refused with a reason); ``mismatch`` (the device stores a
   different value than written); ``silent`` (writes get no answer: DeviceTimeout).
+* fixture: ``fixture=NAME`` mounts the device in the simulated fixture NAME
+  (:mod:`drivers.simulated.fixture`; every device naming it shares its motion),
+  ``mount=w,x,y,z`` the slot's rotation body → fixture (scalar-first quaternion,
+  default identity); the first device creates the fixture with its ``speed``,
+  ``pace`` (robot | human), ``follow`` (prompt | command) and ``move``.
+  ``warmup``, ``hold``, ``scripted`` and ``repeat`` do not apply: the fixture moves.
 
 The firmware stores the *full* model (:class:`StationConvention`) and streams
 output corrected with its current parameters; the driver un-applies them
@@ -210,6 +216,9 @@ class SimDriver(Driver):
         from drivers.simulated.physics import NoiseModel
 
         o = self.spec
+        if o.opt("fixture"):
+            self._build_mounted(rate_hz)
+            return
         hold = o.opt_float("hold", 5.5)
         move = o.opt_float("move", 2.0)
         noise = o.opt_float("noise", 1.0)
@@ -229,6 +238,42 @@ class SimDriver(Driver):
         )
         self.rate_hz = rate_hz
         self._build_extra_imus(rate_hz, NoiseModel(acc_std=0.01 * noise, gyro_std=0.002 * noise))
+
+    def _build_mounted(self, rate_hz: float) -> None:
+        """The device sits in a slot of a simulated fixture (module docstring)."""
+        from drivers.simulated.fixture import MountedDevice, get_fixture, quat_to_rotation
+        from drivers.simulated.physics import NoiseModel
+
+        o = self.spec
+        name = str(o.opt("fixture"))
+        try:
+            parts = [float(x) for x in (o.opt("mount") or "1,0,0,0").split(",")]
+            mount = quat_to_rotation(parts)
+        except ValueError:
+            raise BadDeviceString(
+                f"mount={o.opt('mount')!r} in {o.text!r} is not a quaternion w,x,y,z",
+                hint="e.g. mount=1,0,0,0 (upright) or mount=0,1,0,0 (upside down about x)",
+            ) from None
+        try:
+            fixture = get_fixture(
+                name,
+                speed=self.speed,
+                pace=o.opt("pace") or "robot",
+                follow=o.opt("follow") or "prompt",
+                move_s=o.opt_float("move", 2.0),
+                seed=o.opt_int("fixture_seed", 0),
+            )
+        except ValueError as exc:
+            raise BadDeviceString(
+                f"fixture {name!r}: {exc}",
+                hint="every device of a fixture runs at its speed; pace is robot or human, "
+                "follow is prompt or command",
+            ) from None
+        noise = o.opt_float("noise", 1.0)
+        model = NoiseModel(acc_std=0.01 * noise, gyro_std=0.002 * noise)
+        self._device = MountedDevice(fixture, mount, seed=self.seed, rate_hz=rate_hz, noise=model)
+        self.rate_hz = rate_hz
+        self._build_extra_imus(rate_hz, model)
 
     def _build_extra_imus(self, rate_hz: float, noise_model) -> None:
         """IMUs 1.. of a board: the same motion as IMU 0, their own errors and noise."""

@@ -74,6 +74,16 @@ class PoseSequencer:
         self.prompt_text = ""
         self._last_reject_wall = -math.inf
         self.finished = False
+        #: fixture runs: listener keys that must join (or leave) before collecting starts
+        self._expected: set[str] = set()
+        self._left: set[str] = set()
+        #: gated (a robot's run): a pose is decided only after :meth:`arm` ("at pose")
+        self.gated = False
+        self._armed = False
+        #: the gravity (sequence frame) the current prompt's target is reached from
+        self.prompt_from: np.ndarray | None = None
+        #: decisions so far (accepted + rejected): lets a waiter see that one happened
+        self.decisions = 0
 
     # ----------------------------------------------------------- membership
     def join(self, listener_key: str, listener: Listener, pid: str, rotation: Any = None) -> None:
@@ -84,9 +94,34 @@ class PoseSequencer:
             entry = self._listeners.setdefault(listener_key, _Listener(listener_key, listener))
             entry.pids.add(pid)
 
+    def listen(self, listener_key: str, listener: Listener) -> None:
+        """Hear poses and prompts without being a participant (a fixture run)."""
+        with self._lock:
+            self._listeners.setdefault(listener_key, _Listener(listener_key, listener))
+
+    def expect(self, listener_keys: Any) -> None:
+        """Collecting starts only once every one of ``listener_keys`` has joined (and
+        warmed up) or left: a fast device must not start the sequence without the others."""
+        with self._lock:
+            self._expected |= set(listener_keys)
+
+    def arm(self) -> None:
+        """Gated runs: the robot says it is at the prompted pose; decide on the next
+        still runs that hold long enough (runs under way count from their start)."""
+        with self._lock:
+            self._armed = True
+            if self.collecting and not self.finished:
+                active = self._active()
+                runs = [p.run for p in active]
+                if active and not any(
+                    r is None or r.evaluated or r.duration < self.plan.hold_s for r in runs
+                ):
+                    self._evaluate(active)
+
     def leave(self, listener_key: str) -> None:
         """A session failed or ended: its participants no longer hold the others up."""
         with self._lock:
+            self._left.add(listener_key)
             entry = self._listeners.pop(listener_key, None)
             if entry is None:
                 return
@@ -113,6 +148,8 @@ class PoseSequencer:
     def _maybe_start(self) -> None:
         if self.collecting:
             return
+        if any(k not in self._listeners and k not in self._left for k in self._expected):
+            return  # a device of the fixture has not connected yet
         active = self._active()
         if not active or any(p.warm is None for p in active):
             return
@@ -165,6 +202,8 @@ class PoseSequencer:
             part.run = run
             if not self.collecting or self.finished:
                 return
+            if self.gated and not self._armed:
+                return
             active = self._active()
             runs = [p.run for p in active]
             if any(r is None or r.evaluated or r.duration < self.plan.hold_s for r in runs):
@@ -174,6 +213,8 @@ class PoseSequencer:
     def moved_early(self, pid: str, held_s: float) -> None:
         """``pid``'s run ended after ``held_s`` still but before the pose was accepted."""
         with self._lock:
+            if self.gated and not self._armed:
+                return  # a robot on its way: it has not said it is at the pose
             now = time.monotonic()
             if now - self._last_reject_wall < REJECT_REPEAT_S:
                 return
@@ -185,6 +226,7 @@ class PoseSequencer:
             )
 
     def _evaluate(self, active: list[_Participant]) -> None:
+        self._armed = False  # one decision per "at pose"
         runs = {p.pid: p.run for p in active}
         for r in runs.values():
             r.evaluated = True  # type: ignore[union-attr]
@@ -232,6 +274,7 @@ class PoseSequencer:
             self._prompt("All poses done: keep the device still while the station fits", None)
 
     def _append(self, pose: dict[str, Any], runs: dict[str, StillRun]) -> None:
+        self.decisions += 1
         self.poses.append(pose)
         self._dirs = np.vstack([self._dirs, pose["gravity"]])
         for entry in list(self._listeners.values()):
@@ -239,6 +282,7 @@ class PoseSequencer:
             entry.target.on_pose_accepted(pose, mine)
 
     def _reject(self, reason: str, text: str) -> None:
+        self.decisions += 1
         for entry in list(self._listeners.values()):
             entry.target.on_pose_rejected(reason, text)
 
@@ -251,10 +295,28 @@ class PoseSequencer:
         self._prompt(pose_prompt(target, done, self.guide.poses_needed), target)
 
     def _prompt(self, text: str, target: np.ndarray | None) -> None:
+        self.prompt_from = self._dirs[-1].copy() if len(self._dirs) else None
         self.prompt_text = text
         self.prompt_target = None if target is None else np.asarray(target, float)
         for entry in list(self._listeners.values()):
             entry.target.on_prompt(text, self.prompt_target)
+
+    def prompt_rotation(self, target: Any) -> dict[str, Any] | None:
+        """The fixture's motion to ``target`` (sequence frame) from the last accepted pose
+        (:func:`station.sessions.quaternions.rotation_between`, with ``from`` and ``to``)."""
+        from station.sessions.quaternions import rotation_between
+
+        with self._lock:
+            start = self.prompt_from
+            if start is None and len(self._dirs):
+                start = self._dirs[-1]
+        if start is None or target is None:
+            return None
+        rot = rotation_between(start, target)
+        rot["from"] = [round(float(x), 6) for x in start]
+        rot["to"] = [round(float(x), 6) for x in np.asarray(target, float)]
+        rot["frame"] = "fixture"
+        return rot
 
     def finish(self) -> None:
         """Stop collecting now (finish requested)."""

@@ -285,6 +285,9 @@ class Session:
     def set_prompt(self, text: str, target: np.ndarray | None, **extra: Any) -> None:
         """Prompt the operator; ``target`` is in the sequence's frame (vehicle / fixture)."""
         tgt = None if target is None else [round(float(x), 6) for x in target]
+        if target is not None and self.cfg.run_id is not None and "rotation" not in extra:
+            # a fixture run: the motion from the current pose, for a robot (quaternions.py)
+            extra["rotation"] = self.sequencer.prompt_rotation(target)
         prompt = {"text": text, "target": tgt, **extra}
         with self.lock:
             self.prompt = prompt
