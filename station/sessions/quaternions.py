@@ -119,10 +119,14 @@ def parse_rotation(value: Any, where: str) -> np.ndarray:
             return quat_to_matrix(arr)
         except ValueError:
             pass
-    elif arr.shape == (3, 3) and np.all(np.isfinite(arr)):
-        if np.allclose(arr @ arr.T, np.eye(3), atol=1e-4) and np.linalg.det(arr) > 0:
-            u, _, vt = np.linalg.svd(arr)  # re-orthonormalise rounded matrices
-            return u @ vt
+    elif (
+        arr.shape == (3, 3)
+        and np.all(np.isfinite(arr))
+        and np.allclose(arr @ arr.T, np.eye(3), atol=1e-4)
+        and np.linalg.det(arr) > 0
+    ):
+        u, _, vt = np.linalg.svd(arr)  # re-orthonormalise rounded matrices
+        return u @ vt
     raise BadRequest(
         f"{where} must be a rotation: a quaternion [w, x, y, z] (scalar first) "
         f"or a 3×3 rotation matrix, not {value!r}",
