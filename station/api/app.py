@@ -21,6 +21,7 @@ from station import __version__
 from station.api.errors import ErrorBody, install_error_handlers
 from station.api.metrics import StationMetrics, TimingMiddleware
 from station.api.routes_records import router as records_router
+from station.api.routes_runs import router as runs_router
 from station.api.routes_sessions import router as sessions_router
 from station.api.security import RequestGuard
 from station.api.services import Services
@@ -102,6 +103,7 @@ def create_app(
     install_error_handlers(app)
     app.include_router(sessions_router)
     app.include_router(records_router)
+    app.include_router(runs_router)
     _mount_web(app, Path(settings.web_dir))
     _use_error_body_in_openapi(app)
     # outermost last: timing sees everything, the guard runs before any handler

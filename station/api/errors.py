@@ -26,6 +26,7 @@ log = logging.getLogger("station.api")
 #: error code → HTTP status
 STATUS_BY_CODE: dict[str, int] = {
     "session_not_found": 404,
+    "run_not_found": 404,
     "not_found": 404,
     "calibration_not_found": 404,
     "recording_not_found": 404,

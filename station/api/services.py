@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import inspect
 import logging
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ from station.settings import Settings
 from station.storage import Store
 
 log = logging.getLogger("station.api")
+_RUNS_LOCK = threading.Lock()  # one RunManager per Services, however many requests race
 
 
 def _not_found_types() -> tuple[type[BaseException], ...]:
@@ -139,6 +141,17 @@ class Services:
 
     def require_manager(self) -> Any:
         return self.manager
+
+    @property
+    def runs(self) -> Any:
+        """The fixture runs (station.sessions.runs.RunManager) on the session manager."""
+        with _RUNS_LOCK:
+            runs = getattr(self, "_runs", None)
+            if runs is None:
+                from station.sessions.runs import RunManager
+
+                runs = self._runs = RunManager(self.manager)
+            return runs
 
     def require_store(self) -> Store:
         if self.store is None:

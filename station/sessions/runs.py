@@ -316,29 +316,41 @@ class FixtureRun:
         "accepted" | "rejected" | "pending", "reason", "text", "pose", "prompt"
         (the current prompt, the next one after an acceptance), "run" (state)}``.
         Raises InvalidState once the sequence is over."""
-        if self.state not in ("starting", "collecting"):
-            raise InvalidState("report a pose for a run", self.state, ("starting", "collecting"))
         timeout_s = min(max(0.0, float(timeout_s)), MAX_WAIT_S)
+        # our lock is taken inside the sequencer's (listener calls): never hold it while
+        # calling the sequencer (arm, progress), or the two threads deadlock
         with self._cond:
             if prompt is not None:
                 for entry in reversed(self.decisions):
                     if entry["prompt"] == prompt and entry["result"] == "accepted":
-                        return self._answer(entry)
+                        found = entry
+                        break
+                else:
+                    found = None
+            else:
+                found = None
             seen = len(self.decisions)
-            # the log is trimmed to its last 200: count from the newest entry
-            seen_last = self.decisions[-1] if self.decisions else None
-        self.sequencer.arm()  # outside our lock: the sequencer calls us with its lock held
+            seen_last = self.decisions[-1] if self.decisions else None  # the log is trimmed
+        if found is not None:
+            return self._answer(found)  # that prompt's pose was accepted: say so again
+        if self.state not in ("starting", "collecting") or self.sequencer.complete():
+            raise InvalidState("report a pose for a run", self.state, ("starting", "collecting"))
+        self.sequencer.arm()
         deadline = time.monotonic() + timeout_s
+        decided = None
         with self._cond:
             while True:
                 fresh = self._after(seen_last, seen)
                 fresh = [e for e in fresh if e["result"] in ("accepted", "rejected")]
                 if fresh:
-                    return self._answer(fresh[0])
+                    decided = fresh[0]
+                    break
                 left = deadline - time.monotonic()
                 if left <= 0 or self.state not in ("starting", "collecting"):
                     break
                 self._cond.wait(min(left, 0.5))
+        if decided is not None:
+            return self._answer(decided)
         return self._answer(
             {
                 "result": "pending",
@@ -357,13 +369,17 @@ class FixtureRun:
         return self.decisions[seen:]
 
     def _answer(self, entry: dict[str, Any]) -> dict[str, Any]:
+        """The at-pose answer (call without our lock: progress takes the sequencer's)."""
+        progress = self.sequencer.progress()
+        with self._cond:
+            prompt = dict(self.prompt)
         return {
             "result": entry["result"],
             "reason": entry.get("reason"),
             "text": entry.get("text", ""),
             "pose": entry.get("pose"),
-            "prompt": dict(self.prompt),
-            "progress": self.sequencer.progress(),
+            "prompt": prompt,
+            "progress": progress,
             "run": self.state,
         }
 
