@@ -84,9 +84,8 @@ def test_bad_operator_options_are_refused():
         "sim:?operator=human&react=fast",
         "sim:?operator=human&miss=-1",
     ):
-        drv = SimDriver(parse_device_string(text))
-        with pytest.raises(BadDeviceString):
-            drv.open()
+        with pytest.raises(BadDeviceString):  # at parse (drivers/options.py) or at open
+            SimDriver(parse_device_string(text)).open()
 
 
 def test_session_with_a_human_on_named_box_poses(make_manager):
