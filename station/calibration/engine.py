@@ -34,6 +34,14 @@ Progress = Callable[[str, float], None]
 GYRO_BIAS_OPTIONS = ("pooled", "interpolated", "auto")
 #: the gyro_bias_drift flag fires above this reduced χ² of the still poses' rates
 DRIFT_CHI2_FLAG = 9.0
+#: fewest static intervals (the initial still period included) the engine fits: 9 give
+#: the 9 accelerometer parameters and 8 motions for the 12 gyro ones; below
+#: quality.RECOMMENDED_POSES the fit says so (few_poses) and its std is honest
+MIN_INTERVALS = 9
+
+
+def _default_detector() -> DetectorConfig:
+    return DetectorConfig(min_intervals=MIN_INTERVALS)
 
 
 @dataclass(frozen=True)
@@ -64,7 +72,7 @@ class FitOptions:
     refine_gyro_bias: bool = True
     robust: bool = True
     outlier_sigma: float = 5.0
-    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    detector: DetectorConfig = field(default_factory=_default_detector)
     gyro_bias: str = "pooled"
 
     def __post_init__(self) -> None:
@@ -112,6 +120,15 @@ class CalibrationResult:
     #: plus ``pose``: the index in ``poses`` of each used interval)
     gyro_bias_model: str = "pooled"
     gyro_bias_series: dict | None = None
+    #: the models the fit used: the requested ones, or smaller ones when the poses
+    #: cannot determine a parameter group (``held`` says which and why)
+    accel_model_used: str = ""
+    gyro_model_used: str = ""
+    held: list[dict] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.accel_model_used = self.accel_model_used or self.options.accel_model
+        self.gyro_model_used = self.gyro_model_used or self.options.gyro_model
 
     @property
     def accel_matrix(self) -> np.ndarray:
@@ -181,7 +198,8 @@ class CalibrationResult:
                     "bias": sa[6:9].tolist(),
                 },
                 "residual_rms": float(self.accel_residual_rms),
-                "model": self.options.accel_model,
+                "model": self.accel_model_used,
+                "model_requested": self.options.accel_model,
             },
             "gyroscope": {
                 "misalignment": g[0:6].tolist(),
@@ -195,10 +213,20 @@ class CalibrationResult:
                     "bias": sg[9:12].tolist(),
                 },
                 "residual_rms": float(self.gyro_residual_rms),
-                "model": self.options.gyro_model,
+                "model": self.gyro_model_used,
+                "model_requested": self.options.gyro_model,
                 "bias_model": self.gyro_bias_model,
                 "bias_model_requested": self.options.gyro_bias,
                 **self._gyro_bias_extras(),
+            },
+            "model_used": {
+                "accelerometer": self.accel_model_used,
+                "gyroscope": self.gyro_model_used,
+                "requested": {
+                    "accelerometer": self.options.accel_model,
+                    "gyroscope": self.options.gyro_model,
+                },
+                "held": self.held,
             },
             "timings_s": {k: float(v) for k, v in self.timings.items()},
             "quality": {"flags": self.flags, **self.details.get("quality", {})},
@@ -335,13 +363,20 @@ def calibrate(
     report("accelerometer", 0.0)
     st = sums.stats(si.starts, si.ends)  # O(intervals), from the detector's prefix sums
     theta0 = si.accel_theta.copy() if si.accel_theta is not None else None
-    af = accel_fit.fit_accel(
-        st,
-        gravity,
-        theta0=theta0,
-        model=opts.accel_model,
-        robust=opts.robust,
-        outlier_sigma=opts.outlier_sigma,
+
+    def fit_accel_stage(model: str) -> accel_fit.AccelFit:
+        return accel_fit.fit_accel(
+            st,
+            gravity,
+            theta0=None if theta0 is None else theta0.copy(),
+            model=model,
+            robust=opts.robust,
+            outlier_sigma=opts.outlier_sigma,
+        )
+
+    held: list[dict] = []
+    af, accel_model_used = _fit_accel_observable(
+        fit_accel_stage, opts.accel_model, st, gravity, held, flags
     )
     th_a = af.theta
     a_unit, a_nominal = units.accel_units(th_a[3:6])
@@ -380,11 +415,12 @@ def calibrate(
     mo = gyro_fit.build_motions(t, gyro, si.starts, si.ends, used)
     s0 = units.snap_gyro_scale(gyro_fit.initial_scale(mo, u, bias0))
     th_g0 = np.concatenate([np.zeros(6), np.full(3, s0), bias0])
-    g_model = opts.gyro_model
-    fit_model = "scale_bias" if g_model == "bias" else g_model
     dt = 1.0 / rate
 
-    def fit_gyro_stage(bias_model: str) -> tuple[gyro_fit.GyroFit, str, float | None]:
+    def fit_gyro_stage(
+        bias_model: str, g_model: str = opts.gyro_model
+    ) -> tuple[gyro_fit.GyroFit, str, float | None]:
+        fit_model = "scale_bias" if g_model == "bias" else g_model
         gf = gyro_fit.fit_gyro(
             mo, u, sigma_u, th_g0, bias_std, raw_std, model=fit_model,
             refine_bias=opts.refine_gyro_bias, robust=opts.robust,
@@ -416,6 +452,11 @@ def calibrate(
         if auto_chi2 > DRIFT_CHI2_FLAG:
             gf, g_unit, g_nominal = fit_gyro_stage("interpolated")
             g_noise = None
+    gf, g_unit, g_nominal, gyro_model_used, reduced = _fit_gyro_observable(
+        fit_gyro_stage, gf, g_unit, g_nominal, opts.gyro_model, held, flags
+    )
+    if reduced:
+        g_noise = None  # the noise report is of the calibrated gyro: recompute
     th_g = gf.theta
     gyro_rms = float(np.sqrt(np.mean(gf.angle[~gf.outlier] ** 2)))
     t_gyro = time.perf_counter()
@@ -495,6 +536,9 @@ def calibrate(
             "gyroscope_scale_per_unit": float(np.mean(th_g[6:9])),
         },
         timings=timings,
+        accel_model_used=accel_model_used,
+        gyro_model_used=gyro_model_used,
+        held=held,
         gyro_bias_model=gf.bias_model,
         gyro_bias_series=(
             None
@@ -522,6 +566,210 @@ def calibrate(
             },
         },
     )
+
+
+# -------------------------------------------------------------- observability
+def _gravity_dirs(af: accel_fit.AccelFit, st: accel_fit.IntervalStats) -> np.ndarray:
+    """Unit gravity direction (K, 3) of the poses the accel fit used, body frame."""
+    r = (st.mean[~af.outlier] + af.theta[6:9]) @ accel_matrix(af.theta).T
+    return r / np.linalg.norm(r, axis=1, keepdims=True)
+
+
+def _fit_accel_observable(
+    fit: Callable[[str], accel_fit.AccelFit],
+    model: str,
+    st: accel_fit.IntervalStats,
+    gravity: float,
+    held: list[dict],
+    flags: list[dict],
+) -> tuple[accel_fit.AccelFit, str]:
+    """Fit the largest accelerometer model the poses determine (quality module,
+    "observability"): the requested one; with misalignment held at 0 when the
+    poses do not determine it (a warning flag and a ``held`` entry say so); a
+    :class:`quality.PoseCoverageError` when not even the per-axis scales and biases
+    are determined, naming the axis directions no pose had near vertical."""
+    af = fit(model)
+    nat = quality.accel_natural_std(af.theta, af.std, gravity)
+    weak = quality.undetermined(nat, af.free, 3, quality.SPREAD_ACCEL_BIAS_G)
+    if weak and model == "full":
+        u = _gravity_dirs(af, st)
+        mis = weak.get("misalignment", [])
+        reduced = fit("scale_bias")
+        weak2 = quality.undetermined(
+            quality.accel_natural_std(reduced.theta, reduced.std, gravity),
+            reduced.free, 3, quality.SPREAD_ACCEL_BIAS_G,
+        )  # fmt: skip
+        if not weak2:
+            names = [quality.ACCEL_MISALIGNMENT_NAMES[i] for i in (mis or [0, 1, 2])]
+            stds = ", ".join(
+                f"{n} {quality.fmt_std(nat[i], 'misalignment')}"
+                for n, i in zip(names, mis or [0, 1, 2], strict=True)
+            )
+            if quality.near_faces(u):
+                why = "every pose is near one of the six faces (an axis vertical), which cannot show misalignment"
+            else:
+                why = "the poses do not tilt those pairs of axes together"
+            need = "; ".join(
+                f"{n}: a pose with {quality.ACCEL_MISALIGNMENT_AXES[n]} both ~45° from vertical"
+                for n in names
+            )
+            held.append(
+                {
+                    "sensor": "accelerometer",
+                    "group": "misalignment",
+                    "parameters": list(quality.ACCEL_MISALIGNMENT_NAMES),
+                    "value": 0.0,
+                    "std_if_fitted": {
+                        n: float(nat[i]) for n, i in zip(names, mis or [0, 1, 2], strict=True)
+                    },
+                    "limit": quality.SPREAD_MISALIGNMENT,
+                    "why": why,
+                }
+            )
+            flags.append(
+                quality.flag(
+                    "accel_model_reduced",
+                    "warning",
+                    f"the poses determine the accelerometer misalignment only to {stds} "
+                    f"(1σ; more than the ±{math.degrees(quality.SPREAD_MISALIGNMENT):.2g}° "
+                    f"a sensor's misalignment typically is): {why}. Fitted scale and bias "
+                    "only, misalignment held at 0 (model scale_bias). To determine it, add "
+                    f"poses tilted between the axes ({need})",
+                )
+            )
+            return reduced, "scale_bias"
+        if not (weak.get("scale") or weak.get("bias")):
+            # only the smaller model shows them: report its numbers (the directions
+            # stay the requested model's: a degenerate smaller fit can distort them)
+            weak = weak2
+            nat = quality.accel_natural_std(reduced.theta, reduced.std, gravity)
+    if weak.get("scale") or weak.get("bias"):
+        u = _gravity_dirs(af, st)  # the requested model's fit
+        idx = weak.get("scale", []) + weak.get("bias", [])
+        axes = sorted({i % 3 for i in idx})
+        missing = quality.missing_axes(u, axes)
+        cover = quality.pose_axis_coverage(u)
+        params = ", ".join(
+            f"{quality.ACCEL_NAMES[i]} ({quality.fmt_std(nat[i], 'scale' if i < 6 else 'bias')})"
+            for i in idx
+        )
+        if missing:
+            # u is the still accelerometer's reading: it points up, so +x along u is "x up"
+            where = "; ".join(
+                f"no pose had {m[1]} pointing {'up' if m[0] == '+' else 'down'} "
+                f"(the closest was {cover['xyz'.index(m[1]), '+-'.index(m[0])]:.0f}° from it)"
+                for m in missing
+            )
+            hint = (
+                "hold the device still with "
+                + " and with ".join(
+                    f"its {m[1]} axis pointing {'up' if m[0] == '+' else 'down'}" for m in missing
+                )
+                + " (a few seconds each) besides the poses recorded, and calibrate again"
+            )
+        else:
+            where = "the poses do not spread over enough directions"
+            hint = (
+                "add poses spread over the sphere (each axis pointing up and down) and "
+                "calibrate again"
+            )
+        raise quality.PoseCoverageError(
+            f"the poses cannot determine the accelerometer's {params}: {where}",
+            hint=hint,
+            missing=missing,
+            parameters=[quality.ACCEL_NAMES[i] for i in idx],
+        )
+    return af, model
+
+
+def _fit_gyro_observable(
+    fit: Callable[..., tuple[gyro_fit.GyroFit, str, float | None]],
+    gf: gyro_fit.GyroFit,
+    g_unit: str,
+    g_nominal: float | None,
+    model: str,
+    held: list[dict],
+    flags: list[dict],
+) -> tuple[gyro_fit.GyroFit, str, float | None, str, bool]:
+    """The largest gyroscope model the motions determine: the requested one, then
+    misalignment held at 0 (``scale_bias``), then scale held at the unit's nominal
+    (``bias``, only when the unit is known); an error flag when even that is not
+    possible. Returns (fit, unit, nominal, model used, refitted?)."""
+    names6 = list(quality.GYRO_MISALIGNMENT_NAMES)
+    used, refit = model, False
+
+    def weak_of(g: gyro_fit.GyroFit) -> tuple[dict[str, list[int]], np.ndarray]:
+        nat = quality.gyro_natural_std(g.theta, g.std)
+        free = g.free[g.free < 9] if len(g.free) else g.free
+        return quality.undetermined(nat, free, 6, None), nat
+
+    weak, nat = weak_of(gf)
+    if weak.get("misalignment") and used == "full":
+        mis = weak["misalignment"]
+        stds = ", ".join(f"{names6[i]} {quality.fmt_std(nat[i], 'misalignment')}" for i in mis)
+        gf, g_unit, g_nominal = fit(gf.bias_model, "scale_bias")
+        used, refit = "scale_bias", True
+        held.append(
+            {
+                "sensor": "gyroscope",
+                "group": "misalignment",
+                "parameters": names6,
+                "value": 0.0,
+                "std_if_fitted": {names6[i]: float(nat[i]) for i in mis},
+                "limit": quality.SPREAD_MISALIGNMENT,
+                "why": "the motions between the poses do not turn the device enough about each axis",
+            }
+        )
+        flags.append(
+            quality.flag(
+                "gyro_model_reduced",
+                "warning",
+                f"the motions determine the gyroscope misalignment only to {stds} (1σ; more than "
+                f"the ±{math.degrees(quality.SPREAD_MISALIGNMENT):.2g}° a sensor's misalignment "
+                "typically is): fitted scale and bias only, misalignment held at 0 (model "
+                "scale_bias). To determine it, turn the device about each of its three axes "
+                "between poses, by 90° or more, and add poses",
+            )
+        )
+        weak, nat = weak_of(gf)
+    if weak.get("scale") and used != "bias":
+        sc = weak["scale"]
+        stds = ", ".join(f"s_{'xyz'[i - 6]} {quality.fmt_std(nat[i], 'scale')}" for i in sc)
+        about = ", ".join("xyz"[i - 6] for i in sc)
+        if g_nominal is not None:
+            gf, g_unit, g_nominal = fit(gf.bias_model, "bias")
+            used, refit = "bias", True
+            held.append(
+                {
+                    "sensor": "gyroscope",
+                    "group": "scale",
+                    "parameters": ["s_x", "s_y", "s_z"],
+                    "value": float(g_nominal),
+                    "std_if_fitted": {f"s_{'xyz'[i - 6]}": float(nat[i]) for i in sc},
+                    "limit": quality.SPREAD_SCALE,
+                    "why": f"the motions do not turn the device enough about {about}",
+                }
+            )
+            flags.append(
+                quality.flag(
+                    "gyro_model_reduced",
+                    "warning",
+                    f"the motions determine the gyroscope scale only to {stds} (1σ): the gyro is "
+                    f"left at its nominal scale for {g_unit} without misalignment, bias fitted "
+                    f"(model bias). To calibrate its scale, turn the device about {about} between poses",
+                )
+            )
+        else:
+            flags.append(
+                quality.flag(
+                    "gyro_unobservable",
+                    "error",
+                    f"the motions cannot determine the gyroscope scale ({stds}; 1σ) and the raw "
+                    f"unit ({g_unit}) has no nominal scale to hold it at: turn the device about "
+                    f"{about} (by 90° or more) between poses and record again",
+                )
+            )
+    return gf, g_unit, g_nominal, used, refit
 
 
 def _gyro_drift(
@@ -589,37 +837,6 @@ def _quality_flags(
                 f"{quality.RECOMMENDED_POSES - k_used} more",
             )
         )
-    jn = quality.accel_natural_jacobian(
-        af.jacobian, th_a, float(np.sum(st.n[~af.outlier])), gravity
-    )
-    free_a = af.free
-    bad = quality.unobservable(jn[:, free_a], [quality.ACCEL_NAMES[i] for i in free_a])
-    if bad:
-        out.append(
-            quality.flag(
-                "accel_unobservable",
-                "error",
-                "the poses cannot determine the accelerometer's "
-                + ", ".join(bad)
-                + ": the still orientations do not cover enough directions (e.g. all in one plane); "
-                "add poses with each axis pointing up and down",
-            )
-        )
-    if len(gf.free):
-        dur = float(np.median(gf.motions.durations()))
-        jg = quality.gyro_natural_jacobian(gf.jacobian, th_g, dur)
-        free_g = gf.free[gf.free < 9]  # the bias has a prior: always determined
-        bad_g = quality.unobservable(jg[:, free_g], [quality.GYRO_NAMES[i] for i in free_g])
-        if bad_g:
-            out.append(
-                quality.flag(
-                    "gyro_unobservable",
-                    "error",
-                    "the motions cannot determine the gyroscope's "
-                    + ", ".join(bad_g)
-                    + ": turn the device about all three of its axes between poses",
-                )
-            )
     for name, x in (("accelerometer", accel), ("gyroscope", gyro)):
         for ax, end, count in quality.saturated_axes(x):
             out.append(

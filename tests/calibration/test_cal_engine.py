@@ -105,13 +105,15 @@ def _planar_recording(seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return s["t"][keep] - 0.6, s["accel"][keep], s["gyro"][keep]
 
 
-def test_poses_in_one_plane_are_flagged_unobservable() -> None:
+def test_poses_in_one_plane_are_refused_naming_the_missing_poses() -> None:
+    # nothing useful can be determined (issue 8): a typed refusal, not an error flag
+    from station.calibration.quality import PoseCoverageError
+
     t, a, g = _planar_recording()
-    res = calibrate(t, a, g, gravity=GRAVITY)
-    codes = {f["code"]: f for f in res.flags}
-    assert "accel_unobservable" in codes and codes["accel_unobservable"]["severity"] == "error"
-    assert "scale z" in codes["accel_unobservable"]["message"]
-    assert "gyro_unobservable" in codes  # rotations about z only
+    with pytest.raises(PoseCoverageError) as exc:
+        calibrate(t, a, g, gravity=GRAVITY)
+    assert "scale z" in exc.value.message and "no pose had z pointing up" in exc.value.message
+    assert exc.value.missing == ["+z", "-z"] and "z axis pointing up" in exc.value.hint
 
 
 def test_well_spread_poses_raise_no_error_flags(result) -> None:
