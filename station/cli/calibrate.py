@@ -1,8 +1,13 @@
 """``station calibrate ACC_FILE [GYRO_FILE]``: fit a recording offline, print and write the record.
 
-One file: a CSV (``t,ax,ay,az,gx,gy,gz[,temp]``) or a session recording
-(``.imurec``); two files: an imu_tk pair (accelerometer, gyroscope). Progress
-goes to stderr, the summary (or with ``--json`` the record) to stdout.
+One file: a CSV (``t,ax,ay,az,gx,gy,gz[,temp]``; also tab- or
+whitespace-separated, or without a time column given ``--rate``) or a session
+recording (``.imurec``); two files: an imu_tk pair (accelerometer, gyroscope).
+Progress goes to stderr, the summary (or with ``--json`` the record) to stdout.
+
+Exit codes (station.cli): 0 success; 2 bad input or a refused fit (one line on
+stderr); 3 the fit ran but the record has error-level quality flags — it is
+then not written to ``--output`` unless ``--accept-flags`` is given.
 """
 
 from __future__ import annotations
@@ -60,14 +65,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Fit Tedaldi's multi-position model (accelerometer and gyroscope "
         "misalignment, scale and bias) to a recording: an initial still period, then "
         "still poses with rotations between them. Prints a summary and writes the "
-        "calibration record (JSON). Exit 0 on success; on failure a one-line reason "
-        "and exit 2.",
+        "calibration record (JSON). When the poses cannot determine a parameter group "
+        "(e.g. misalignment from six face-on poses) the largest model they do determine "
+        "is fitted and the summary and record say which parameters were held.",
+        epilog="exit codes:\n"
+        "  0  success (warnings may have been printed)\n"
+        "  2  bad arguments or input, or a refused fit (one line on stderr with the reason\n"
+        "     and what to do, e.g. which poses to add)\n"
+        "  3  the fit ran but the record has error-level quality flags: the record is not\n"
+        "     written to --output (give --accept-flags to write it anyway and exit 0)\n"
+        "  130 interrupted",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument(
         "acc_file",
         metavar="ACC_FILE",
-        help="CSV recording (header t,ax,ay,az,gx,gy,gz[,temp]; t in s), a session "
-        "recording (.imurec), or the accelerometer file of an imu_tk pair",
+        help="CSV recording (header t,ax,ay,az,gx,gy,gz[,temp]; t in s; commas, tabs or "
+        "spaces; no t column with --rate), a session recording (.imurec), or the "
+        "accelerometer file of an imu_tk pair",
     )
     parser.add_argument(
         "gyro_file",
@@ -123,6 +138,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "the record's gyroscope bias is then the initial still period's and "
         "gyroscope.bias_series holds every pose's), or auto (pooled, refitted as "
         "interpolated when the gyro_bias_drift flag is raised) (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--rate",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="sample rate, Hz, of a recording without a time column (required then; the "
+        "samples are taken as evenly spaced)",
+    )
+    parser.add_argument(
+        "--accept-flags",
+        action="store_true",
+        help="write the record and exit 0 even when it has error-level quality flags "
+        "(default: such a record is not written and the exit code is 3)",
     )
     parser.add_argument(
         "--json",
@@ -248,6 +277,8 @@ def _check_args(args: argparse.Namespace) -> None:
         _check_gravity(env, "STATION_GRAVITY")
     if args.init_s is not None and not (math.isfinite(args.init_s) and args.init_s > 0):
         raise InputError(f"--init-s {args.init_s:g} must be a positive number of seconds")
+    if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0):
+        raise InputError(f"--rate {args.rate:g} must be a positive number of Hz")
     if args.max_bridge < 0:
         raise InputError(f"--max-bridge {args.max_bridge} must be 0 or more samples")
     if not (0 <= args.max_invalid <= 1):
@@ -282,7 +313,9 @@ def run(args: argparse.Namespace) -> int:
     reading = _Progress(show and big)
     reading("read", 0.0)
     try:
-        rec = load_recording(source, policy=policy, time_unit=args.time_unit, progress=reading)
+        rec = load_recording(
+            source, policy=policy, time_unit=args.time_unit, progress=reading, rate_hz=args.rate
+        )
     finally:
         reading.done()
     t_read = time.perf_counter() - started
@@ -347,9 +380,14 @@ def run(args: argparse.Namespace) -> int:
     }
     if rec.metadata:
         record["input"]["metadata"] = rec.metadata
+    errors = [
+        f for f in (record.get("quality") or {}).get("flags", []) if f.get("severity") == "error"
+    ]
+    refused = bool(errors) and not args.accept_flags
+    record.setdefault("quality", {})["error_flags_accepted"] = bool(errors) and args.accept_flags
     record = _jsonable(record)
 
-    if args.output:
+    if args.output and not refused:
         _write_record(args.output, record)
     if args.json:
         print(json.dumps(record, indent=2, allow_nan=False))
@@ -358,9 +396,26 @@ def run(args: argparse.Namespace) -> int:
         bias_line = _gyro_bias_line(record)
         if bias_line:
             print(bias_line)
+        if refused:
+            print(
+                f"Record NOT written{' to ' + args.output if args.output else ''}: "
+                f"{len(errors)} error-level quality flag(s) above; fix the recording as they "
+                "say, or give --accept-flags to write it anyway"
+            )
+        else:
+            print(
+                f"Record written to {args.output}"
+                if args.output
+                else "Record not written (give --output OUT.json, or --json to print it)"
+            )
+    if refused:
+        codes = ", ".join(sorted({str(f.get("code")) for f in errors}))
         print(
-            f"Record written to {args.output}"
-            if args.output
-            else "Record not written (give --output OUT.json, or --json to print it)"
+            f"station calibrate: the record has error-level quality flags ({codes}); "
+            "exit 3 (--accept-flags writes it anyway)",
+            file=sys.stderr,
         )
+        from station.cli import EXIT_FLAGGED
+
+        return EXIT_FLAGGED
     return 0

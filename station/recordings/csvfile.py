@@ -3,13 +3,19 @@
 Required columns ``t,ax,ay,az,gx,gy,gz`` in any order, optional ``temp``;
 other numeric columns are read and ignored. Lines starting with ``#`` before
 the header are comments. ``t`` in seconds on the device clock.
+
+What users' loggers write is accepted too (additive): columns separated by
+tabs, semicolons or runs of spaces (told by the header line); a preamble of
+``key,value`` lines before the header (e.g. ``Fs,100``: kept in
+``CsvTable.preamble`` and named in a warning); no ``t`` column at all, when the
+caller gives the sample rate (``rate_hz``; ``station calibrate --rate``).
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -27,8 +33,14 @@ ALIASES = {
     "time_s": "t",
     "temperature": "temp",
     "temp_c": "temp",
+    **{f"{p}{a}": f"a{a}" for p in ("acc_", "accel_", "acc", "accel") for a in "xyz"},
+    **{f"{p}{a}": f"g{a}" for p in ("gyro_", "gyr_", "gyro", "gyr") for a in "xyz"},
 }
 HEADER = ",".join(REQUIRED)
+SENSOR_COLUMNS = REQUIRED[1:]  # what a header must name, with or without t
+PREAMBLE_MAX_LINES = 50  # lines searched for the header after a logger's preamble
+#: preamble keys that state the sample rate, Hz (for the hint when t is missing)
+RATE_KEYS = ("fs", "rate", "rate_hz", "sample_rate", "sampling_rate", "frequency", "odr")
 
 
 @dataclass
@@ -43,44 +55,86 @@ class CsvTable:
     columns: list[str]
     comments: list[str]
     warnings: list[str]
+    #: (key, value) text of the lines before the header that were not comments
+    preamble: list[tuple[str, str]] = field(default_factory=list)
+    separator: str = ","  # "," | "\t" | ";" | " " (any run of whitespace)
+    has_time: bool = True
 
 
-def _split_header(data: bytes, label: str) -> tuple[list[str], list[str], int, int]:
-    """Comments, header names, the body's byte offset and its first line number."""
+def _separator(line: str) -> str:
+    """The header's column separator: comma, tab, semicolon, else whitespace (" ")."""
+    for sep in (",", "\t", ";"):
+        if sep in line:
+            return sep
+    return " "
+
+
+def _names(line: str, sep: str) -> list[str]:
+    cells = line.split() if sep == " " else line.split(sep)
+    return [ALIASES.get(n := c.strip().strip("\"'").strip().lower(), n) for c in cells]
+
+
+def _split_header(
+    data: bytes, label: str
+) -> tuple[list[str], list[str], int, int, str, list[tuple[str, str]]]:
+    """Comments, header names, the body's byte offset, its first line number, the
+    separator and the preamble (non-comment lines before the header)."""
     comments: list[str] = []
     pos = 3 if data.startswith(b"\xef\xbb\xbf") else 0  # a UTF-8 byte-order mark
     line_no = 0
-    while True:
+    lines: list[tuple[bytes, int, int]] = []  # (line, its line number, offset after it)
+    while len(lines) < PREAMBLE_MAX_LINES and pos < len(data):
         end = data.find(b"\n", pos)
         end = len(data) if end < 0 else end
         line = data[pos:end].strip()
         line_no += 1
         pos = end + 1
-        if line.startswith(b"#"):
+        if line.startswith(b"#") and not lines:
             comments.append(line[1:].strip().decode("utf-8", "replace"))
             continue
-        if line or pos >= len(data):
-            break
+        if line:
+            lines.append((line, line_no, pos))
+            if len(lines) == 1 and _looks_numeric(line):
+                break  # data from the first line: no header (reported by _check_columns)
+    if not lines:
+        raise TooShort(f"{label} is empty", hint="record again: the file holds no samples")
     try:
-        header = line.decode("utf-8")
+        texts = [ln.decode("utf-8") for ln, _, _ in lines]
     except UnicodeDecodeError:
         raise UnknownFormat(
             f"{label} is not a text file", hint="give a CSV, an imu_tk pair or a .imurec file"
         ) from None
-    if not header:
-        raise TooShort(f"{label} is empty", hint="record again: the file holds no samples")
-    if "," not in header:
-        sep = next((s for s in (";", "\t") if s in header), None)
-        if sep:
-            raise ColumnError(
-                f"{label} separates columns with {sep!r}; the station reads comma-separated values",
-                hint="save the file as CSV with commas",
-            )
-    names = [ALIASES.get(n := c.strip().strip("\"'").strip().lower(), n) for c in header.split(",")]
-    return comments, names, pos, line_no + 1
+    # the header is the first line naming the sensor columns; lines before it (a
+    # logger's "Fs,100" ...) are a preamble
+    at = 0
+    for k, text in enumerate(texts):
+        if set(SENSOR_COLUMNS) <= set(_names(text, _separator(text))):
+            at = k
+            break
+    preamble = []
+    for text in texts[:at]:
+        cells = [c.strip() for c in text.replace("\t", ",").replace(";", ",").split(",", 1)]
+        preamble.append((cells[0], cells[1] if len(cells) > 1 else ""))
+    header = texts[at]
+    sep = _separator(header)
+    _, first, body_at = lines[at]
+    return comments, _names(header, sep), body_at, first + 1, sep, preamble
 
 
-def _check_columns(names: list[str], label: str) -> None:
+def _looks_numeric(line: bytes) -> bool:
+    cells = line.replace(b",", b" ").replace(b";", b" ").split()
+    return bool(cells) and all(_is_number(c.decode("utf-8", "replace")) for c in cells)
+
+
+def preamble_rate(preamble: list[tuple[str, str]]) -> float | None:
+    """The sample rate (Hz) a preamble states (``Fs,100``), or None."""
+    for key, value in preamble:
+        if key.strip().lower() in RATE_KEYS and _is_number(value):
+            return float(value)
+    return None
+
+
+def _check_columns(names: list[str], label: str, need_time: bool = True) -> None:
     if any(not n for n in names):
         raise ColumnError(f"{label}: the header has an empty column name ({','.join(names)})")
     dup = sorted({n for n in names if names.count(n) > 1})
@@ -88,7 +142,7 @@ def _check_columns(names: list[str], label: str) -> None:
         raise ColumnError(
             f"{label}: column(s) {', '.join(dup)} appear more than once in the header"
         )
-    missing = [c for c in REQUIRED if c not in names]
+    missing = [c for c in (REQUIRED if need_time else SENSOR_COLUMNS) if c not in names]
     if missing:
         numeric = all(_is_number(n) for name in names for n in name.split())
         raise ColumnError(
@@ -111,8 +165,15 @@ def read_csv(
     path: str | os.PathLike[str],
     data: bytes | None = None,
     progress: Callable[[str, float], None] | None = None,
+    rate_hz: float | None = None,
 ) -> CsvTable:
     """Read a CSV recording in bulk (no per-line Python work on valid files).
+
+    Separators: comma, tab, semicolon or whitespace, as the header uses. A file
+    without a ``t`` column needs ``rate_hz`` (Hz): its samples are then taken as
+    evenly spaced from t = 0 (a warning says so); without it, a ColumnError names
+    ``--rate`` (and the rate a preamble states, if any). With a ``t`` column,
+    ``rate_hz`` is not used (a warning says so).
 
     Raises ColumnError (missing/duplicated columns, a line with the wrong field
     count), NonNumericCell (with line and column), TooShort (no data rows).
@@ -120,17 +181,52 @@ def read_csv(
     label = Path(path).name
     if data is None:
         data = Path(path).read_bytes()
-    comments, names, body_at, first_line = _split_header(data, label)
-    _check_columns(names, label)
+    comments, names, body_at, first_line, sep, preamble = _split_header(data, label)
+    has_time = "t" in names
     notes: list[str] = []
+    if preamble:
+        shown = "; ".join(f"{k}={v}" if v else k for k, v in preamble[:4])
+        notes.append(
+            f"{label}: skipped {len(preamble)} line(s) before the header ({shown}"
+            + (", …)" if len(preamble) > 4 else ")")
+        )
+    if not has_time and set(SENSOR_COLUMNS) <= set(names):
+        if rate_hz is None:
+            stated = preamble_rate(preamble)
+            raise ColumnError(
+                f"{label} has no time column (t): the sample rate is needed to time its samples"
+                + (f"; its preamble states {stated:g} Hz" if stated else ""),
+                hint=f"give the sample rate with --rate {stated:g}"
+                if stated
+                else "give the sample rate with --rate HZ",
+            )
+    else:
+        _check_columns(names, label)
     table = parse_table(
-        data, names, ",", first_line, label, start=body_at, notes=notes, progress=progress
+        data,
+        names,
+        None if sep == " " else sep,
+        first_line,
+        label,
+        start=body_at,
+        notes=notes,
+        progress=progress,
     )
     if table.shape[0] == 0:
         raise TooShort(f"{label} has a header but no data rows", hint="record again")
     col = {n: i for i, n in enumerate(names)}
+    if has_time:
+        t = table[:, col["t"]].copy()
+        if rate_hz is not None:
+            notes.append(f"{label} has a time column: --rate {rate_hz:g} was not used")
+    else:
+        t = np.arange(table.shape[0], dtype=np.float64) / float(rate_hz)
+        notes.append(
+            f"{label} has no time column: its {table.shape[0]} samples are taken as evenly "
+            f"spaced at {rate_hz:g} Hz (--rate)"
+        )
     return CsvTable(
-        t=table[:, col["t"]].copy(),
+        t=t,
         accel=table[:, [col["ax"], col["ay"], col["az"]]],
         gyro=table[:, [col["gx"], col["gy"], col["gz"]]],
         temp=table[:, col["temp"]].copy() if "temp" in col else None,
@@ -138,6 +234,9 @@ def read_csv(
         columns=names,
         comments=comments,
         warnings=notes,
+        preamble=preamble,
+        separator=sep,
+        has_time=has_time,
     )
 
 

@@ -14,7 +14,13 @@ from pathlib import Path
 import numpy as np
 
 from station.recordings.csvfile import read_csv
-from station.recordings.errors import ColumnError, FileUnreadable, RecordingError, UnknownFormat
+from station.recordings.errors import (
+    ColumnError,
+    FileUnreadable,
+    MismatchedPair,
+    RecordingError,
+    UnknownFormat,
+)
 from station.recordings.imurec import COLUMNS, EXTENSION, MAGIC, read_imurec
 from station.recordings.imutk import match_pair, read_imutk_file
 from station.recordings.model import Recording
@@ -71,6 +77,94 @@ def detect_format(path: PathLike, data: bytes) -> str:
 
 
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+#: Unix epoch seconds of 2001-09-09 .. 2286-11-20: timestamps that read as this
+#: range once divided by 10³/10⁶/10⁹ are epoch ms/µs/ns
+EPOCH_RANGE_S = (1e9, 1e10)
+EPOCH_UNITS = ((1e3, "milliseconds", "ms"), (1e6, "microseconds", "us"), (1e9, "nanoseconds", "ns"))
+PLAUSIBLE_RATE_HZ = (1.0, 1e5)
+
+
+def epoch_seconds(t: np.ndarray, label: str) -> tuple[np.ndarray, list[str], dict | None]:
+    """Timestamps t (n,) that are evidently Unix epoch ms/µs/ns (as seconds they would
+    lie centuries ahead) → seconds from the first sample, with a warning saying so.
+
+    The unit is the one that puts the first stamp in 2001–2286 and the median step
+    at a plausible IMU rate (1 Hz–100 kHz); anything else is returned unchanged (the
+    validation then says what is wrong). Returns (t, warnings, report or None)."""
+    finite = t[np.isfinite(t)]
+    if finite.size < 2 or float(finite[0]) < EPOCH_RANGE_S[1]:
+        return t, [], None
+    step = float(np.median(np.diff(finite)))
+    for div, word, unit in EPOCH_UNITS:
+        start = float(finite[0]) / div
+        if EPOCH_RANGE_S[0] <= start < EPOCH_RANGE_S[1] and step > 0:
+            rate = div / step
+            if PLAUSIBLE_RATE_HZ[0] <= rate <= PLAUSIBLE_RATE_HZ[1]:
+                import datetime
+
+                when = datetime.datetime.fromtimestamp(start, datetime.UTC)
+                out = (t - finite[0]) / div  # differences first: exact for integer stamps
+                return (
+                    out,
+                    [
+                        f"{label}: the timestamps are Unix epoch {word} (the first is "
+                        f"{when:%Y-%m-%d %H:%M:%S} UTC, {rate:.6g} Hz): converted to seconds "
+                        f"from the first sample (give --time-unit {unit} to say so)"
+                    ],
+                    {"unit": unit, "epoch_start_s": start},
+                )
+    return t, [], None
+
+
+#: the swapped-pair check: still stretches of BLOCK_S, the lowest STILL_SHARE of each
+#: file's blocks by variance; an accelerometer's still readings move with gravity
+#: between poses, a gyro's stay at its bias
+BLOCK_S = 0.5
+STILL_SHARE = 0.3
+SWAP_RATIO = 4.0  # how much more "gravity-like" the second file must be to call it swapped
+
+
+def gravity_likeness(x: np.ndarray, rate_hz: float) -> float | None:
+    """How much the still readings of x (n, 3) change between still stretches,
+    relative to the signal's whole range: ~0.3–0.6 for an accelerometer (gravity
+    turns with the device), ≪ 0.1 for a gyroscope (still = its bias). None when the
+    recording is too short to tell."""
+    w = max(round(BLOCK_S * rate_hz), 5)
+    nb = x.shape[0] // w
+    if nb < 20:
+        return None
+    blocks = x[: nb * w].reshape(nb, w, 3)
+    var = np.linalg.norm(blocks.var(axis=1), axis=1)
+    still = var <= np.quantile(var, STILL_SHARE)
+    means = blocks.mean(axis=1)[still]
+    lo, hi = np.percentile(x, [0.5, 99.5], axis=0)
+    span = float(np.linalg.norm(hi - lo))
+    if not (span > 0 and means.shape[0] >= 5):
+        return None
+    return float(np.linalg.norm(means.std(axis=0)) / span)
+
+
+def check_pair_order(
+    accel: np.ndarray,
+    gyro: np.ndarray,
+    rate_hz: float,
+    acc_name: str,
+    gyro_name: str,
+    paths: tuple[str, str] | None = None,
+) -> None:
+    """MismatchedPair when the pair was given gyroscope first (see gravity_likeness);
+    ``paths`` (as given) make the hint's command line."""
+    a, g = gravity_likeness(accel, rate_hz), gravity_likeness(gyro, rate_hz)
+    if a is None or g is None:
+        return
+    if g > SWAP_RATIO * max(a, 1e-12):
+        raise MismatchedPair(
+            f"the imu_tk pair looks swapped: {gyro_name} (given second, as the gyroscope) "
+            f"reads like an accelerometer and {acc_name} (given first) like a gyroscope "
+            f"(their still readings change between poses by {g:.2f} and {a:.2f} of their range)",
+            hint="give the accelerometer file first: station calibrate "
+            + " ".join(reversed(paths or (acc_name, gyro_name))),
+        )
 
 
 def load_recording(
@@ -79,6 +173,7 @@ def load_recording(
     policy: ValidationPolicy | None = None,
     time_unit: str = "s",
     progress: Callable[[str, float], None] | None = None,
+    rate_hz: float | None = None,
 ) -> Recording:
     """Read and validate a recording.
 
@@ -89,6 +184,12 @@ def load_recording(
         time_unit: unit of the file's timestamps (``s``, ``ms``, ``us``, ``ns``);
             the recording returned is in seconds.
         progress: optional ``callable("read", fraction)`` for long text files.
+        rate_hz: sample rate, Hz, of a CSV without a time column (required for
+            one; the samples are then evenly spaced from t = 0).
+
+    Timestamps that are evidently Unix epoch ms/µs/ns (in any ``time_unit``) are
+    converted to seconds from the first sample, with a warning; an imu_tk pair
+    given gyroscope first is refused (MismatchedPair naming both files).
 
     Returns:
         :class:`Recording` (t (n,) s, accel/gyro (n, 3) raw, temp (n,) or None).
@@ -124,9 +225,11 @@ def load_recording(
             hint="give the accelerometer and the gyroscope files together",
         )
     else:
-        table = read_csv(path, _read_bytes(path), progress)
+        table = read_csv(path, _read_bytes(path), progress, rate_hz=rate_hz)
+        t_s, epoch_notes, epoch = epoch_seconds(table.t * scale, name)
+        table.warnings.extend(epoch_notes)
         prep = preprocess(
-            table.t * scale,
+            t_s,
             table.accel,
             table.gyro,
             table.temp,
@@ -134,6 +237,10 @@ def load_recording(
             first_line=table.first_line,
         )
         warnings, metadata = table.warnings + prep.warnings, {}
+        if epoch:
+            prep.report["epoch_time"] = epoch
+        if table.preamble:
+            prep.report["preamble"] = dict(table.preamble)
     return Recording(
         prep.t,
         prep.accel,
@@ -180,7 +287,16 @@ def _load_pair(
         tables.append(read_imutk_file(path, data, notes, half))
     acc_name, gyro_name = Path(acc_path).name, Path(gyro_path).name
     t, accel, gyro, pair_warnings = match_pair(tables[0], tables[1], acc_name, gyro_name)
-    prep = preprocess(t * scale, accel, gyro, None, policy=policy, first_line=1)
+    t, epoch_notes, epoch = epoch_seconds(t * scale, f"{acc_name} + {gyro_name}")
+    prep = preprocess(t, accel, gyro, None, policy=policy, first_line=1)
+    if prep.t.shape[0] > 1:
+        check_pair_order(
+            prep.accel, prep.gyro, (prep.t.shape[0] - 1) / (prep.t[-1] - prep.t[0]),
+            acc_name, gyro_name, (str(acc_path), str(gyro_path)),
+        )  # fmt: skip
+    if epoch:
+        prep.report["epoch_time"] = epoch
+    pair_warnings = pair_warnings + epoch_notes
     return Recording(
         prep.t,
         prep.accel,

@@ -139,7 +139,7 @@ def test_bulk_parse_chunks(tmp_path, monkeypatch):
         ("t,ax,ay,az,gx,gy\n0,1,2,3,4,5\n", ColumnError, r"lacks column\(s\) gz"),
         ("t,ax,ay,az,gx,gy,gz,ax\n0,1,2,3,4,5,6,7\n", ColumnError, "more than once"),
         ("0,1,2,3,4,5,6\n1,1,2,3,4,5,6\n", ColumnError, "no header row"),
-        ("t;ax;ay;az;gx;gy;gz\n0;1;2;3;4;5;6\n", ColumnError, "';'"),
+        ("t;ax;ay;az;gx;gy;gz\n0;1,5;2;3;4;5;6\n", NonNumericCell, "line 2"),  # decimal comma
         (
             "t,ax,ay,az,gx,gy,gz\n0,1,2,3,4,5,6\n0.1,1,2,3,4,5\n0.2,1,2,3,4,5,6\n",
             ColumnError,
