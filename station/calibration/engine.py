@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from station.calibration import accel_fit, gyro_fit, noise, quality, units
-from station.calibration.errors import InvalidInputError
+from station.calibration.errors import FitFailedError, InvalidInputError, TooFewPosesError
 from station.calibration.model import accel_dr_dtheta, accel_matrix, gyro_matrix
 from station.calibration.static_detection import (
     DetectorConfig,
@@ -352,10 +352,25 @@ def calibrate(
     # ---------------------------------------------------------------- detect
     report("detect", 0.0)
     sums = accel_fit.CumulativeSums(accel)
-    si = detect_static(
-        t, accel, init_s, opts.detector, gravity=gravity, sums=sums, gyro=gyro,
-        progress=lambda f: report("detect", 0.9 * f),
-    )  # fmt: skip
+    try:
+        si = detect_static(
+            t, accel, init_s, opts.detector, gravity=gravity, sums=sums, gyro=gyro,
+            progress=lambda f: report("detect", 0.9 * f),
+        )  # fmt: skip
+    except TooFewPosesError as exc:
+        if exc.found < exc.needed:
+            raise
+        # enough still poses, but no candidate set of them could be fitted: the poses
+        # do not spread (e.g. all in one plane); "add 1 more pose" would mislead
+        raise quality.PoseCoverageError(
+            f"found {exc.found} still poses, but they cannot determine the accelerometer: "
+            "no fit of them converged (the poses do not spread over enough directions, "
+            "e.g. one axis never pointed up or down)",
+            hint="add poses with each axis pointing up and with it pointing down "
+            "(a few seconds each) and calibrate again",
+            missing=[],
+            parameters=list(quality.ACCEL_NAMES),
+        ) from exc
     t_detect = time.perf_counter()
     report("detect", 1.0)
 
@@ -418,23 +433,29 @@ def calibrate(
     dt = 1.0 / rate
 
     def fit_gyro_stage(
-        bias_model: str, g_model: str = opts.gyro_model
+        bias_model: str, g_model: str = opts.gyro_model, nominal: float | None = None
     ) -> tuple[gyro_fit.GyroFit, str, float | None]:
-        fit_model = "scale_bias" if g_model == "bias" else g_model
-        gf = gyro_fit.fit_gyro(
-            mo, u, sigma_u, th_g0, bias_std, raw_std, model=fit_model,
-            refine_bias=opts.refine_gyro_bias, robust=opts.robust,
-            outlier_sigma=opts.outlier_sigma, du_dtheta_a=du, accel_cov=af.cov,
-            bias_model=bias_model,
-        )  # fmt: skip
-        g_unit, g_nominal = units.gyro_units(gf.theta[6:9])
-        if g_model == "bias":
-            nominal = g_nominal if g_nominal is not None else float(np.mean(gf.theta[6:9]))
-            th_b = np.concatenate([np.zeros(6), np.full(3, nominal), bias0])
+        """The gyro fit of one model; ``nominal``: the scale the ``bias`` model holds
+        (default: the unit's, told from a ``scale_bias`` fit first)."""
+        if g_model != "bias" or nominal is None:
+            fit_model = "scale_bias" if g_model == "bias" else g_model
             gf = gyro_fit.fit_gyro(
-                mo, u, sigma_u, th_b, bias_std, raw_std, model="bias", robust=False,
+                mo, u, sigma_u, th_g0, bias_std, raw_std, model=fit_model,
+                refine_bias=opts.refine_gyro_bias, robust=opts.robust,
+                outlier_sigma=opts.outlier_sigma, du_dtheta_a=du, accel_cov=af.cov,
                 bias_model=bias_model,
             )  # fmt: skip
+            g_unit, g_nominal = units.gyro_units(gf.theta[6:9])
+            if g_model != "bias":
+                return gf, g_unit, g_nominal
+            nominal = g_nominal if g_nominal is not None else float(np.mean(gf.theta[6:9]))
+        else:
+            g_unit, g_nominal = units.gyro_units(np.full(3, nominal))
+        th_b = np.concatenate([np.zeros(6), np.full(3, nominal), bias0])
+        gf = gyro_fit.fit_gyro(
+            mo, u, sigma_u, th_b, bias_std, raw_std, model="bias", robust=False,
+            bias_model=bias_model,
+        )  # fmt: skip
         return gf, g_unit, g_nominal
 
     def gyro_noise(th: np.ndarray) -> dict:
@@ -442,7 +463,18 @@ def calibrate(
         return noise.noise_report(gyr_cal, dt, "gyroscope")
 
     auto = opts.gyro_bias == "auto"
-    gf, g_unit, g_nominal = fit_gyro_stage("pooled" if auto else opts.gyro_bias)
+    first_bias_model = "pooled" if auto else opts.gyro_bias
+    gyro_first_model = opts.gyro_model
+    try:
+        gf, g_unit, g_nominal = fit_gyro_stage(first_bias_model)
+    except FitFailedError:
+        if opts.gyro_model != "full":
+            raise
+        # the full model can fail where the motions leave a direction unseen (no turn
+        # about one axis): the smaller model may still converge; the observability
+        # check below then says what was held and why
+        gf, g_unit, g_nominal = fit_gyro_stage(first_bias_model, "scale_bias")
+        gyro_first_model = "scale_bias"
     g_noise = None
     auto_chi2 = None
     if auto:
@@ -453,8 +485,9 @@ def calibrate(
             gf, g_unit, g_nominal = fit_gyro_stage("interpolated")
             g_noise = None
     gf, g_unit, g_nominal, gyro_model_used, reduced = _fit_gyro_observable(
-        fit_gyro_stage, gf, g_unit, g_nominal, opts.gyro_model, held, flags
-    )
+        fit_gyro_stage, gf, g_unit, g_nominal, gyro_first_model, held, flags,
+        full_failed=gyro_first_model != opts.gyro_model,
+    )  # fmt: skip
     if reduced:
         g_noise = None  # the noise report is of the calibrated gyro: recompute
     th_g = gf.theta
@@ -608,7 +641,8 @@ def _fit_accel_observable(
             if quality.near_faces(u):
                 why = "every pose is near one of the six faces (an axis vertical), which cannot show misalignment"
             else:
-                why = "the poses do not tilt those pairs of axes together"
+                pairs = sorted({quality.ACCEL_MISALIGNMENT_AXES[n] for n in names})
+                why = f"no pose tilts {' or '.join(pairs)} together"
             need = "; ".join(
                 f"{n}: a pose with {quality.ACCEL_MISALIGNMENT_AXES[n]} both ~45° from vertical"
                 for n in names
@@ -690,6 +724,7 @@ def _fit_gyro_observable(
     model: str,
     held: list[dict],
     flags: list[dict],
+    full_failed: bool = False,
 ) -> tuple[gyro_fit.GyroFit, str, float | None, str, bool]:
     """The largest gyroscope model the motions determine: the requested one, then
     misalignment held at 0 (``scale_bias``), then scale held at the unit's nominal
@@ -704,10 +739,44 @@ def _fit_gyro_observable(
         return quality.undetermined(nat, free, 6, None), nat
 
     weak, nat = weak_of(gf)
+    if full_failed:
+        # the full fit did not converge: already the smaller model (gf is scale_bias)
+        refit = True
+        held.append(
+            {
+                "sensor": "gyroscope",
+                "group": "misalignment",
+                "parameters": names6,
+                "value": 0.0,
+                "std_if_fitted": {},
+                "limit": quality.SPREAD_MISALIGNMENT,
+                "why": "the full gyroscope fit did not converge on these motions",
+            }
+        )
+        flags.append(
+            quality.flag(
+                "gyro_model_reduced",
+                "warning",
+                "the full gyroscope model did not converge on these motions: fitted scale and "
+                "bias only, misalignment held at 0 (model scale_bias). To determine it, turn "
+                "the device about each of its three axes between poses, by 90° or more",
+            )
+        )
+    smaller: tuple | None = None
     if weak.get("misalignment") and used == "full":
         mis = weak["misalignment"]
         stds = ", ".join(f"{names6[i]} {quality.fmt_std(nat[i], 'misalignment')}" for i in mis)
-        gf, g_unit, g_nominal = fit(gf.bias_model, "scale_bias")
+        try:
+            smaller = fit(gf.bias_model, "scale_bias")
+        except FitFailedError:
+            smaller = None  # the smaller model diverges too: try holding the scale below
+        if smaller is None:
+            weak.setdefault("scale", [i for i in range(6, 9) if nat[i] > quality.SPREAD_SCALE])
+            if not weak["scale"]:
+                weak["scale"] = [6 + int(np.argmax(nat[6:9]))]
+        else:
+            gf, g_unit, g_nominal = smaller
+    if weak.get("misalignment") and used == "full" and smaller is not None:
         used, refit = "scale_bias", True
         held.append(
             {
@@ -736,8 +805,23 @@ def _fit_gyro_observable(
         sc = weak["scale"]
         stds = ", ".join(f"s_{'xyz'[i - 6]} {quality.fmt_std(nat[i], 'scale')}" for i in sc)
         about = ", ".join("xyz"[i - 6] for i in sc)
+        seen = [i for i in range(6, 9) if i not in sc]
+        if seen:  # the unit from the scales the motions did determine
+            g_unit, g_nominal = units.gyro_units(gf.theta[seen])
         if g_nominal is not None:
-            gf, g_unit, g_nominal = fit(gf.bias_model, "bias")
+            gf, g_unit, g_nominal = fit(gf.bias_model, "bias", g_nominal)
+            if used == "full":  # the bias model holds the misalignment too
+                held.append(
+                    {
+                        "sensor": "gyroscope",
+                        "group": "misalignment",
+                        "parameters": names6,
+                        "value": 0.0,
+                        "std_if_fitted": {names6[i]: float(nat[i]) for i in range(6)},
+                        "limit": quality.SPREAD_MISALIGNMENT,
+                        "why": "held with the scale (model bias)",
+                    }
+                )
             used, refit = "bias", True
             held.append(
                 {
@@ -832,9 +916,10 @@ def _quality_flags(
             quality.flag(
                 "few_poses",
                 "warning",
-                f"only {k_used} still poses were usable; {quality.RECOMMENDED_POSES} or more spread over "
-                "the sphere give a reliable calibration — add "
-                f"{quality.RECOMMENDED_POSES - k_used} more",
+                f"only {k_used} still poses were usable (the initial still period included): the "
+                "fit is less certain and its std says by how much; "
+                f"{quality.RECOMMENDED_POSES} or more spread over the sphere give a reliable "
+                f"calibration — add {quality.RECOMMENDED_POSES - k_used} more",
             )
         )
     for name, x in (("accelerometer", accel), ("gyroscope", gyro)):

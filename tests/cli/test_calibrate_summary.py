@@ -52,6 +52,6 @@ def test_full_record():
     assert "0.002421308 ± 2e-07" in text  # 1/413 with its std
     assert "1/scale      [413, 408.91, 417.17] counts per m/s²" in text
     assert "residual RMS 0.0081 m/s²" in text and "residual RMS 0.0081 rad" in text
-    assert "[warning] only 9 poses" in text and "Outlier poses (down-weighted): 1" in text
-    assert "angle random walk [0.0001, 0.0002, 0.0003]" in text
+    assert "[warning] only 9 poses" in text and "Poses left out of the fit" in text
+    assert "angle random walk [0.0001, 0.0002, 0.0003] rad/√s" in text
     assert "Time: detect 0.010 s, total 0.050 s, read 0.200 s" in text

@@ -1,0 +1,104 @@
+"""Never a silently wrong record (issue 8): the largest model the poses determine.
+
+Face-only sessions (each axis exactly up and down, as a jig holds them) cannot show
+the accelerometer misalignment: the fit holds it at 0 and says so, and the scales
+stay right. A session whose poses all lie in one plane cannot determine the scale
+of the axis that never points up or down: refused, naming the missing poses.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from obs_helpers import FACES, planar, session
+
+from station.calibration import calibrate
+from station.calibration.quality import PoseCoverageError
+
+
+@pytest.fixture(scope="module")
+def faces_result():
+    t, a, g, intr = session(np.vstack([FACES, FACES]), seed=3, tilt_deg=0.0)
+    return calibrate(t, a, g), intr
+
+
+def test_face_only_session_fits_scale_and_bias_and_says_misalignment_was_held(faces_result):
+    res, _ = faces_result
+    rec = json.loads(json.dumps(res.to_record()))
+    assert rec["model_used"]["accelerometer"] == "scale_bias"
+    assert rec["model_used"]["requested"]["accelerometer"] == "full"
+    assert rec["accelerometer"]["model"] == "scale_bias"
+    held = [h for h in rec["model_used"]["held"] if h["sensor"] == "accelerometer"]
+    assert len(held) == 1 and held[0]["group"] == "misalignment" and held[0]["value"] == 0.0
+    assert held[0]["parameters"] == ["a_yz", "a_zy", "a_zx"]
+    assert rec["accelerometer"]["misalignment"] == [0.0, 0.0, 0.0]
+    flags = {f["code"]: f for f in rec["quality"]["flags"]}
+    msg = flags["accel_model_reduced"]["message"]
+    assert flags["accel_model_reduced"]["severity"] == "warning"
+    # the message names the cause and the real fix: poses between the faces
+    assert "six faces" in msg and "45°" in msg and "held at 0" in msg
+    assert not [f for f in rec["quality"]["flags"] if f["severity"] == "error"]
+
+
+def test_face_only_scales_and_biases_are_right(faces_result):
+    res, intr = faces_result
+    rel = np.abs(res.accel_theta[3:6] / intr.acc_scale - 1)
+    # the full model's weak misalignment leaked 12 % into a scale on the issue's session;
+    # holding it costs only its square (~1e-4)
+    assert np.all(rel < 5e-4), rel
+    assert np.all(np.abs(res.accel_theta[6:9] - intr.acc_bias) < 0.01)  # m/s²
+
+
+def test_tilted_faces_keep_the_full_model():
+    # a hand's 5° off the faces shows the misalignment: it is fitted, with honest std
+    t, a, g, intr = session(np.vstack([FACES] * 3), seed=4, tilt_deg=5.0)
+    res = calibrate(t, a, g)
+    assert res.accel_model_used == "full" and not [
+        h for h in res.held if h["sensor"] == "accelerometer"
+    ]
+    z = (res.accel_theta[0:3] - intr.acc_misalignment) / res.accel_std[0:3]
+    assert np.all(np.abs(z) < 4)
+
+
+@pytest.mark.parametrize("seed", [6, 9])
+def test_planar_session_is_refused_naming_the_missing_poses(seed):
+    t, a, g, _ = session(planar(14), seed=seed, tilt_deg=0.0)
+    with pytest.raises(PoseCoverageError) as exc:
+        calibrate(t, a, g)
+    err = exc.value
+    assert err.code == "pose_coverage" and err.missing == ["+x", "-x"]
+    assert "scale x" in err.message
+    assert (
+        "no pose had x pointing up" in err.message and "no pose had x pointing down" in err.message
+    )
+    assert "x axis pointing up" in err.hint and "x axis pointing down" in err.hint
+
+
+def test_planar_poses_the_detector_cannot_fit_are_refused_without_a_pose_count():
+    # seed 5: every candidate set of still poses fails the detector's quick fit; the
+    # refusal must not say "hold the device still in 1 more orientation" for 14 poses
+    t, a, g, _ = session(planar(14), seed=5, tilt_deg=0.0)
+    with pytest.raises(PoseCoverageError) as exc:
+        calibrate(t, a, g)
+    assert "found 14 still poses" in exc.value.message and "up and" in exc.value.hint
+
+
+def test_a_hands_tilt_off_the_plane_gives_an_honest_scale_std():
+    # tilted 2° off the plane, the x scale is seen weakly: fitted, its std honest
+    t, a, g, intr = session(planar(14), seed=5, tilt_deg=2.0)
+    res = calibrate(t, a, g)
+    z = (res.accel_theta[3] - intr.acc_scale[0]) / res.accel_std[3]
+    assert abs(z) < 4 and res.accel_std[3] / res.accel_theta[3] > 0.005
+
+
+def test_the_decision_does_not_depend_on_the_last_bits():
+    # another BLAS rounds differently: perturbing every sample by ~1e-13 relative
+    # must not change the model chosen
+    t, a, g, _ = session(np.vstack([FACES, FACES]), seed=3, tilt_deg=0.0)
+    rng = np.random.default_rng(0)
+    a2 = a * (1 + 1e-13 * rng.standard_normal(a.shape))
+    r1, r2 = calibrate(t, a, g), calibrate(t, a2, g)
+    assert (r1.accel_model_used, r1.gyro_model_used) == (r2.accel_model_used, r2.gyro_model_used)
+    assert [f["code"] for f in r1.flags] == [f["code"] for f in r2.flags]
