@@ -656,6 +656,10 @@ def _fit_accel_observable(
                     "std_if_fitted": {
                         n: float(nat[i]) for n, i in zip(names, mis or [0, 1, 2], strict=True)
                     },
+                    # what the requested model's fit gave (rad): for comparison only
+                    "fitted": dict(
+                        zip(quality.ACCEL_MISALIGNMENT_NAMES, af.theta[0:3].tolist(), strict=True)
+                    ),
                     "limit": quality.SPREAD_MISALIGNMENT,
                     "why": why,
                 }
@@ -732,6 +736,7 @@ def _fit_gyro_observable(
     possible. Returns (fit, unit, nominal, model used, refitted?)."""
     names6 = list(quality.GYRO_MISALIGNMENT_NAMES)
     used, refit = model, False
+    theta_first = gf.theta.copy()  # the requested model's fit, for the held entries
 
     def weak_of(g: gyro_fit.GyroFit) -> tuple[dict[str, list[int]], np.ndarray]:
         nat = quality.gyro_natural_std(g.theta, g.std)
@@ -785,6 +790,7 @@ def _fit_gyro_observable(
                 "parameters": names6,
                 "value": 0.0,
                 "std_if_fitted": {names6[i]: float(nat[i]) for i in mis},
+                "fitted": dict(zip(names6, theta_first[0:6].tolist(), strict=True)),
                 "limit": quality.SPREAD_MISALIGNMENT,
                 "why": "the motions between the poses do not turn the device enough about each axis",
             }

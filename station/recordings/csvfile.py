@@ -36,6 +36,12 @@ ALIASES = {
     **{f"{p}{a}": f"a{a}" for p in ("acc_", "accel_", "acc", "accel") for a in "xyz"},
     **{f"{p}{a}": f"g{a}" for p in ("gyro_", "gyr_", "gyro", "gyr") for a in "xyz"},
 }
+#: time columns whose name states their unit (converted to seconds, said in a warning)
+TIME_UNIT_NAMES = {
+    f"{stem}_{unit}": factor
+    for stem in ("t", "time", "timestamp")
+    for unit, factor in (("ms", 1e-3), ("us", 1e-6), ("ns", 1e-9))
+}
 HEADER = ",".join(REQUIRED)
 SENSOR_COLUMNS = REQUIRED[1:]  # what a header must name, with or without t
 PREAMBLE_MAX_LINES = 50  # lines searched for the header after a logger's preamble
@@ -182,8 +188,15 @@ def read_csv(
     if data is None:
         data = Path(path).read_bytes()
     comments, names, body_at, first_line, sep, preamble = _split_header(data, label)
-    has_time = "t" in names
     notes: list[str] = []
+    time_factor = 1.0
+    if "t" not in names:
+        named = [n for n in names if n in TIME_UNIT_NAMES]
+        if len(named) == 1:  # "time_ms": the name says the unit
+            time_factor = TIME_UNIT_NAMES[named[0]]
+            names = ["t" if n == named[0] else n for n in names]
+            notes.append(f"{label}: column {named[0]} read as the time, converted to seconds")
+    has_time = "t" in names
     if preamble:
         shown = "; ".join(f"{k}={v}" if v else k for k, v in preamble[:4])
         notes.append(
@@ -193,9 +206,11 @@ def read_csv(
     if not has_time and set(SENSOR_COLUMNS) <= set(names):
         if rate_hz is None:
             stated = preamble_rate(preamble)
+            timeish = [n for n in names if "time" in n or "stamp" in n]
             raise ColumnError(
                 f"{label} has no time column (t): the sample rate is needed to time its samples"
-                + (f"; its preamble states {stated:g} Hz" if stated else ""),
+                + (f"; its preamble states {stated:g} Hz" if stated else "")
+                + (f" (if {timeish[0]} is the time in seconds, name it t)" if timeish else ""),
                 hint=f"give the sample rate with --rate {stated:g}"
                 if stated
                 else "give the sample rate with --rate HZ",
@@ -216,7 +231,7 @@ def read_csv(
         raise TooShort(f"{label} has a header but no data rows", hint="record again")
     col = {n: i for i, n in enumerate(names)}
     if has_time:
-        t = table[:, col["t"]].copy()
+        t = table[:, col["t"]] * time_factor
         if rate_hz is not None:
             notes.append(f"{label} has a time column: --rate {rate_hz:g} was not used")
     else:

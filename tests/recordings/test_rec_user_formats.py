@@ -121,3 +121,12 @@ def test_swapped_imutk_pair_is_refused_naming_both_files(pair):
     assert "gyro.txt (given first) like a gyroscope" in msg
     assert "acc.txt (given second, as the gyroscope) reads like an accelerometer" in msg
     assert exc.value.hint.endswith(f"station calibrate {acc} {gyr}")
+
+
+def test_a_time_column_named_with_its_unit_is_converted(tmp_path, samples):
+    t, accel, gyro, _ = samples
+    path = tmp_path / "ms.csv"
+    _write(path, ["timestamp_ms", "ax", "ay", "az", "gx", "gy", "gz"], [t * 1e3, *accel.T, *gyro.T])
+    rec = load_recording(path)
+    np.testing.assert_allclose(rec.t, t, rtol=0, atol=1e-12)
+    assert any("timestamp_ms read as the time" in w for w in rec.warnings)
