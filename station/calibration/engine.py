@@ -668,9 +668,9 @@ def _fit_accel_observable(
                 quality.flag(
                     "accel_model_reduced",
                     "warning",
-                    f"the poses determine the accelerometer misalignment only to {stds} "
-                    f"(1σ; more than the ±{math.degrees(quality.SPREAD_MISALIGNMENT):.2g}° "
-                    f"a sensor's misalignment typically is): {why}. Fitted scale and bias "
+                    f"the poses do not determine the accelerometer misalignment (1σ {stds}; "
+                    f"a sensor's is typically within ±{math.degrees(quality.SPREAD_MISALIGNMENT):.2g}°): "
+                    f"{why}. Fitted scale and bias "
                     "only, misalignment held at 0 (model scale_bias). To determine it, add "
                     f"poses tilted between the axes ({need})",
                 )
@@ -799,9 +799,9 @@ def _fit_gyro_observable(
             quality.flag(
                 "gyro_model_reduced",
                 "warning",
-                f"the motions determine the gyroscope misalignment only to {stds} (1σ; more than "
-                f"the ±{math.degrees(quality.SPREAD_MISALIGNMENT):.2g}° a sensor's misalignment "
-                "typically is): fitted scale and bias only, misalignment held at 0 (model "
+                f"the motions do not determine the gyroscope misalignment (1σ {stds}; a "
+                f"sensor's is typically within ±{math.degrees(quality.SPREAD_MISALIGNMENT):.2g}°): "
+                "fitted scale and bias only, misalignment held at 0 (model "
                 "scale_bias). To determine it, turn the device about each of its three axes "
                 "between poses, by 90° or more, and add poses",
             )
@@ -844,7 +844,7 @@ def _fit_gyro_observable(
                 quality.flag(
                     "gyro_model_reduced",
                     "warning",
-                    f"the motions determine the gyroscope scale only to {stds} (1σ): the gyro is "
+                    f"the motions do not determine the gyroscope scale (1σ {stds}): the gyro is "
                     f"left at its nominal scale for {g_unit} without misalignment, bias fitted "
                     f"(model bias). To calibrate its scale, turn the device about {about} between poses",
                 )

@@ -128,9 +128,15 @@ def near_faces(u: np.ndarray, tol_deg: float = 10.0) -> bool:
 ACCEL_MISALIGNMENT_AXES = {"a_yz": "x and y", "a_zy": "x and z", "a_zx": "y and z"}
 
 
+#: the fits' weak priors (accel_fit.WeakPrior, gyro_fit): a 1σ near these is the
+#: prior's, not the data's — the data did not bound the parameter at all
+PRIOR_STD = {"misalignment": 0.1, "scale": 0.2, "bias": 1.0}
+
+
 def fmt_std(value: float, kind: str) -> str:
-    """'±3.4°' / '±5.5 %' / '±0.12 g' for a natural-unit 1σ of group ``kind``."""
-    if not np.isfinite(value):
+    """'±3.4°' / '±5.5 %' / '±0.12 g' for a natural-unit 1σ of group ``kind``;
+    'unbounded' when the data do not bound it (1σ over half the weak prior's)."""
+    if not np.isfinite(value) or value > 0.5 * PRIOR_STD.get(kind, np.inf):
         return "unbounded"
     if kind == "misalignment":
         return f"±{math.degrees(value):.2g}°"
