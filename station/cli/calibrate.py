@@ -165,7 +165,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--time-unit",
         choices=("s", "ms", "us", "ns"),
         default="s",
-        help="unit of the file's timestamps (default: %(default)s)",
+        help="unit of the file's timestamps (default: %(default)s; Unix epoch "
+        "milliseconds/microseconds/nanoseconds are recognised and converted, with a "
+        "warning, and a column named time_ms, t_us, ... says its own unit)",
     )
     parser.add_argument(
         "--long-gap",
