@@ -391,8 +391,9 @@ def calibrate(
 
     held: list[dict] = []
     af, accel_model_used = _fit_accel_observable(
-        fit_accel_stage, opts.accel_model, st, gravity, held, flags
-    )
+        fit_accel_stage, opts.accel_model, st, gravity, held, flags,
+        min_hold_s=opts.detector.min_interval_s,
+    )  # fmt: skip
     th_a = af.theta
     a_unit, a_nominal = units.accel_units(th_a[3:6])
     k = len(si)
@@ -615,6 +616,7 @@ def _fit_accel_observable(
     gravity: float,
     held: list[dict],
     flags: list[dict],
+    min_hold_s: float = 1.5,
 ) -> tuple[accel_fit.AccelFit, str]:
     """Fit the largest accelerometer model the poses determine (quality module,
     "observability"): the requested one; with misalignment held at 0 when the
@@ -694,7 +696,7 @@ def _fit_accel_observable(
         if missing:
             # u is the still accelerometer's reading: it points up, so +x along u is "x up"
             where = "; ".join(
-                f"no pose had {m[1]} pointing {'up' if m[0] == '+' else 'down'} "
+                f"no still pose had {m[1]} pointing {'up' if m[0] == '+' else 'down'} "
                 f"(the closest was {cover['xyz'.index(m[1]), '+-'.index(m[0])]:.0f}° from it)"
                 for m in missing
             )
@@ -703,7 +705,9 @@ def _fit_accel_observable(
                 + " and with ".join(
                     f"its {m[1]} axis pointing {'up' if m[0] == '+' else 'down'}" for m in missing
                 )
-                + " (a few seconds each) besides the poses recorded, and calibrate again"
+                + " (a few seconds each) besides the poses recorded, and calibrate again; "
+                f"if the recording has such poses, they were not found still: hold each at "
+                f"least {min_hold_s:g} s without touching the device"
             )
         else:
             where = "the poses do not spread over enough directions"

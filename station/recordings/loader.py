@@ -7,6 +7,7 @@ the messages. Every recording goes through :mod:`station.recordings.validation`.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -122,6 +123,7 @@ def epoch_seconds(t: np.ndarray, label: str) -> tuple[np.ndarray, list[str], dic
 BLOCK_S = 0.5
 STILL_SHARE = 0.3
 SWAP_RATIO = 4.0  # how much more "gravity-like" the second file must be to call it swapped
+MIN_MOTION_SPAN = 20.0  # the signal's range over its still noise: below it, no verdict
 
 
 def gravity_likeness(x: np.ndarray, rate_hz: float) -> float | None:
@@ -139,7 +141,10 @@ def gravity_likeness(x: np.ndarray, rate_hz: float) -> float | None:
     means = blocks.mean(axis=1)[still]
     lo, hi = np.percentile(x, [0.5, 99.5], axis=0)
     span = float(np.linalg.norm(hi - lo))
-    if not (span > 0 and means.shape[0] >= 5):
+    noise = math.sqrt(float(np.median(var[still])))
+    # no verdict on a recording without clear motion (a still device, a drifting
+    # bias): the spread of its still readings says nothing about which sensor it is
+    if not (span > MIN_MOTION_SPAN * noise and means.shape[0] >= 5):
         return None
     return float(np.linalg.norm(means.std(axis=0)) / span)
 
@@ -237,6 +242,8 @@ def load_recording(
             first_line=table.first_line,
         )
         warnings, metadata = table.warnings + prep.warnings, {}
+        if prep.t.shape[0] > 1:
+            _check_csv_columns(prep.accel, prep.gyro, prep.t, name)
         if epoch:
             prep.report["epoch_time"] = epoch
         if table.preamble:
@@ -252,6 +259,20 @@ def load_recording(
         metadata=metadata,
         report=prep.report,
     )
+
+
+def _check_csv_columns(accel: np.ndarray, gyro: np.ndarray, t: np.ndarray, name: str) -> None:
+    """ColumnError when a CSV's accelerometer and gyroscope columns are named the
+    wrong way round (see gravity_likeness)."""
+    rate = (t.shape[0] - 1) / (t[-1] - t[0])
+    a, g = gravity_likeness(accel, rate), gravity_likeness(gyro, rate)
+    if a is not None and g is not None and g > SWAP_RATIO * max(a, 1e-12):
+        raise ColumnError(
+            f"{name}: the columns gx,gy,gz read like an accelerometer and ax,ay,az like a "
+            f"gyroscope (their still readings change between poses by {g:.2f} and {a:.2f} "
+            "of their range): the header names them the wrong way round",
+            hint="swap the names ax,ay,az and gx,gy,gz in the header",
+        )
 
 
 def _half(progress: Callable[[str, float], None], k: int) -> Callable[[str, float], None]:

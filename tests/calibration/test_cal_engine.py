@@ -112,7 +112,7 @@ def test_poses_in_one_plane_are_refused_naming_the_missing_poses() -> None:
     t, a, g = _planar_recording()
     with pytest.raises(PoseCoverageError) as exc:
         calibrate(t, a, g, gravity=GRAVITY)
-    assert "scale z" in exc.value.message and "no pose had z pointing up" in exc.value.message
+    assert "scale z" in exc.value.message and "no still pose had z pointing up" in exc.value.message
     assert exc.value.missing == ["+z", "-z"] and "z axis pointing up" in exc.value.hint
 
 

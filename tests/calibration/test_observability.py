@@ -71,7 +71,7 @@ def test_planar_session_is_refused_naming_the_missing_poses(seed):
     assert err.code == "pose_coverage" and err.missing == ["+x", "-x"]
     assert "scale x" in err.message
     assert (
-        "no pose had x pointing up" in err.message and "no pose had x pointing down" in err.message
+        "no still pose had x pointing up" in err.message and "no still pose had x pointing down" in err.message
     )
     assert "x axis pointing up" in err.hint and "x axis pointing down" in err.hint
 

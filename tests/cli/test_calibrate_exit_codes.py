@@ -76,7 +76,7 @@ def test_planar_session_is_refused_with_exit_2_naming_the_poses(tmp_path, capsys
     rc = main(["calibrate", str(path), "-o", str(tmp_path / "p.json")])
     err = capsys.readouterr().err
     assert rc == EXIT_ERROR == 2 and not (tmp_path / "p.json").exists()
-    assert err.count("\n") == 1 and "no pose had x pointing up" in err
+    assert err.count("\n") == 1 and "no still pose had x pointing up" in err
 
 
 def test_real_subprocess_exit_codes(flagged_csv, tmp_path):

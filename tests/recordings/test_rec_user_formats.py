@@ -130,3 +130,24 @@ def test_a_time_column_named_with_its_unit_is_converted(tmp_path, samples):
     rec = load_recording(path)
     np.testing.assert_allclose(rec.t, t, rtol=0, atol=1e-12)
     assert any("timestamp_ms read as the time" in w for w in rec.warnings)
+
+
+def test_csv_with_accel_and_gyro_columns_named_the_wrong_way_round(tmp_path, pair):
+    _, _, rec = pair
+    names = ["t", "ax", "ay", "az", "gx", "gy", "gz"]
+    path = tmp_path / "swapped.csv"
+    _write(path, names, [rec.t, *rec.gyro.T, *rec.accel.T])
+    with pytest.raises(ColumnError, match="wrong way round") as exc:
+        load_recording(path)
+    assert "swap the names" in exc.value.hint
+    _write(path, names, [rec.t, *rec.accel.T, *rec.gyro.T])
+    assert len(load_recording(path)) == len(rec.t)
+
+
+def test_no_swap_verdict_without_motion():
+    from station.recordings.loader import gravity_likeness
+
+    rng = np.random.default_rng(0)
+    still = rng.normal(0.0, 1.0, (30000, 3))
+    drifting = still + np.cumsum(rng.normal(0.0, 0.01, (30000, 3)), axis=0)
+    assert gravity_likeness(still, 100.0) is None and gravity_likeness(drifting, 100.0) is None
