@@ -71,7 +71,8 @@ def test_planar_session_is_refused_naming_the_missing_poses(seed):
     assert err.code == "pose_coverage" and err.missing == ["+x", "-x"]
     assert "scale x" in err.message
     assert (
-        "no still pose had x pointing up" in err.message and "no still pose had x pointing down" in err.message
+        "no still pose had x pointing up" in err.message
+        and "no still pose had x pointing down" in err.message
     )
     assert "x axis pointing up" in err.hint and "x axis pointing down" in err.hint
 
@@ -102,3 +103,27 @@ def test_the_decision_does_not_depend_on_the_last_bits():
     r1, r2 = calibrate(t, a, g), calibrate(t, a2, g)
     assert (r1.accel_model_used, r1.gyro_model_used) == (r2.accel_model_used, r2.gyro_model_used)
     assert [f["code"] for f in r1.flags] == [f["code"] for f in r2.flags]
+
+
+def test_gyro_never_turned_about_z_holds_its_scale_at_the_units_nominal():
+    from obs_helpers import xy_turns_session
+
+    t, a, g, _ = xy_turns_session(1, units="si")
+    res = calibrate(t, a, g)
+    assert res.gyro_model_used == "bias"
+    held = {h["group"]: h for h in res.held if h["sensor"] == "gyroscope"}
+    assert held["scale"]["value"] == 1.0 and "z" in held["scale"]["why"]  # rad/s: nominal 1
+    assert "misalignment" in held
+    msgs = [f["message"] for f in res.flags if f["code"] == "gyro_model_reduced"]
+    assert any("turn the device about z" in m for m in msgs)
+    assert not [f for f in res.flags if f["severity"] == "error"]
+
+
+def test_gyro_never_turned_about_z_in_counts_is_an_error_flag():
+    from obs_helpers import xy_turns_session
+
+    t, a, g, _ = xy_turns_session(1, units="counts")
+    res = calibrate(t, a, g)
+    err = [f for f in res.flags if f["severity"] == "error"]
+    assert [f["code"] for f in err] == ["gyro_unobservable"]
+    assert "turn the device about z" in err[0]["message"]
