@@ -178,7 +178,8 @@ def format_summary(record: dict[str, Any], warnings: list[str] | None = None) ->
     flags = (record.get("quality") or {}).get("flags") or []
     if flags:
         lines.append("Quality")
-        for f in flags:
+        rank = {"error": 0, "warning": 1, "info": 2}  # what must be acted on first
+        for f in sorted(flags, key=lambda f: rank.get(f.get("severity", "info"), 3)):
             lines.append(f"    [{f.get('severity', 'info')}] {f.get('message', f.get('code', ''))}")
     else:
         lines.append("Quality: no flags")

@@ -55,3 +55,30 @@ def test_full_record():
     assert "[warning] only 9 poses" in text and "Poses left out of the fit" in text
     assert "angle random walk [0.0001, 0.0002, 0.0003] rad/√s" in text
     assert "Time: detect 0.010 s, total 0.050 s, read 0.200 s" in text
+
+
+def test_flags_are_listed_errors_first_and_held_groups_said():
+    record = {
+        "samples": 10,
+        "rate_hz": 100.0,
+        "static_intervals": 10,
+        "accelerometer": _sensor(3, 1.0),
+        "model_used": {
+            "held": [
+                {"sensor": "accelerometer", "group": "misalignment", "value": 0.0, "why": "faces"}
+            ]
+        },
+        "quality": {
+            "flags": [
+                {"code": "u", "severity": "info", "message": "units"},
+                {"code": "w", "severity": "warning", "message": "few"},
+                {"code": "e", "severity": "error", "message": "bad"},
+            ]
+        },
+    }
+    text = format_summary(record)
+    assert text.index("[error] bad") < text.index("[warning] few") < text.index("[info] units")
+    assert "Held: accelerometer misalignment at 0 (faces)" in text
+    assert text.count("held (not determined by the poses)") == 3
+    assert "bias = −offset" in text and "imu_tk's B is the offset" in text
+    assert "|calibrated acceleration| − g over every still sample" in text
