@@ -483,7 +483,7 @@ def calibrate(
         g_noise = gyro_noise(gf.theta)
         _, auto_chi2 = _gyro_drift(gyro, si, gf.theta, g_noise, rate)
         if auto_chi2 > DRIFT_CHI2_FLAG:
-            gf, g_unit, g_nominal = fit_gyro_stage("interpolated")
+            gf, g_unit, g_nominal = fit_gyro_stage("interpolated", gyro_first_model)
             g_noise = None
     gf, g_unit, g_nominal, gyro_model_used, reduced = _fit_gyro_observable(
         fit_gyro_stage, gf, g_unit, g_nominal, gyro_first_model, held, flags,
