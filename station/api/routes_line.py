@@ -25,7 +25,7 @@ from station.storage.line import (
     line_yield,
     products_seen,
 )
-from station.storage.values import unit_of
+from station.storage.values import VALUE_KEYS, unit_of
 
 router = APIRouter()
 Svc = Annotated[Services, Depends(get_services)]
@@ -33,7 +33,10 @@ Days = Annotated[float, Query(gt=0, le=3660, description="the last N days")]
 Product = Annotated[str | None, Query(max_length=100)]
 Station = Annotated[str | None, Query(max_length=200)]
 Outcome = Annotated[Literal["verified", "written", "rolled_back", "not_written"] | None, Query()]
-Key = Annotated[str, Query(max_length=80, description="e.g. accelerometer.scale.s_x")]
+#: every value key as an enum in the OpenAPI schema (clients and fuzzers see the valid ones)
+KeyName = Literal[VALUE_KEYS]  # type: ignore[valid-type]
+Key = Annotated[KeyName, Query(description="e.g. accelerometer.scale.s_x")]
+BY_PATTERN = r"^(day|product|station)(,(day|product|station)){0,2}$"
 
 
 def _filter(
@@ -80,7 +83,7 @@ def summary(
 def yield_(
     svc: Svc,
     by: Annotated[
-        str, Query(max_length=40, description="comma list of day, product, station")
+        str, Query(pattern=BY_PATTERN, description="comma list of day, product, station")
     ] = "day",
     days: Days = 30,
     product: Product = None,
@@ -91,7 +94,7 @@ def yield_(
 ) -> dict[str, Any]:
     """yield = calibrations verified on the device AND passing the spec / all calibrations
     (whole UTC days)."""
-    dims = [d.strip() for d in by.split(",") if d.strip()]
+    dims = list(dict.fromkeys(d.strip() for d in by.split(",") if d.strip()))
     rows = line_yield(svc.require_store(), dims, _filter(days, product, station, None), units=units)
     return {"by": dims, "rows": rows}
 
