@@ -427,3 +427,24 @@ def verdict(
     checks = evaluate(product, records)
     failed = [c["name"] for c in checks if not c["pass"]]
     return {"product": product.name, "pass": not failed, "checks": checks, "failed": failed}
+
+
+def product_review(
+    records: Mapping[str, Any] | Sequence[Mapping[str, Any]],
+    *,
+    requested: str | None = None,
+    profile_product: str | None = None,
+    device_kind: str | None = None,
+    products: Mapping[str, Product] | None = None,
+    products_dir: str | os.PathLike[str] | None = None,
+) -> dict[str, Any] | None:
+    """What a session's review shows for its product, in one call: the product
+    resolved as :func:`resolve_product` does (so a board gets the same verdict
+    however its device was named), then :func:`verdict` on its records (one per
+    IMU). None when no product applies. Raises UnknownProduct / ProductError."""
+    if products is None:
+        products = load_products(products_dir)
+    product = resolve_product(
+        requested, products, profile_product=profile_product, device_kind=device_kind
+    )
+    return None if product is None else verdict(product, records)

@@ -10,7 +10,7 @@ import pytest
 from station.storage import Store
 from station.storage.line import bulk_insert_calibrations
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 
 def _record(scale_x: float) -> dict:

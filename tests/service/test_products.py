@@ -171,3 +171,14 @@ def test_axis_overrides_group_and_file_errors(tmp_path: Path) -> None:
         load_products(tmp_path)
     with pytest.raises(UnknownProduct):
         load_product("zzz", PRODUCTS)
+
+
+def test_product_review_is_one_call_and_independent_of_naming() -> None:
+    from station.products import product_review
+
+    recs = [make_record(6), make_record(7)]
+    by_kind = product_review(recs, device_kind="px4", products_dir=PRODUCTS)
+    by_profile = product_review(recs, profile_product="px4-fc", products_dir=PRODUCTS)
+    assert by_kind == by_profile and by_kind["product"] == "px4-fc"
+    assert any(c["kind"] == "agreement" for c in by_kind["checks"])
+    assert product_review(recs, device_kind="serial", products_dir=PRODUCTS) is None
