@@ -29,7 +29,9 @@ from station.notify.testing import (
 SESSIONS = [f"s-{k}" for k in range(6)]
 
 
-def _produce(n: Notifier, seconds: float, rate: float, counter: list[int], worst: list[float]) -> None:
+def _produce(
+    n: Notifier, seconds: float, rate: float, counter: list[int], worst: list[float]
+) -> None:
     end = time.monotonic() + seconds
     period = 1.0 / rate
     while time.monotonic() < end:

@@ -95,7 +95,7 @@ _CSS = """
 body{font:14px/1.4 system-ui,sans-serif;margin:2em auto;max-width:60em;color:#111}
 h1{font-size:1.6em;margin:0 0 .2em} h2{font-size:1.15em;margin:1.4em 0 .4em;border-bottom:1px solid #ccc}
 table{border-collapse:collapse;width:100%} td,th{padding:.2em .5em;border-bottom:1px solid #e4e4e4;text-align:left}
-td.num{text-align:right;font-variant-numeric:tabular-nums}
+td.num,th.num{text-align:right;font-variant-numeric:tabular-nums}
 .pass{color:#1b7f3b;font-weight:600} .fail{color:#b3261e;font-weight:600}
 .outcome{padding:.6em 1em;border-radius:6px;margin:1em 0;font-weight:600}
 .outcome.verified{background:#e6f4ea;color:#1b7f3b} .outcome.other{background:#fdecea;color:#b3261e}
