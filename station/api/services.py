@@ -34,7 +34,7 @@ def _not_found_types() -> tuple[type[BaseException], ...]:
     return (SessionNotFound, KeyError)
 
 
-def build_manager(settings: Settings, store: Store) -> Any | None:
+def build_manager(settings: Settings, store: Store, notifier: Any = None) -> Any | None:
     """The session engine's manager, or None when ``station.sessions`` is not installed."""
     try:
         from station.sessions import SessionManager
@@ -45,6 +45,8 @@ def build_manager(settings: Settings, store: Store) -> Any | None:
     kwargs: dict[str, Any] = {}
     if "profiles" in params:
         kwargs["profiles"] = _profiles_for_manager(settings)
+    if "notifier" in params and notifier is not None:
+        kwargs["notifier"] = notifier
     return SessionManager(settings, store, **kwargs)
 
 
@@ -73,6 +75,7 @@ class Services:
         self._own_manager = manager is None
         self.interrupted: list[str] = []
         self.resumed: list[str] = []
+        self.notifier: Any = None
         self.started = False
         #: set when the server begins to shut down: event streams end at once, so the
         #: server's connection draining does not wait for them
@@ -96,7 +99,11 @@ class Services:
                     len(self.interrupted),
                     ", ".join(self.interrupted),
                 )
-            self._manager = build_manager(s, self.store)
+            from station.notify import Notifier
+
+            # events to the line (STATION_WEBHOOK_URL / STATION_MQTT_URL); off when unset
+            self.notifier = Notifier.from_settings(s)
+            self._manager = build_manager(s, self.store, self.notifier)
             # sessions that were live are started again where their device is reachable
             # (else they end failed/interrupted and can still be fitted or discarded)
             self.resumed = [sid for sid in self.interrupted if self._manager.resume(sid)]
@@ -123,6 +130,11 @@ class Services:
                     await asyncio.wait_for(result, timeout=15)
             except Exception as exc:  # shutting down: log and go on closing
                 log.warning("session manager shutdown: %s", exc)
+        if self.notifier is not None:
+            try:
+                await asyncio.to_thread(self.notifier.close)
+            except Exception as exc:  # shutting down: log and go on closing
+                log.warning("notifier close: %s", exc)
         if self.store is not None and self._own_store:
             self.store.close()
         self.started = False

@@ -33,8 +33,6 @@ def stream_review(
 ) -> dict[str, Any]:
     """The review of one IMU (the session's review when there is one IMU)."""
     checks = review_checks(stored, limits, plan, full=full, gyro_model=stream.gyro_model)
-    if product is not None and hasattr(product, "checks"):
-        checks += list(product.checks(full, stored))
     return {
         "pass": all(c["pass"] for c in checks),
         "checks": checks,
@@ -132,6 +130,25 @@ def session_review(streams: list[SensorStream], agreement: list[dict[str, Any]])
         ],
         "agreement": agreement,
     }
+
+
+def with_product(review: dict[str, Any], product: dict[str, Any] | None) -> dict[str, Any]:
+    """The review plus the product spec's verdict (station.products.product_review): its
+    checks join the review's (with both limits), and the review passes only if both do."""
+    if product is None:
+        return review
+    out = dict(review)
+    out["product"] = product
+    out["checks"] = list(review.get("checks", [])) + [
+        {
+            **c,
+            "limit": c.get("high") if c.get("high") is not None else c.get("low"),
+            "label": c["name"],
+        }
+        for c in product["checks"]
+    ]
+    out["pass"] = bool(review.get("pass")) and bool(product["pass"])
+    return out
 
 
 def _residuals(record: dict[str, Any]) -> dict[str, Any]:

@@ -10,7 +10,12 @@ import numpy as np
 
 from station.sessions.failures import Failure
 from station.sessions.phases import warmup
-from station.sessions.review_checks import agreement_checks, session_review, stream_review
+from station.sessions.review_checks import (
+    agreement_checks,
+    session_review,
+    stream_review,
+    with_product,
+)
 from station.targets import build_write_plan, fit_models
 
 if TYPE_CHECKING:
@@ -25,7 +30,7 @@ def run(s: Session) -> None:
     for i, stream in enumerate(s.streams):
         _fit_stream(s, stream, i, n)
     agreement = agreement_checks(s.streams, s.cfg.limits, s.info)
-    review = session_review(s.streams, agreement)
+    review = with_product(session_review(s.streams, agreement), _product_verdict(s))
     record = _session_record(s, review)
     with s.lock:
         s.record = record
@@ -34,8 +39,15 @@ def run(s: Session) -> None:
     for stream in s.streams:
         rec = dict(stream.record or {})
         rec["review"] = stream.review
+        if review.get("product"):
+            rec["product"] = review["product"]["product"]
         stream.calibration_id = s.store_call(
-            "save_calibration", s.id, s.cfg.serial, rec, passed=bool(review["pass"])
+            "save_calibration",
+            s.id,
+            s.cfg.serial,
+            rec,
+            passed=bool(review["pass"]),
+            product=rec.get("product"),
         )
     with s.lock:
         s.calibration_ids = [st.calibration_id for st in s.streams if st.calibration_id]
@@ -127,6 +139,18 @@ def _fit_stream(s: Session, stream: SensorStream, i: int, n: int) -> None:
     record["fit_wall_s"] = round(fit_s, 4)
     stream.record = record
     stream.review = stream_review(stream, full, stored, plan, s.cfg.limits, s.cfg.product)
+
+
+def _product_verdict(s: Session) -> dict[str, Any] | None:
+    """The product spec's verdict on every IMU's record: the product named by the request
+    or the profile, else the one matching the device's kind (the same whatever way the
+    device was named)."""
+    from station import products
+
+    name = getattr(s.cfg.product, "name", None)
+    kind = getattr(s.info, "kind", None)
+    records = [st.record for st in s.streams if st.record is not None]
+    return products.product_review(records, requested=name, device_kind=kind)
 
 
 def load_stream_recording(path: Any, breaks_t: list[float]) -> tuple[Any, list[dict[str, Any]]]:

@@ -35,6 +35,13 @@ def settle(s: Session, final_state: str) -> None:
     with s.lock:
         if s.record is not None:
             s.record["outcome"] = outcome
+    publish = getattr(s.notifier, "publish_calibration", None)
+    if publish is not None and s.store is not None:
+        for cid in ids:  # each stored record with its outcome and verdict, to the line
+            row = s.store_call("get_calibration", cid)
+            if row is not None:
+                publish(row)
+        return
     s.notify(
         "calibration",
         {
