@@ -25,7 +25,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from station.sessions.guidance import Guide, describe_direction, pose_prompt
+from station.sessions.guidance import Guide, describe_direction
 from station.sessions.plans import Plan
 from station.sessions.stream import StillRun
 
@@ -74,6 +74,9 @@ class PoseSequencer:
         self.prompt_text = ""
         self._last_reject_wall = -math.inf
         self.finished = False
+        #: still samples behind each accepted pose (the slowest participant's): the
+        #: adaptive stop's information per pose
+        self._samples: list[float] = []
         #: fixture runs: listener keys that must join (or leave) before collecting starts
         self._expected: set[str] = set()
         self._left: set[str] = set()
@@ -139,10 +142,16 @@ class PoseSequencer:
         return [p for p in self._participants.values() if p.active]
 
     # -------------------------------------------------------------- warm-up
-    def warm_done(self, pid: str, gravity: np.ndarray, t: tuple[float, float]) -> None:
-        """``pid`` finished its warm-up still at ``gravity`` (own frame)."""
+    def warm_done(
+        self, pid: str, gravity: np.ndarray, t: tuple[float, float], samples: float | None = None
+    ) -> None:
+        """``pid`` finished its warm-up still at ``gravity`` (own frame), ``samples`` long."""
         with self._lock:
-            self._participants[pid].warm = {"gravity": np.asarray(gravity, float), "t": t}
+            self._participants[pid].warm = {
+                "gravity": np.asarray(gravity, float),
+                "t": t,
+                "n": samples,
+            }
             self._maybe_start()
 
     def _maybe_start(self) -> None:
@@ -163,6 +172,10 @@ class PoseSequencer:
             "text": "Warmup done: the still start counts as the first pose",
             "t": {p.pid: [round(p.warm["t"][0], 4), round(p.warm["t"][1], 4)] for p in active},  # type: ignore[index]
         }
+        counts = [p.warm.get("n") for p in active]  # type: ignore[union-attr]
+        self._pending_samples = (
+            float(min(counts)) if counts and all(c for c in counts) else self.guide.samples_per_pose
+        )
         self._append(pose, {})
         self._prompt_next()
 
@@ -175,15 +188,44 @@ class PoseSequencer:
     def progress(self) -> dict[str, Any]:
         with self._lock:
             dirs = self._dirs.copy()
-            return {
+            out: dict[str, Any] = {
                 "poses_done": self.guide.poses_done(dirs),
                 "poses_needed": self.guide.poses_needed,
                 "coverage": self.guide.coverage(dirs),
+                "tiles": self.tiles(),
             }
+            try:
+                out["uncertainty"] = _json(self.guide.uncertainty(dirs, self._sample_array()))
+                out["poses_to_go"] = int(
+                    self.guide.poses_to_go(dirs, self.prompt_target, self._sample_array())
+                )
+            except Exception:  # an estimate only: the session goes on without it
+                pass
+            return out
+
+    def tiles(self) -> list[dict[str, Any]]:
+        """The plan's named poses (done / current / to do) for the page; [] without names."""
+        with self._lock:
+            try:
+                return _json(self.guide.tiles(self._dirs, self.prompt_target))
+            except Exception:
+                return []
+
+    def orientation_hint(self, gravity: np.ndarray) -> dict[str, Any] | None:
+        with self._lock:
+            try:
+                return _json(self.guide.orientation_hint(gravity, self.prompt_target))
+            except Exception:
+                return None
+
+    def _sample_array(self) -> np.ndarray | None:
+        return np.asarray(self._samples, float) if len(self._samples) == len(self._dirs) else None
 
     def complete(self) -> bool:
         with self._lock:
-            return self.finished or (self.collecting and self.guide.complete(self._dirs))
+            if self.finished:
+                return True
+            return self.collecting and self.guide.complete(self._dirs, self._sample_array())
 
     def hold_fraction(self) -> float:
         """How far the slowest participant is into the hold (0 when any is moving)."""
@@ -244,10 +286,7 @@ class PoseSequencer:
         on_target = False
         if not self.plan.guided:
             # a pose on a target not yet covered counts, however near an extra pose it is
-            open_targets = self.plan.targets[~self.guide.covered_targets(dirs)]  # type: ignore[index]
-            if len(open_targets):
-                ang_t = np.degrees(np.arccos(np.clip(open_targets @ g, -1.0, 1.0)))
-                on_target = bool(ang_t.min() <= self.plan.target_tolerance_deg)
+            on_target = bool(self.guide.on_open_target(dirs, g))
         if len(dirs) and not on_target:
             ang = np.degrees(np.arccos(np.clip(dirs @ g, -1.0, 1.0)))
             nearest = int(np.argmin(ang))
@@ -267,8 +306,9 @@ class PoseSequencer:
         }
         for r in runs.values():
             r.pose_index = index  # type: ignore[union-attr]
+        self._pending_samples = float(min(r.n for r in runs.values()))  # type: ignore[union-attr]
         self._append(pose, runs)  # type: ignore[arg-type]
-        if not self.guide.complete(self._dirs):
+        if not self.guide.complete(self._dirs, self._sample_array()):
             self._prompt_next()
         else:
             self._prompt("All poses done: keep the device still while the station fits", None)
@@ -277,6 +317,7 @@ class PoseSequencer:
         self.decisions += 1
         self.poses.append(pose)
         self._dirs = np.vstack([self._dirs, pose["gravity"]])
+        self._samples.append(getattr(self, "_pending_samples", self.guide.samples_per_pose))
         for entry in list(self._listeners.values()):
             mine = {pid: r for pid, r in runs.items() if pid in entry.pids}
             entry.target.on_pose_accepted(pose, mine)
@@ -292,7 +333,7 @@ class PoseSequencer:
         if target is None:
             return
         done = self.guide.poses_done(dirs)
-        self._prompt(pose_prompt(target, done, self.guide.poses_needed), target)
+        self._prompt(self.guide.prompt(target, done), target)
 
     def _prompt(self, text: str, target: np.ndarray | None) -> None:
         self.prompt_from = self._dirs[-1].copy() if len(self._dirs) else None
@@ -322,6 +363,19 @@ class PoseSequencer:
         """Stop collecting now (finish requested)."""
         with self._lock:
             self.finished = True
+
+
+def _json(value: Any) -> Any:
+    """numpy values → plain JSON values (the guide's answers go into snapshots)."""
+    if isinstance(value, dict):
+        return {k: _json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.floating | np.integer | np.bool_):
+        return value.item()
+    return value
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -128,6 +128,9 @@ class Session:
         self.calibration_id: int | None = None
         self.calibration_ids: list[int] = []
         self.poses: list[dict[str, Any]] = []
+        #: the plan's named poses (done / current / to do) and the predicted 1σ so far
+        self.tiles: list[dict[str, Any]] = []
+        self.uncertainty: dict[str, Any] | None = None
         self.coverage: dict[str, Any] = {"score": 0.0, "worst_parameter": None}
         self.progress: dict[str, Any] = {"poses_done": 0, "poses_needed": 0, "hold": 0.0}
         self.progress["warmup"] = 0.0
@@ -214,6 +217,8 @@ class Session:
                 "live": dict(self.live_view),
                 "poses": [copy_json(p) for p in self.poses],
                 "coverage": dict(self.coverage),
+                "tiles": copy_json(self.tiles),
+                "uncertainty": copy_json(self.uncertainty),
                 "stats": self.stats(),
                 "review": copy_json(self.review),
                 "write": copy_json(self.write_result),
@@ -415,6 +420,10 @@ class Session:
         prog = self.sequencer.progress()
         with self.lock:
             self.poses.append(mine)
+            self.tiles = prog.get("tiles") or []
+            self.uncertainty = prog.get("uncertainty")
+            if "poses_to_go" in prog:
+                self.progress["poses_to_go"] = prog["poses_to_go"]
             self.coverage = prog["coverage"]
             self.progress["poses_done"] = prog["poses_done"]
             self.progress["poses_needed"] = prog["poses_needed"]
@@ -435,6 +444,9 @@ class Session:
         self.events.publish("pose_rejected", {"reason": reason, "text": text}, self.t_device)
 
     def on_prompt(self, text: str, target: np.ndarray | None) -> None:
+        tiles = self.sequencer.tiles()  # the current tile changed
+        with self.lock:
+            self.tiles = tiles
         if self.state in ("collecting", "warmup", "reconnecting"):
             self.set_prompt(text, target)
 

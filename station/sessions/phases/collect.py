@@ -86,7 +86,10 @@ class _Pace:
             self.last_poses, self.last_pose_t, self.notified_at = n, t, None
         got = n - self.poses0
         per_pose = (t - self.t0) / got if got > 0 else s.plan.hold_s + 5.0
-        remaining = max(0, int(needed) - int(done)) * per_pose
+        with s.lock:
+            to_go = s.progress.get("poses_to_go")
+        left = int(to_go) if to_go is not None else max(0, int(needed) - int(done))
+        remaining = left * per_pose
         with s.lock:
             old = s.progress.get("remaining_s")
             s.progress["remaining_s"] = round(remaining, 1)
@@ -109,7 +112,8 @@ def _check_stuck(s: Session, pace: _Pace, t: float) -> None:
         ang = float(np.degrees(np.arccos(np.clip(np.dot(target, live_g), -1.0, 1.0))))
         if ang > s.plan.min_separation_deg:
             reason = "wrong_orientation"
-            text = (
+            hint = seq.orientation_hint(np.asarray(live_g, float)) or {}
+            text = hint.get("text") or (
                 f"The device is still but {ang:.0f}° away from the asked pose: turn it as the "
                 "prompt says until the target lights up"
             )

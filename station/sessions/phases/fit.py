@@ -31,6 +31,18 @@ def run(s: Session) -> None:
         _fit_stream(s, stream, i, n)
     agreement = agreement_checks(s.streams, s.cfg.limits, s.info)
     review = with_product(session_review(s.streams, agreement), _product_verdict(s))
+    review["profile"] = {"name": s.cfg.profile, "limits": dict(s.cfg.limits)}
+    # what the firmware will do with the values (re-learn, overwrite, bypass), and how to
+    # keep them: the operator reads it before confirming the write
+    overrides: list[dict[str, Any]] = []
+    if s.driver is not None:
+        try:
+            overrides = list(s.driver.firmware_overrides())
+        except Exception as exc:  # the device could not say: the review says so
+            overrides = [
+                {"param": None, "value": None, "effect": f"not known: {exc}", "keep": None}
+            ]
+    review["firmware_overrides"] = overrides
     record = _session_record(s, review)
     with s.lock:
         s.record = record

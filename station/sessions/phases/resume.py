@@ -82,7 +82,10 @@ def run(s: Session) -> None:
                 s.progress["warmup"] = 1.0
         g = acc.mean(axis=0)
         s.sequencer.warm_done(
-            s.pid(stream), g / (np.linalg.norm(g) or 1.0), (float(t[0]), float(t[init][-1]))
+            s.pid(stream),
+            g / (np.linalg.norm(g) or 1.0),
+            (float(t[0]), float(t[init][-1])),
+            samples=float(init.sum()),
         )
         stream.open_recording(
             s.recording_factory, warmup.recording_meta(s, stream), None, append=True

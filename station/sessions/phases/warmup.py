@@ -260,6 +260,15 @@ def _finish(s: Session, stream: SensorStream) -> None:
     stream.warmup_info = info
     if stream.primary:
         s.sequencer.guide.noise_std = stream.noise_std
+        if getattr(s.plan, "adaptive", False) and not s.shared_sequencer:
+            # hold each pose as long as the measured noise needs for the plan's target
+            hold = float(s.sequencer.guide.hold_needed(stream.rate))
+            s.plan = dataclasses.replace(s.plan, hold_s=hold)
+            s.sequencer.plan = s.plan
+            s.sequencer.guide.plan = s.plan
+            info_hold = {"hold_s": round(hold, 2), "why": "what the measured noise needs"}
+            with s.lock:
+                s.progress["hold_s"] = info_hold["hold_s"]
         s.sequencer.guide.samples_per_pose = max(10.0, s.plan.hold_s * stream.rate)
         with s.lock:
             s.progress["warmup"] = 1.0
@@ -269,4 +278,9 @@ def _finish(s: Session, stream: SensorStream) -> None:
     stream.last_gravity = gravity
     # the warm-up run goes on into collecting: it is the first pose
     stream.run = None
-    s.sequencer.warm_done(s.pid(stream), gravity, (float(att["t0"]), float(att["t1"])))  # type: ignore[index]
+    s.sequencer.warm_done(
+        s.pid(stream),
+        gravity,
+        (float(att["t0"]), float(att["t1"])),  # type: ignore[index]
+        samples=float(acc.shape[0]),
+    )
