@@ -12,4 +12,7 @@ if ! command -v chromium >/dev/null 2>&1; then
     echo "chromium is not installed and this is not root: run 'sudo apt-get install chromium'" >&2
   fi
 fi
+# one BLAS thread per process: the suite runs servers, peers and fits side by side on
+# small machines, where threaded BLAS only adds contention (results are the same)
+export OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-1}
 exec .venv/bin/python -m pytest "$@"
