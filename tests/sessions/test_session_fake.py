@@ -7,7 +7,7 @@ import pytest
 from session_fakes import FakeDriver, ScaleBiasConvention, fake_device
 from session_helpers import poll, run_to_review, wait_state
 
-from station.sessions import ConfirmRequired, CreateSession, InvalidState
+from station.sessions import ConfirmRequired, CreateSession, InvalidState, TooFewPosesToFinish
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -68,7 +68,7 @@ def test_warmup_restarts_when_the_device_moves(make_manager):
     assert not drv.opened  # closed on the way out
 
 
-def test_finish_early_with_too_few_poses_fails_with_a_reason(make_manager):
+def test_finish_early_with_too_few_poses_explains_and_keeps_collecting(make_manager):
     drv = FakeDriver(fake_device(seed=2), convention=ScaleBiasConvention())
     m = _manager(make_manager, drv)
     s = m.create(CreateSession(device="sim:?fake=few", poses=20, warmup_s=10))
@@ -76,11 +76,10 @@ def test_finish_early_with_too_few_poses_fails_with_a_reason(make_manager):
         m.write(s.id, confirm=True)
     wait_state(s, "collecting")
     poll(lambda: s.snapshot()["progress"]["poses_done"] >= 3)
-    m.finish(s.id)
-    assert wait_state(s, "failed", "review") == "failed"
-    err = s.snapshot()["error"]
-    assert err["code"] != "internal_error"
-    assert err["message"] and err["hint"]
+    with pytest.raises(TooFewPosesToFinish) as err:
+        m.finish(s.id)
+    assert err.value.done < err.value.needed and "keeps collecting" in err.value.message
+    assert s.state == "collecting"
 
 
 def test_device_without_parameters_reviews_but_cannot_write(make_manager):

@@ -31,9 +31,9 @@ WARMUP_STUCK_RESTARTS = 3
 
 def detector_config(s: Session) -> Any:
     """The static detector's settings: the session's, with the plan's ``min_intervals``."""
-    from station.calibration import static_detection as sd
+    from station.calibration import FitOptions
 
-    cfg = s.cfg.detector or sd.DetectorConfig()
+    cfg = s.cfg.detector or FitOptions().detector  # the engine's own default (its pose minimum)
     if s.plan.min_intervals is not None:
         cfg = dataclasses.replace(cfg, min_intervals=s.plan.min_intervals)
     return cfg
