@@ -72,7 +72,7 @@ def test_eight_devices_one_fixture_every_slot_verified(
     run = r.json()
     assert r.headers["location"] == f"/api/runs/{run['id']}"
     assert [s["serial"] for s in run["slots"]] == serials
-    assert [s["rotation"] for s in run["slots"]] == pytest.approx(SLOTS, abs=1e-6)
+    assert np.allclose([s["rotation"] for s in run["slots"]], SLOTS, atol=1e-6)
     rid = run["id"]
     snap = _until(client, rid, {"review"}, timeout=150)
     assert snap["state"] == "review", [s["error"] for s in snap["slots"]]
