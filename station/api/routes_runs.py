@@ -293,4 +293,3 @@ async def run_events(run_id: str, request: Request, svc: Svc) -> StreamingRespon
     )
     headers = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
     return StreamingResponse(stream, media_type="text/event-stream", headers=headers)
-

@@ -124,6 +124,7 @@ class PoseSequencer:
             self._left.add(listener_key)
             entry = self._listeners.pop(listener_key, None)
             if entry is None:
+                self._maybe_start()  # an expected slot that never joined: stop waiting for it
                 return
             for pid in entry.pids:
                 part = self._participants.get(pid)

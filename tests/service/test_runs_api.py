@@ -101,7 +101,9 @@ def test_eight_devices_one_fixture_every_slot_verified(
 
 def _deg(a, b) -> float:
     a, b = np.asarray(a, float), np.asarray(b, float)
-    return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+    return float(
+        np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+    )
 
 
 def _rotate(q: list[float], v: np.ndarray) -> np.ndarray:
@@ -156,9 +158,7 @@ def test_robot_moves_by_the_prompts_quaternion_and_reports_at_pose(
         assert np.allclose(_rotate(q, after), before, atol=1e-6)
         # ... which took it to the prompt's target, within the sensors' raw errors
         assert _deg(after, prompt["target"]) < 3.0, (after, prompt["target"])
-        r = client.post(
-            f"/api/runs/{rid}/at-pose", json={"prompt": prompt["seq"], "timeout_s": 30}
-        )
+        r = client.post(f"/api/runs/{rid}/at-pose", json={"prompt": prompt["seq"], "timeout_s": 30})
         assert r.status_code == 200, r.text
         ans = r.json()
         assert ans["result"] == "accepted", ans
