@@ -43,8 +43,10 @@ from drivers.simulated.physics import (
 
 #: device s of still the fixture appends at a time while it waits (its reaction lag)
 WAIT_CHUNK_S = 0.1
-#: a prompt within this angle of the one it last followed is a repeat (other slots)
-SAME_PROMPT_DEG = 1.0
+#: a prompt within this angle of the pose it last went to is that pose again: the other
+#: slots pass the same prompt on, and "keep still here" prompts (verify) give the pose as
+#: each device's uncalibrated sensor sees it, a few degrees off (pose prompts are ≥ 20° apart)
+SAME_PROMPT_DEG = 6.0
 
 _registry: dict[str, SimulatedFixture] = {}
 _registry_lock = threading.Lock()

@@ -162,6 +162,11 @@ class FixtureRun:
             "rotation": None,
         }
         self.decisions: list[dict[str, Any]] = []
+        self._progress: dict[str, Any] = {
+            "poses_done": 0,
+            "poses_needed": plan.poses,
+            "coverage": {"score": 0.0, "worst_parameter": None},
+        }
         self.state = "starting"
         self.cancel_requested = False
         self._slot_states: list[str] = []
@@ -179,6 +184,9 @@ class FixtureRun:
         }
         if pose.get("kind") == "warmup":
             entry["result"] = "warmup"
+        progress = self.sequencer.progress()  # re-entrant: we are called under its lock
+        with self._cond:
+            self._progress = progress
         self._decide(entry)
         self.events.publish("pose_accepted", {"run": self.id, **entry["pose"]})
 
@@ -221,7 +229,8 @@ class FixtureRun:
             prompt = dict(self.prompt)
             last = dict(self.decisions[-1]) if self.decisions else None
             state = self.state
-        progress = self.sequencer.progress()
+        with self._cond:
+            progress = dict(self._progress)  # coverage is costly: computed once per pose
         progress["hold"] = round(self.sequencer.hold_fraction(), 3)
         by_state: dict[str, int] = {}
         for slot in slots:
