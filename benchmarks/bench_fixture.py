@@ -113,7 +113,7 @@ def fixture_run(client: TestClient, n: int, speed: float, rate: float) -> dict:
             }
             for sl in snap["slots"]
             if sl["result"] != "verified"
-        ],  # fmt: skip
+        ],
         "api_requests": int(lat.size),
         "api_errors": poller.errors,
         "api_p50_ms": round(float(np.percentile(lat, 50)), 2),
