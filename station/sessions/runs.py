@@ -62,6 +62,12 @@ class RunNotFound(SessionError):
         )
 
 
+class RunsUnavailable(SessionError):
+    """The station's session engine cannot run fixtures (e.g. a test double)."""
+
+    code = "sessions_unavailable"
+
+
 @dataclass
 class CreateRun:
     """A run request. ``devices``: one device per slot (as a session's ``device``);
@@ -526,6 +532,12 @@ class RunManager:
         from station.sessions.manager import CreateSession
 
         m = self.sessions
+        needed = ("resolve_device", "device_key", "_plan_for", "gravity", "plans_dir", "write")
+        if not all(hasattr(m, name) for name in needed):
+            raise RunsUnavailable(
+                "this station's session engine cannot run fixtures",
+                hint="start the station with its own session engine (station serve)",
+            )
         devices = req.devices
         if not isinstance(devices, list) or not 1 <= len(devices) <= MAX_SLOTS:
             raise BadRequest(f"devices must list 1..{MAX_SLOTS} devices, one per fixture slot")

@@ -29,6 +29,8 @@ def test_api_fuzz(settings_) -> None:
     schema = schemathesis.openapi.from_asgi("/openapi.json", app, headers={"host": "127.0.0.1"})
     # event streams of live sessions never end: they are tested in test_api.py
     schema = schema.exclude(path_regex=r".*/events$")
+    # a fixture run needs the real session engine (the fake answers 503): test_runs_api.py
+    schema = schema.exclude(path="/api/runs", method="POST")
     operations = [r.ok() for r in schema.get_all_operations()]
     assert len(operations) >= 12
     failures: list[str] = []
