@@ -330,7 +330,7 @@ class FixtureRun:
         accepted already the answer comes at once. Returns ``{"result":
         "accepted" | "rejected" | "pending", "reason", "text", "pose", "prompt"
         (the current prompt, the next one after an acceptance), "run" (state)}``.
-        Raises InvalidState once the sequence is over."""
+        Raises InvalidState before the first prompt and once the sequence is over."""
         timeout_s = min(max(0.0, float(timeout_s)), MAX_WAIT_S)
         # our lock is taken inside the sequencer's (listener calls): never hold it while
         # calling the sequencer (arm, progress), or the two threads deadlock
@@ -348,8 +348,9 @@ class FixtureRun:
             seen_last = self.decisions[-1] if self.decisions else None  # the log is trimmed
         if found is not None:
             return self._answer(found)  # that prompt's pose was accepted: say so again
-        if self.state not in ("starting", "collecting") or self.sequencer.complete():
-            raise InvalidState("report a pose for a run", self.state, ("starting", "collecting"))
+        if not self.sequencer.collecting or self.sequencer.complete():
+            # before the first prompt there is no pose to be at (the warm-up is the first)
+            raise InvalidState("report a pose for a run", self.state, ("collecting",))
         self.sequencer.arm()
         deadline = time.monotonic() + timeout_s
         decided = None

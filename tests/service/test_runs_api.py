@@ -248,8 +248,11 @@ def test_run_api_errors_are_typed(client: TestClient, fixture_name: str) -> None
     at_pose = spec["paths"]["/api/runs/{run_id}/at-pose"]["post"]["responses"]
     assert at_pose["404"]["content"]["application/json"]["schema"]["$ref"].endswith("ErrorBody")
     # confirm is required to write
-    devices = _devices(fixture_name, 2, "&speed=20&rate=100")
+    devices = _devices(fixture_name, 2, "&speed=1&rate=100")  # real time: warm-up takes 5 s
     rid = client.post("/api/runs", json={"devices": devices, "warmup_s": 5}).json()["id"]
+    r = client.post(f"/api/runs/{rid}/at-pose", json={"timeout_s": 1})
+    assert r.status_code == 409 and r.json()["error"]["code"] == "invalid_state"
+    assert "collecting" in r.json()["error"]["hint"]
     r = client.post(f"/api/runs/{rid}/write", json={})
     assert r.status_code == 422 and r.json()["error"]["code"] == "confirm_required"
     r = client.post(f"/api/runs/{rid}/cancel")
