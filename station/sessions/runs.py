@@ -62,6 +62,12 @@ class RunNotFound(SessionError):
         )
 
 
+class RunsUnavailable(SessionError):
+    """The station's session engine cannot run fixtures (e.g. a test double)."""
+
+    code = "sessions_unavailable"
+
+
 @dataclass
 class CreateRun:
     """A run request. ``devices``: one device per slot (as a session's ``device``);
@@ -162,6 +168,11 @@ class FixtureRun:
             "rotation": None,
         }
         self.decisions: list[dict[str, Any]] = []
+        self._progress: dict[str, Any] = {
+            "poses_done": 0,
+            "poses_needed": plan.poses,
+            "coverage": {"score": 0.0, "worst_parameter": None},
+        }
         self.state = "starting"
         self.cancel_requested = False
         self._slot_states: list[str] = []
@@ -179,6 +190,9 @@ class FixtureRun:
         }
         if pose.get("kind") == "warmup":
             entry["result"] = "warmup"
+        progress = self.sequencer.progress()  # re-entrant: we are called under its lock
+        with self._cond:
+            self._progress = progress
         self._decide(entry)
         self.events.publish("pose_accepted", {"run": self.id, **entry["pose"]})
 
@@ -221,7 +235,8 @@ class FixtureRun:
             prompt = dict(self.prompt)
             last = dict(self.decisions[-1]) if self.decisions else None
             state = self.state
-        progress = self.sequencer.progress()
+        with self._cond:
+            progress = dict(self._progress)  # coverage is costly: computed once per pose
         progress["hold"] = round(self.sequencer.hold_fraction(), 3)
         by_state: dict[str, int] = {}
         for slot in slots:
@@ -315,7 +330,7 @@ class FixtureRun:
         accepted already the answer comes at once. Returns ``{"result":
         "accepted" | "rejected" | "pending", "reason", "text", "pose", "prompt"
         (the current prompt, the next one after an acceptance), "run" (state)}``.
-        Raises InvalidState once the sequence is over."""
+        Raises InvalidState before the first prompt and once the sequence is over."""
         timeout_s = min(max(0.0, float(timeout_s)), MAX_WAIT_S)
         # our lock is taken inside the sequencer's (listener calls): never hold it while
         # calling the sequencer (arm, progress), or the two threads deadlock
@@ -333,8 +348,9 @@ class FixtureRun:
             seen_last = self.decisions[-1] if self.decisions else None  # the log is trimmed
         if found is not None:
             return self._answer(found)  # that prompt's pose was accepted: say so again
-        if self.state not in ("starting", "collecting") or self.sequencer.complete():
-            raise InvalidState("report a pose for a run", self.state, ("starting", "collecting"))
+        if not self.sequencer.collecting or self.sequencer.complete():
+            # before the first prompt there is no pose to be at (the warm-up is the first)
+            raise InvalidState("report a pose for a run", self.state, ("collecting",))
         self.sequencer.arm()
         deadline = time.monotonic() + timeout_s
         decided = None
@@ -517,6 +533,12 @@ class RunManager:
         from station.sessions.manager import CreateSession
 
         m = self.sessions
+        needed = ("resolve_device", "device_key", "_plan_for", "gravity", "plans_dir", "write")
+        if not all(hasattr(m, name) for name in needed):
+            raise RunsUnavailable(
+                "this station's session engine cannot run fixtures",
+                hint="start the station with its own session engine (station serve)",
+            )
         devices = req.devices
         if not isinstance(devices, list) or not 1 <= len(devices) <= MAX_SLOTS:
             raise BadRequest(f"devices must list 1..{MAX_SLOTS} devices, one per fixture slot")

@@ -72,7 +72,7 @@ def test_eight_devices_one_fixture_every_slot_verified(
     run = r.json()
     assert r.headers["location"] == f"/api/runs/{run['id']}"
     assert [s["serial"] for s in run["slots"]] == serials
-    assert [s["rotation"] for s in run["slots"]] == pytest.approx(SLOTS, abs=1e-6)
+    assert np.allclose([s["rotation"] for s in run["slots"]], SLOTS, atol=1e-6)
     rid = run["id"]
     snap = _until(client, rid, {"review"}, timeout=150)
     assert snap["state"] == "review", [s["error"] for s in snap["slots"]]
@@ -101,7 +101,9 @@ def test_eight_devices_one_fixture_every_slot_verified(
 
 def _deg(a, b) -> float:
     a, b = np.asarray(a, float), np.asarray(b, float)
-    return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+    return float(
+        np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+    )
 
 
 def _rotate(q: list[float], v: np.ndarray) -> np.ndarray:
@@ -156,9 +158,7 @@ def test_robot_moves_by_the_prompts_quaternion_and_reports_at_pose(
         assert np.allclose(_rotate(q, after), before, atol=1e-6)
         # ... which took it to the prompt's target, within the sensors' raw errors
         assert _deg(after, prompt["target"]) < 3.0, (after, prompt["target"])
-        r = client.post(
-            f"/api/runs/{rid}/at-pose", json={"prompt": prompt["seq"], "timeout_s": 30}
-        )
+        r = client.post(f"/api/runs/{rid}/at-pose", json={"prompt": prompt["seq"], "timeout_s": 30})
         assert r.status_code == 200, r.text
         ans = r.json()
         assert ans["result"] == "accepted", ans
@@ -248,8 +248,11 @@ def test_run_api_errors_are_typed(client: TestClient, fixture_name: str) -> None
     at_pose = spec["paths"]["/api/runs/{run_id}/at-pose"]["post"]["responses"]
     assert at_pose["404"]["content"]["application/json"]["schema"]["$ref"].endswith("ErrorBody")
     # confirm is required to write
-    devices = _devices(fixture_name, 2, "&speed=20&rate=100")
+    devices = _devices(fixture_name, 2, "&speed=1&rate=100")  # real time: warm-up takes 5 s
     rid = client.post("/api/runs", json={"devices": devices, "warmup_s": 5}).json()["id"]
+    r = client.post(f"/api/runs/{rid}/at-pose", json={"timeout_s": 1})
+    assert r.status_code == 409 and r.json()["error"]["code"] == "invalid_state"
+    assert "collecting" in r.json()["error"]["hint"]
     r = client.post(f"/api/runs/{rid}/write", json={})
     assert r.status_code == 422 and r.json()["error"]["code"] == "confirm_required"
     r = client.post(f"/api/runs/{rid}/cancel")

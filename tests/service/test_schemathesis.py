@@ -44,7 +44,9 @@ def _app(settings_):
 def _schema(app):
     schema = schemathesis.openapi.from_asgi("/openapi.json", app, headers=HOST)
     # event streams of live sessions never end: they are tested in test_api.py
-    return schema.exclude(path_regex=r".*/events$")
+    schema = schema.exclude(path_regex=r".*/events$")
+    # a fixture run needs the real session engine (the fake answers 503): test_runs_api.py
+    return schema.exclude(path="/api/runs", method="POST")
 
 
 def _fuzz(settings_, examples: int, budget_s: float | None = None) -> tuple[int, list[str]]:
@@ -108,7 +110,7 @@ def test_api_fuzz_long(settings_) -> None:
     base = _schema(app).as_state_machine()
 
     class Machine(base):  # type: ignore[misc, valid-type]
-        def get_call_kwargs(self, case):  # noqa: ANN001, ANN201
+        def get_call_kwargs(self, case):
             return {"headers": HOST}
 
     try:
