@@ -382,8 +382,8 @@ class Session:
         norm = float(np.linalg.norm(mean))
         g = mean / (norm or 1.0)
         rot = self.board_rotation if self.board_rotation is not None else np.eye(3)
-        if self.cfg.slot_rotation is not None:
-            rot = np.asarray(self.cfg.slot_rotation, float)
+        if self.cfg.slot_rotation is not None:  # the sequence's frame, as in connect
+            rot = np.asarray(self.cfg.slot_rotation, float).reshape(3, 3) @ rot
         with self.lock:
             self.live_view = {
                 "gravity": [round(float(x), 5) for x in rot @ g],

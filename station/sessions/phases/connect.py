@@ -41,7 +41,10 @@ def run(s: Session) -> None:
     with s.lock:
         s.streams = streams
     # the sequence's frame: a fixture slot's (body → fixture), else the vehicle's
-    frame = s.cfg.slot_rotation if s.cfg.slot_rotation is not None else s.board_rotation
+    frame = s.board_rotation
+    if s.cfg.slot_rotation is not None:  # a flight controller in a fixture slot: both
+        slot = np.asarray(s.cfg.slot_rotation, float).reshape(3, 3)
+        frame = slot if frame is None else slot @ frame
     for stream in streams:
         s.sequencer.join(s.id, s, s.pid(stream), frame)
     s.link = DeviceLink(
