@@ -14,6 +14,16 @@ Run: .venv/bin/python benchmarks/bench_mavlink.py [--duration 60] [--udp-duratio
    datagram, as mavproxy --out forwards them), the driver listens (`udpin:`).
 3. A full ArduPilot calibration write (9 params + INS_ACC_ID, each verified by its
    echo, then saved) against the simulated vehicle while it streams at 200 Hz.
+4. Every IMU of a rotated board from one pose sequence (--skip-boards to leave out):
+   a three-IMU ArduPilot (AHRS_ORIENTATION custom, CUST_ROT1 10/-25/130°, every
+   sensor's INS_ACCn_ID to re-save) and a two-IMU PX4 (SENS_BOARD_ROT 44 with trims,
+   slots swapped, found by device id), simulated operator posing 24+ poses. One
+   connection streams all IMUs (un-rotated, un-corrected), the engine fits each
+   (full model and the stored scale_bias/bias model), the station writes each IMU's
+   params (+ ids), reboots the vehicle and asks its pre-arm verdict. Figures: each
+   IMU's errors against the simulator's truth, start → verified in device and wall
+   seconds, and the time one session per IMU would take instead (N × collection).
+   This is the driver-and-engine path; the session (lead's) adds its own states.
 
 Prints the figures, then one JSON line.
 """
@@ -39,6 +49,7 @@ from drivers.base import SampleBatch  # noqa: E402
 from drivers.convention import Correction  # noqa: E402
 from drivers.mavlink.stream import HIGHRES, ClockTracker, FrameParser, decode_imu  # noqa: E402
 from drivers.registry import open_driver  # noqa: E402
+from drivers.simulated.device import OperatorConfig  # noqa: E402
 from drivers.simulated.mavlink_vehicle import MavlinkVehicle  # noqa: E402
 
 
@@ -173,13 +184,135 @@ def bench_write(repeats: int = 5) -> dict[str, float]:
     }
 
 
+def bench_board(flavour: str, speed: float = 15.0) -> dict[str, float]:
+    """Section 4 for one flavour; returns flat figures prefixed by the flavour."""
+    from station.calibration import FitOptions, calibrate
+
+    if flavour == "ardupilot":
+        cfg = {"imus": 3, "board_rotation": 101, "custom_rpy": (10.0, -25.0, 130.0)}
+    else:
+        cfg = {"imus": 2, "board_rotation": 44, "board_trims": (1.5, -2.0, 4.0),
+               "px4_swap_slots": True}  # fmt: skip
+    warmup = 30.0
+    op = OperatorConfig(warmup_s=warmup + 5, hold_s=(5.0, 5.5), move_s=(1.5, 2.0), poses=26)
+    vehicle = MavlinkVehicle(
+        flavour=flavour, rate_hz=100.0, speed=speed, seed=11, fresh=True, reboot_s=2.0,
+        operator=op, **cfg,
+    ).start()  # fmt: skip
+    wall0 = time.perf_counter()
+    try:
+        options = "&param_timeout=1.0"
+        if flavour == "px4":
+            options += "&accel_id=" + ",".join(map(str, vehicle.detected_acc))
+            options += "&gyro_id=" + ",".join(map(str, vehicle.detected_gyro))
+        driver = open_driver(vehicle.device_string(profile=flavour) + options)
+        driver.open()
+        imus = driver.info.imu_instances()
+        driver.start(100)
+        collect_s = warmup + 5 + 27 * 7.0  # device seconds: still start + the poses
+        got: dict[int, list[SampleBatch]] = {i: [] for i in imus}
+        t_first = None
+        while True:
+            b = driver.read(timeout=1.0)
+            if b is None:
+                continue
+            got[b.imu].append(b)
+            t_first = b.t[0] if t_first is None else t_first
+            if b.imu == imus[0] and b.t[-1] - t_first >= collect_s:
+                break
+        driver.stop()
+        wall_collect = time.perf_counter() - wall0
+        out: dict[str, float] = {}
+        fit_opts = FitOptions(accel_model="scale_bias", gyro_model="bias")
+        worst = {"off": 0.0, "scale": 0.0, "full_off": 0.0, "full_m": 0.0}
+        writes: dict[str, float] = {}
+        for imu in imus:
+            batch = SampleBatch.concat(got[imu])
+            truth = vehicle.intrinsics[imu]
+            g = vehicle.device.gravity
+            full = calibrate(batch.t, batch.accel, batch.gyro, gravity=g, init_s=warmup)
+            stored = calibrate(batch.t, batch.accel, batch.gyro, gravity=g, init_s=warmup,
+                               options=fit_opts)  # fmt: skip
+            worst["full_off"] = max(
+                worst["full_off"], float(np.abs(full.accel_offset + truth.acc_bias).max())
+            )
+            worst["full_m"] = max(
+                worst["full_m"], float(np.abs(full.accel_matrix - truth.acc_matrix).max())
+            )
+            worst["off"] = max(
+                worst["off"], float(np.abs(stored.accel_offset + truth.acc_bias).max())
+            )
+            worst["scale"] = max(
+                worst["scale"],
+                float(np.abs(np.diag(stored.accel_matrix) - np.diag(truth.acc_matrix)).max()),
+            )
+            conv = driver.convention(imu)
+            corr = Correction(
+                accel_matrix=np.diag(np.diag(stored.accel_matrix)),
+                accel_offset=stored.accel_offset,
+                gyro_offset=stored.gyro_offset,
+            )
+            writes.update(conv.to_params(corr))
+            writes.update(conv.extra_writes({}))
+        before = driver.device_checks()
+        for name, value in writes.items():
+            driver.set_param(name, value)
+        driver.save_params()
+        driver.reboot(timeout_s=30)
+        checks = driver.device_checks()
+        verified = all(c["pass"] for c in checks if c["name"] in ("prearm", "imu_calibration"))
+        wall = time.perf_counter() - wall0
+        device_s = collect_s + wall * 0  # the collection is what runs on the device clock
+        out.update(
+            imus=len(imus),
+            stored_offset_err_max=worst["off"],
+            stored_scale_err_max=worst["scale"],
+            full_offset_err_max=worst["full_off"],
+            full_matrix_err_max=worst["full_m"],
+            params_written=len(writes),
+            prearm_before=float(all(c["pass"] for c in before if c["name"] == "prearm")),
+            verified_after_reboot=float(verified),
+            device_s=device_s,
+            wall_collect_s=wall_collect,
+            wall_s=wall,
+            device_s_one_session_per_imu=device_s * len(imus),
+            device_s_saved=device_s * (len(imus) - 1),
+        )
+        driver.close()
+        return {f"{flavour}_{k}": v for k, v in out.items()}
+    finally:
+        vehicle.stop()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0, help="1 kHz streaming time, s (60)")
     ap.add_argument("--udp-duration", type=float, default=10.0, help="1 kHz over UDP, s (10)")
     ap.add_argument("--messages", type=int, default=200_000, help="messages to decode (200000)")
+    ap.add_argument("--skip-boards", action="store_true", help="leave out section 4")
+    ap.add_argument("--only-boards", action="store_true", help="only section 4")
     args = ap.parse_args()
     out: dict[str, float] = {}
+    if not args.skip_boards:
+        for flavour in ("ardupilot", "px4"):
+            fig = bench_board(flavour)
+            out.update(fig)
+            f = {k.split("_", 1)[1]: v for k, v in fig.items()}
+            print(
+                f"{flavour}: {f['imus']:.0f} IMUs, rotated board, one pose sequence: stored model "
+                f"offsets within {f['stored_offset_err_max']:.4f} m/s², scales within "
+                f"{f['stored_scale_err_max']:.1e} of truth (full model: offsets "
+                f"{f['full_offset_err_max']:.4f}, matrix {f['full_matrix_err_max']:.1e}); "
+                f"{f['params_written']:.0f} params written, pre-arm before "
+                f"{'pass' if f['prearm_before'] else 'fail'}, verified after reboot: "
+                f"{bool(f['verified_after_reboot'])}; {f['device_s']:.0f} device s "
+                f"(one session per IMU: {f['device_s_one_session_per_imu']:.0f} s, "
+                f"{f['device_s_saved']:.0f} s saved), {f['wall_s']:.1f} wall s "
+                f"(collection {f['wall_collect_s']:.1f} s)"
+            )
+        if args.only_boards:
+            print(json.dumps({"benchmark": "mavlink", **out}))
+            return
     out.update(bench_decode(args.messages))
     print(
         f"HIGHRES_IMU decode, one core: {out['decode_msgs_per_s']:,.0f} msg/s "

@@ -162,7 +162,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         where = f"on UDP, listening on {args.host}:{vehicle.port}"
     options = f"profile={args.flavour}"
-    if args.flavour == "px4":  # PX4 has no parameter with its sensors' ids: give them
+    if args.flavour == "px4" and args.px4_swap_slots:
+        # PX4 has no parameter with its sensors' ids: the driver would assume slot order
         options += "&accel_id=" + ",".join(str(i) for i in vehicle.detected_acc)
         options += "&gyro_id=" + ",".join(str(i) for i in vehicle.detected_gyro)
     print(
