@@ -544,29 +544,40 @@ class MavlinkDriver(Driver):
         ids = {k: v for k, v in self._read_many(names).items() if v is not None}
         acc_slots = [n for n in range(Px4Convention.SLOTS) if ids.get(f"CAL_ACC{n}_ID")]
         gyr_slots = [n for n in range(Px4Convention.SLOTS) if ids.get(f"CAL_GYRO{n}_ID")]
+
+        def by_instance(given: list[int] | None) -> dict[int, int]:
+            if given is None:
+                return {}
+            sel = self.imu_select
+            if sel is not None and len(sel) == len(given):
+                return dict(zip(sel, given, strict=True))  # accel_id= of the selected IMUs
+            return dict(enumerate(given[:3]))
+
+        acc_given, gyr_given = by_instance(self.accel_ids), by_instance(self.gyro_ids)
+        calibrated = list(range(max(1, min(len(acc_slots), 3))))
+        instances = sorted(acc_given) if acc_given else calibrated
+        taken: dict[str, set[int]] = {"ACC": set(), "GYRO": set()}
         imus, convs = [], {}
-        if self.accel_ids is not None:
-            count = min(len(self.accel_ids), 3)
-        else:
-            count = max(1, min(len(acc_slots), 3))
-        for i in range(count):
+        for k, i in enumerate(instances):
             note = ""
-            if self.accel_ids is not None:
-                acc_id: int | None = self.accel_ids[i]
-                acc_slot = self._px4_slot(ids, "ACC", int(acc_id))  # type: ignore[arg-type]
+            if acc_given:
+                acc_id: int | None = acc_given[i]
+                acc_slot = self._px4_slot(ids, "ACC", int(acc_id), i, taken["ACC"])  # type: ignore[arg-type]
             else:
-                acc_slot = acc_slots[i] if i < len(acc_slots) else i
+                acc_slot = acc_slots[k] if k < len(acc_slots) else k
                 acc_id = int(ids.get(f"CAL_ACC{acc_slot}_ID", 0)) or None
                 note = "PX4 slot assumed (no accel_id= given)"
-            if self.gyro_ids is not None and i < len(self.gyro_ids):
-                gyr_id: int | None = self.gyro_ids[i]
-                gyr_slot = self._px4_slot(ids, "GYRO", int(gyr_id))  # type: ignore[arg-type]
-            elif self.accel_ids is None and i < len(gyr_slots):
-                gyr_slot = gyr_slots[i]
+            if i in gyr_given:
+                gyr_id: int | None = gyr_given[i]
+                gyr_slot = self._px4_slot(ids, "GYRO", int(gyr_id), i, taken["GYRO"])  # type: ignore[arg-type]
+            elif not acc_given and k < len(gyr_slots):
+                gyr_slot = gyr_slots[k]
                 gyr_id = int(ids.get(f"CAL_GYRO{gyr_slot}_ID", 0)) or None
             else:
                 gyr_slot = acc_slot
                 gyr_id = int(ids.get(f"CAL_GYRO{gyr_slot}_ID", 0)) or None
+            taken["ACC"].add(acc_slot)
+            taken["GYRO"].add(gyr_slot)
             conv = Px4Convention(acc_slot, gyr_slot, accel_id=acc_id, gyro_id=gyr_id)
             slot_text = f"CAL_ACC{acc_slot} / CAL_GYRO{gyr_slot}"
             imus.append(ImuInfo(i, acc_id, gyr_id, name=f"IMU{i} ({slot_text})", source=note))
@@ -574,17 +585,24 @@ class MavlinkDriver(Driver):
         return imus, convs
 
     @staticmethod
-    def _px4_slot(ids: dict[str, float], kind: str, device_id: int) -> int:
+    def _px4_slot(
+        ids: dict[str, float], kind: str, device_id: int, preferred: int, taken: set[int]
+    ) -> int:
         """The slot holding ``device_id``; else the one PX4 would give it
         (src/lib/sensor_calibration/Utilities.cpp FindAvailableCalibrationIndex: the
-        first slot whose ID is 0)."""
+        preferred index — the instance — if its ID is 0, else the first slot whose ID
+        is 0), skipping slots given to another IMU of this connection."""
         try:
             return find_px4_slot(ids, kind, device_id)
         except DriverError:
-            for n in range(Px4Convention.SLOTS):
-                if not ids.get(f"CAL_{kind}{n}_ID"):
-                    return n
-            raise
+            free = [
+                n
+                for n in range(Px4Convention.SLOTS)
+                if not ids.get(f"CAL_{kind}{n}_ID") and n not in taken
+            ]
+            if not free:
+                raise
+            return preferred if preferred in free else free[0]
 
     def _candidate_types(self, instance: int) -> list[str]:
         """The messages that may carry IMU ``instance``, best first (module docstring)."""

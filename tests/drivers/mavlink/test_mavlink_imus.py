@@ -187,3 +187,24 @@ def test_every_rotation_of_the_table_live(make_vehicle, connect, flavour) -> Non
         acc, _ = match_raw(vehicle, b)
         err = np.abs(b.accel - acc).max()
         assert err < 5e-6, (value, err)
+
+
+def test_px4_two_new_sensors_get_two_free_slots(make_vehicle, connect) -> None:
+    vehicle = make_vehicle(flavour="px4")
+    for slot in range(4):  # nothing calibrated yet
+        vehicle.params[f"CAL_ACC{slot}_ID"][0] = 0.0
+        vehicle.params[f"CAL_GYRO{slot}_ID"][0] = 0.0
+    vehicle.params["CAL_ACC0_ID"][0] = 999.0  # slot 0 taken by another sensor
+    ids = ",".join(str(i) for i in PX4_ACC_IDS[:2])
+    driver = connect(vehicle, accel_id=ids)
+    slots = [driver.convention(i).accel_slot for i in (0, 1)]
+    assert slots == [1, 2]  # slot 0 is taken: IMU 0 gets the first free, IMU 1 the next
+    for i in (0, 1):  # and PX4 applies no calibration to them yet
+        np.testing.assert_allclose(driver.correction_of(i).accel_offset, 0.0)
+
+
+def test_legacy_single_imu_with_its_accel_id(make_vehicle, connect) -> None:
+    vehicle = make_vehicle(flavour="px4", px4_swap_slots=True)
+    driver = connect(vehicle, imu=1, accel_id=PX4_ACC_IDS[1])
+    assert driver.info.imu_instances() == [1]
+    assert driver.convention(1).accel_slot == 0
