@@ -131,6 +131,7 @@ ROTATION_PARAMS = frozenset(
     {"AHRS_ORIENTATION", "AHRS_CUSTOM_ROLL", "AHRS_CUSTOM_PIT", "AHRS_CUSTOM_YAW", "SENS_BOARD_ROT"}
     | set(BR.PX4_TRIMS)
 )
+ECHO_GRACE_S = 0.25  # s to wait for the echo of a new value after another PARAM_VALUE
 REBOOT_SILENCE_S = 1.5  # after a reboot command: this long without a byte = it went down
 PREARM_TEXT_S = 1.5  # s to collect the STATUSTEXT replies to MAV_CMD_RUN_PREARM_CHECKS
 #: STATUSTEXT prefixes of a failed check (ArduPilot AP_Arming check_failed: "PreArm: ";
@@ -1266,8 +1267,17 @@ class MavlinkDriver(Driver):
             for _ in range(self.retries):
                 self._send(MAV.MAVLink_param_set_message(sysid, compid, name.encode(), wire, ptype))
                 echo = w.get(self.param_timeout)
-                if echo is not None:
-                    break
+                if echo is None:
+                    continue
+                # a PARAM_VALUE of this name may be a late answer to an earlier read (a
+                # refresh after a reconnect): give the echo of the new value a moment
+                deadline = time.monotonic() + ECHO_GRACE_S
+                while not self._echo_is(echo, expected, ptype):
+                    later = w.get(deadline - time.monotonic())
+                    if later is None:
+                        break
+                    echo = later
+                break
         if echo is None:
             self._raise_link_error()
             with self._param_lock:
@@ -1296,6 +1306,10 @@ class MavlinkDriver(Driver):
                 hint="the vehicle is unchanged",
             )
         raise WriteMismatch(name, expected, got)
+
+    def _echo_is(self, msg: Any, expected: float, ptype: int) -> bool:
+        value = P.decode_value(P.value_bytes(msg), int(msg.param_type), self._encoding())
+        return P.same_value(value, expected, ptype)
 
     def _status_since(self, mark: int, wait: float) -> str:
         deadline = time.monotonic() + wait
@@ -1403,8 +1417,11 @@ class MavlinkDriver(Driver):
         PX4 commander) makes it run its checks and report each failure as a STATUSTEXT
         ("PreArm: …" ArduPilot AP_Arming check_failed, "Preflight Fail: …" PX4
         HealthAndArmingChecks). SYS_STATUS then carries the verdict:
-        MAV_SYS_STATUS_PREARM_CHECK (0x10000000) set in onboard_control_sensors_health
-        when the checks pass. ArduPilot's accelerometer rule (AP_Arming.cpp ins_checks ->
+        MAV_SYS_STATUS_PREARM_CHECK (0x10000000) in onboard_control_sensors_health
+        (ArduPilot libraries/GCS_MAVLink/GCS.cpp update_sensor_status_flags: enabled
+        when arming checks are, healthy when armed or AP_Notify pre_arm_check; PX4
+        src/modules/mavlink/streams/SYS_STATUS.hpp: healthy when it can arm in the
+        current mode). ArduPilot's accelerometer rule (AP_Arming.cpp ins_checks ->
         AP_InertialSensor::accel_calibrated_ok_all): every detected accel's saved
         INS_ACCn_ID matches it (compared at boot), its offsets are not all exactly 0 and
         its scale not 0, else "3D Accel calibration needed". PX4's
@@ -1430,10 +1447,14 @@ class MavlinkDriver(Driver):
         status = self._request_message(MAV.MAVLINK_MSG_ID_SYS_STATUS, "SYS_STATUS")
         bit = MAV.MAV_SYS_STATUS_PREARM_CHECK
         healthy = None if status is None else bool(status.onboard_control_sensors_health & bit)
+        checking = status is not None and bool(status.onboard_control_sensors_enabled & bit)
         texts = list(dict.fromkeys(texts))
         imu_texts = [t for t in texts if any(w in t.lower() for w in IMU_CHECK_WORDS)]
         if healthy is None:
             verdict = "no SYS_STATUS from the vehicle"
+        elif not checking:  # ArduPilot ARMING_CHECK=0: the bit is present but not enabled
+            healthy = None
+            verdict = "the vehicle runs no pre-arm checks (e.g. ArduPilot ARMING_CHECK=0)"
         else:
             verdict = "pre-arm checks pass" if healthy else "pre-arm checks fail"
         checks: list[dict[str, Any]] = [

@@ -200,5 +200,9 @@ def decode_imu(msg_type: str, msgs: list, compensate_truncation: bool = True) ->
         acc, gyr = untruncate(a[:, 1:4], MILLI_G), untruncate(a[:, 4:7], MILLIRAD)
     else:
         acc, gyr = a[:, 1:4] * MILLI_G, a[:, 4:7] * MILLIRAD
-    temp = a[:, 7] * 0.01 if np.all(a[:, 7] != 0) else None
+    # c°C; 0 = "not sent" (the MAVLink 2 extension's default): NaN there, None if never sent
+    sent = a[:, 7] != 0
+    temp = None
+    if sent.any():
+        temp = np.where(sent, a[:, 7] * 0.01, np.nan)
     return ImuArrays(a[:, 0], acc, gyr, temp)

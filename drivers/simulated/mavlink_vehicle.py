@@ -792,9 +792,11 @@ class MavlinkVehicle:
         / PX4 SYS_STATUS stream: MAV_SYS_STATUS_PREARM_CHECK set when the checks pass)."""
         imu = mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
         present = imu | mav.MAV_SYS_STATUS_PREARM_CHECK
+        checks = self.config.flavour == "px4" or bool(self.params["ARMING_CHECK"][0])
+        enabled = present if checks else imu  # GCS.cpp: enabled when arming checks are
         health = imu | (0 if self.prearm_failures() else mav.MAV_SYS_STATUS_PREARM_CHECK)
         return mav.MAVLink_sys_status_message(
-            present, present, health, 100, 12600, -1, -1, 0, 0, 0, 0, 0, 0
+            present, enabled, health, 100, 12600, -1, -1, 0, 0, 0, 0, 0, 0
         )
 
     def _heartbeat(self) -> Any:

@@ -401,3 +401,20 @@ def test_raw_imu_on_request_and_missing_message_is_a_clear_timeout(make_vehicle,
     strict.start()
     with pytest.raises(DeviceTimeout, match="HIGHRES_IMU"):
         collect(strict, 1, timeout=5.0)
+
+
+def test_a_late_read_reply_is_not_taken_for_the_echo(make_vehicle, connect) -> None:
+    """A PARAM_VALUE of the old value (a late answer to an earlier read) just before the
+    echo of the new one: the write is confirmed by the echo, not refused."""
+    vehicle = make_vehicle()
+    driver = connect(vehicle, imu=0)
+    original = vehicle._param_set
+
+    def stale_then_echo(msg):
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+        stale = vehicle._param_value(name)
+        return [stale, *original(msg)]
+
+    vehicle._param_set = stale_then_echo
+    assert driver.set_param("INS_ACCOFFS_X", 0.321) == pytest.approx(0.321)
+    vehicle._param_set = original

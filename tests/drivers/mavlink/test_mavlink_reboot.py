@@ -14,7 +14,7 @@ from drivers.mavlink import ArdupilotConvention
 from drivers.simulated.mavlink_vehicle import AP_ACC_IDS, PX4_ACC_IDS, REPLACED_ID_STEP
 
 TRANSPORTS = ["tcp", "udp", "serial"]
-FAST_REBOOT = {"reboot_s": 1.8}  # wall seconds down (> the driver's 1.5 s silence test)
+FAST_REBOOT = {"reboot_s": 2.5}  # wall s down: a real reboot takes longer; > the 1.5 s silence
 
 
 def check(checks: list[dict], name: str) -> dict:
@@ -52,7 +52,7 @@ def test_reboot_reconnects_reidentifies_and_streams_again(
 @pytest.mark.parametrize("transport", ["tcp", "udp"])
 def test_reboot_that_does_not_come_back_is_a_timeout(vehicle_on, open_device, transport) -> None:
     _vehicle, device = vehicle_on(transport, reboot_hangs=True)
-    driver = open_device(device, imu=0, timeout=1.0)
+    driver = open_device(device, imu=0, timeout=3.0)
     t0 = time.monotonic()
     with pytest.raises(DeviceTimeout, match="did not come back within 4 s") as info:
         driver.reboot(timeout_s=4)
@@ -166,3 +166,11 @@ def test_gyro_offsets_relearnt_at_boot_unless_ins_gyr_cal_0(make_vehicle, connec
     driver.set_param("INS_GYROFFS_X", 0.3)
     driver.reboot(timeout_s=20)
     assert driver.get_param("INS_GYROFFS_X") == pytest.approx(0.3)  # kept
+
+
+def test_arming_checks_disabled_is_no_verdict(make_vehicle, connect) -> None:
+    vehicle = make_vehicle()
+    driver = connect(vehicle, imu=0)
+    driver.set_param("ARMING_CHECK", 0)
+    prearm = check(driver.device_checks(), "prearm")
+    assert not prearm["pass"] and "runs no pre-arm checks" in prearm["message"]

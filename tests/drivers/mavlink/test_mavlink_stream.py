@@ -139,3 +139,16 @@ def test_int16_truncation_compensation_removes_half_lsb_bias() -> None:
     np.testing.assert_allclose(bias_plain, -0.5 * MILLI_G, atol=2e-4)  # ≈ −0.0049 m/s²
     assert np.all(np.abs(bias_fixed) < 2e-4)
     assert fixed.temp is not None and fixed.temp[0] == 25.0
+
+
+def test_scaled_temperature_zero_means_not_sent() -> None:
+    from pymavlink.dialects.v20 import all as mav
+
+    from drivers.mavlink.stream import decode_imu
+
+    msgs = [mav.MAVLink_scaled_imu2_message(k, 0, 0, 1000, 0, 0, 0, 0, 0, 0, t)
+            for k, t in enumerate((2512, 0, -150))]  # fmt: skip
+    temp = decode_imu("SCALED_IMU2", msgs).temp
+    assert temp is not None and temp[0] == 25.12 and np.isnan(temp[1]) and temp[2] == -1.5
+    none = [mav.MAVLink_scaled_imu2_message(k, 0, 0, 1000, 0, 0, 0, 0, 0, 0, 0) for k in range(3)]
+    assert decode_imu("SCALED_IMU2", none).temp is None  # a firmware that sends no temperature
