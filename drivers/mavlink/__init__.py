@@ -1,8 +1,10 @@
 """MAVLink transport (pymavlink): ArduPilot and PX4 flight controllers.
 
-``MavlinkDriver`` streams HIGHRES_IMU (or SCALED_IMU*/RAW_IMU) and reads/writes
-calibration parameters; ``ArdupilotConvention`` / ``Px4Convention`` describe
-how each firmware stores a calibration.
+``MavlinkDriver`` streams every IMU of the vehicle (HIGHRES_IMU / SCALED_IMU* /
+RAW_IMU, one batch per IMU, board rotation and correction un-applied), reads and
+writes calibration parameters, reboots the vehicle and asks its pre-arm verdict;
+``ArdupilotConvention`` / ``Px4Convention`` describe how each firmware stores a
+calibration, with the documented ranges of ``param_meta``.
 """
 
 from drivers.mavlink.convention import ArdupilotConvention, Px4Convention, find_px4_slot
