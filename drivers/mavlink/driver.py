@@ -131,6 +131,7 @@ ROTATION_PARAMS = frozenset(
     {"AHRS_ORIENTATION", "AHRS_CUSTOM_ROLL", "AHRS_CUSTOM_PIT", "AHRS_CUSTOM_YAW", "SENS_BOARD_ROT"}
     | set(BR.PX4_TRIMS)
 )
+ECHO_GRACE_S = 0.25  # s to wait for the echo of a new value after another PARAM_VALUE
 REBOOT_SILENCE_S = 1.5  # after a reboot command: this long without a byte = it went down
 PREARM_TEXT_S = 1.5  # s to collect the STATUSTEXT replies to MAV_CMD_RUN_PREARM_CHECKS
 #: STATUSTEXT prefixes of a failed check (ArduPilot AP_Arming check_failed: "PreArm: ";
@@ -544,29 +545,40 @@ class MavlinkDriver(Driver):
         ids = {k: v for k, v in self._read_many(names).items() if v is not None}
         acc_slots = [n for n in range(Px4Convention.SLOTS) if ids.get(f"CAL_ACC{n}_ID")]
         gyr_slots = [n for n in range(Px4Convention.SLOTS) if ids.get(f"CAL_GYRO{n}_ID")]
+
+        def by_instance(given: list[int] | None) -> dict[int, int]:
+            if given is None:
+                return {}
+            sel = self.imu_select
+            if sel is not None and len(sel) == len(given):
+                return dict(zip(sel, given, strict=True))  # accel_id= of the selected IMUs
+            return dict(enumerate(given[:3]))
+
+        acc_given, gyr_given = by_instance(self.accel_ids), by_instance(self.gyro_ids)
+        calibrated = list(range(max(1, min(len(acc_slots), 3))))
+        instances = sorted(acc_given) if acc_given else calibrated
+        taken: dict[str, set[int]] = {"ACC": set(), "GYRO": set()}
         imus, convs = [], {}
-        if self.accel_ids is not None:
-            count = min(len(self.accel_ids), 3)
-        else:
-            count = max(1, min(len(acc_slots), 3))
-        for i in range(count):
+        for k, i in enumerate(instances):
             note = ""
-            if self.accel_ids is not None:
-                acc_id: int | None = self.accel_ids[i]
-                acc_slot = self._px4_slot(ids, "ACC", int(acc_id))  # type: ignore[arg-type]
+            if acc_given:
+                acc_id: int | None = acc_given[i]
+                acc_slot = self._px4_slot(ids, "ACC", int(acc_id), i, taken["ACC"])  # type: ignore[arg-type]
             else:
-                acc_slot = acc_slots[i] if i < len(acc_slots) else i
+                acc_slot = acc_slots[k] if k < len(acc_slots) else k
                 acc_id = int(ids.get(f"CAL_ACC{acc_slot}_ID", 0)) or None
                 note = "PX4 slot assumed (no accel_id= given)"
-            if self.gyro_ids is not None and i < len(self.gyro_ids):
-                gyr_id: int | None = self.gyro_ids[i]
-                gyr_slot = self._px4_slot(ids, "GYRO", int(gyr_id))  # type: ignore[arg-type]
-            elif self.accel_ids is None and i < len(gyr_slots):
-                gyr_slot = gyr_slots[i]
+            if i in gyr_given:
+                gyr_id: int | None = gyr_given[i]
+                gyr_slot = self._px4_slot(ids, "GYRO", int(gyr_id), i, taken["GYRO"])  # type: ignore[arg-type]
+            elif not acc_given and k < len(gyr_slots):
+                gyr_slot = gyr_slots[k]
                 gyr_id = int(ids.get(f"CAL_GYRO{gyr_slot}_ID", 0)) or None
             else:
                 gyr_slot = acc_slot
                 gyr_id = int(ids.get(f"CAL_GYRO{gyr_slot}_ID", 0)) or None
+            taken["ACC"].add(acc_slot)
+            taken["GYRO"].add(gyr_slot)
             conv = Px4Convention(acc_slot, gyr_slot, accel_id=acc_id, gyro_id=gyr_id)
             slot_text = f"CAL_ACC{acc_slot} / CAL_GYRO{gyr_slot}"
             imus.append(ImuInfo(i, acc_id, gyr_id, name=f"IMU{i} ({slot_text})", source=note))
@@ -574,17 +586,24 @@ class MavlinkDriver(Driver):
         return imus, convs
 
     @staticmethod
-    def _px4_slot(ids: dict[str, float], kind: str, device_id: int) -> int:
+    def _px4_slot(
+        ids: dict[str, float], kind: str, device_id: int, preferred: int, taken: set[int]
+    ) -> int:
         """The slot holding ``device_id``; else the one PX4 would give it
         (src/lib/sensor_calibration/Utilities.cpp FindAvailableCalibrationIndex: the
-        first slot whose ID is 0)."""
+        preferred index — the instance — if its ID is 0, else the first slot whose ID
+        is 0), skipping slots given to another IMU of this connection."""
         try:
             return find_px4_slot(ids, kind, device_id)
         except DriverError:
-            for n in range(Px4Convention.SLOTS):
-                if not ids.get(f"CAL_{kind}{n}_ID"):
-                    return n
-            raise
+            free = [
+                n
+                for n in range(Px4Convention.SLOTS)
+                if not ids.get(f"CAL_{kind}{n}_ID") and n not in taken
+            ]
+            if not free:
+                raise
+            return preferred if preferred in free else free[0]
 
     def _candidate_types(self, instance: int) -> list[str]:
         """The messages that may carry IMU ``instance``, best first (module docstring)."""
@@ -1248,8 +1267,17 @@ class MavlinkDriver(Driver):
             for _ in range(self.retries):
                 self._send(MAV.MAVLink_param_set_message(sysid, compid, name.encode(), wire, ptype))
                 echo = w.get(self.param_timeout)
-                if echo is not None:
-                    break
+                if echo is None:
+                    continue
+                # a PARAM_VALUE of this name may be a late answer to an earlier read (a
+                # refresh after a reconnect): give the echo of the new value a moment
+                deadline = time.monotonic() + ECHO_GRACE_S
+                while not self._echo_is(echo, expected, ptype):
+                    later = w.get(deadline - time.monotonic())
+                    if later is None:
+                        break
+                    echo = later
+                break
         if echo is None:
             self._raise_link_error()
             with self._param_lock:
@@ -1278,6 +1306,10 @@ class MavlinkDriver(Driver):
                 hint="the vehicle is unchanged",
             )
         raise WriteMismatch(name, expected, got)
+
+    def _echo_is(self, msg: Any, expected: float, ptype: int) -> bool:
+        value = P.decode_value(P.value_bytes(msg), int(msg.param_type), self._encoding())
+        return P.same_value(value, expected, ptype)
 
     def _status_since(self, mark: int, wait: float) -> str:
         deadline = time.monotonic() + wait
@@ -1385,8 +1417,11 @@ class MavlinkDriver(Driver):
         PX4 commander) makes it run its checks and report each failure as a STATUSTEXT
         ("PreArm: …" ArduPilot AP_Arming check_failed, "Preflight Fail: …" PX4
         HealthAndArmingChecks). SYS_STATUS then carries the verdict:
-        MAV_SYS_STATUS_PREARM_CHECK (0x10000000) set in onboard_control_sensors_health
-        when the checks pass. ArduPilot's accelerometer rule (AP_Arming.cpp ins_checks ->
+        MAV_SYS_STATUS_PREARM_CHECK (0x10000000) in onboard_control_sensors_health
+        (ArduPilot libraries/GCS_MAVLink/GCS.cpp update_sensor_status_flags: enabled
+        when arming checks are, healthy when armed or AP_Notify pre_arm_check; PX4
+        src/modules/mavlink/streams/SYS_STATUS.hpp: healthy when it can arm in the
+        current mode). ArduPilot's accelerometer rule (AP_Arming.cpp ins_checks ->
         AP_InertialSensor::accel_calibrated_ok_all): every detected accel's saved
         INS_ACCn_ID matches it (compared at boot), its offsets are not all exactly 0 and
         its scale not 0, else "3D Accel calibration needed". PX4's
@@ -1412,10 +1447,14 @@ class MavlinkDriver(Driver):
         status = self._request_message(MAV.MAVLINK_MSG_ID_SYS_STATUS, "SYS_STATUS")
         bit = MAV.MAV_SYS_STATUS_PREARM_CHECK
         healthy = None if status is None else bool(status.onboard_control_sensors_health & bit)
+        checking = status is not None and bool(status.onboard_control_sensors_enabled & bit)
         texts = list(dict.fromkeys(texts))
         imu_texts = [t for t in texts if any(w in t.lower() for w in IMU_CHECK_WORDS)]
         if healthy is None:
             verdict = "no SYS_STATUS from the vehicle"
+        elif not checking:  # ArduPilot ARMING_CHECK=0: the bit is present but not enabled
+            healthy = None
+            verdict = "the vehicle runs no pre-arm checks (e.g. ArduPilot ARMING_CHECK=0)"
         else:
             verdict = "pre-arm checks pass" if healthy else "pre-arm checks fail"
         checks: list[dict[str, Any]] = [
