@@ -10,12 +10,14 @@ samples back on the regular grid the sensor sampled them on:
   steady, so the row index is the better clock — ``t = a + T·i`` by least
   squares on the stamps, kept only when every stamp lies within one tick of it.
 * **jitter** (no repeats, stamps scatter around a regular grid by more than
-  1 % of a period): each sample's grid index is ``round((t − a)/T)`` (a dropped
+  5 % of a period): each sample's grid index is ``round((t − a)/T)`` (a dropped
   sample makes the index jump by 2), ``a`` and ``T`` by least squares, kept when
   every stamp lies within half a period of its grid point and the indices
   increase. Assumes the sensor samples regularly and the stamps carry the
   noise (the common case: stamps taken in an interrupt after the sample).
-* an exact clock (scatter below 1 % of a period) is returned unchanged, so
+* a clock whose stamps scatter below 5 % of a period (the Xsens recording's
+  0.26 ms at 100 Hz is 2.6 %: a gyro integration error far below its noise) is
+  returned unchanged, so
   regular recordings see the very same numbers (dropped samples are then
   reported as ``gaps``, the stamps kept).
 
@@ -30,7 +32,7 @@ import numpy as np
 #: share of zero steps above which the clock is taken as coarser than the samples
 REPEAT_SHARE = 0.05
 #: stamps scattering less than this share of a period around the grid are exact
-EXACT_SHARE = 0.01
+EXACT_SHARE = 0.05
 
 
 def _line(idx: np.ndarray, t: np.ndarray) -> tuple[float, float]:
@@ -137,6 +139,14 @@ def regularise(t: np.ndarray) -> tuple[np.ndarray, dict | None]:
             f"tick of {tick * 1e3:.3g} ms for samples at {1.0 / period:.6g} Hz): re-timed "
             "from the sample index",
         }
+    if float(np.max(dt)) < 1.5 * t0:
+        # no gap: the row index is the grid index; stamps that scatter less than
+        # EXACT_SHARE of a period about that line are exact (the common case), O(n)
+        idx0 = np.arange(n, dtype=float)
+        a0, p0 = _line(idx0, t)
+        r0 = t - (a0 + p0 * idx0)
+        if p0 > 0 and float(np.sqrt(np.mean(r0 * r0))) <= EXACT_SHARE * p0:
+            return t, None
     idx = _grid_indices(t, t0)
     if idx is None:
         return t, None
