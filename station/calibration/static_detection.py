@@ -25,8 +25,8 @@ Definitions (the live detector reproduces them sample by sample):
   last moving sample of its first half and the first of its second half.
 * **Candidates**: two window families — ``window_s`` with ``min_interval_s``
   (the live detector's) and, when the recording has still runs the long window
-  cannot see (shorter than its minimum, touched by none of its intervals at
-  k = 3), ``short_window_s`` with ``short_min_interval_s`` (holds of 0.5 s at
+  cannot see (shorter than its minimum, at least one long window away from its
+  intervals at k = 3: not a fragment of a longer pose), ``short_window_s`` with ``short_min_interval_s`` (holds of 0.5 s at
   200 Hz) — times the thresholds ``k_values``.
 * **Noise consistency** of an interval: its scatter against the initial still
   period's per-sample covariance Σ₀, ``q = tr(Σ₀⁻¹ S) / τ`` (S the interval's
@@ -63,6 +63,7 @@ Definitions (the live detector reproduces them sample by sample):
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -418,12 +419,18 @@ def _consistent_spans(
     span: each at a third of the false-alarm probability."""
     lens = ends - starts
     q4 = np.maximum(lens // 4, 1)
-    z3 = _normal_upper(0.5 * math.erfc(z_p / math.sqrt(2.0)) / 3.0)
+    z3 = _z_third(z_p)
     spans_s = np.concatenate([starts, starts, ends - q4])
     spans_e = np.concatenate([ends, starts + q4, ends])
     ok = _consistent(sums.stats(spans_s, spans_e), icov0, tau, z3).reshape(3, -1)
     short = q4 < 8  # quarters this short say nothing a whole-span test does not
     return ok[0] & (ok[1] | short) & (ok[2] | short)
+
+
+@functools.lru_cache(maxsize=8)
+def _z_third(z_p: float) -> float:
+    """The normal quantile of a third of the upper-tail probability of z_p."""
+    return _normal_upper(0.5 * math.erfc(z_p / math.sqrt(2.0)) / 3.0)
 
 
 def _merge_fragments(
@@ -551,13 +558,15 @@ def detect_static(
         if ws < w:
             # the short-window candidates only when there are holds the long window
             # cannot see: still runs (at a middle threshold) shorter than its minimum
-            # that no long-window interval (at the same threshold) touches
+            # that no long-window interval (at the same threshold) touches or nears
             mv_s = _moving_variance_from_sums(sums.c1, c2, ws)
             short_len = max(ws, math.ceil(cfg.short_min_interval_s * rate))
             s_s, e_s = intervals_below(mv_s, SHORT_PROBE_K * init_var, ws, short_len, n_init)
             p_s, p_e = intervals_below(mvar, SHORT_PROBE_K * init_var, w, min_len, n_init)
-            j = np.searchsorted(p_e, s_s, side="right")
-            touches = (j < len(p_s)) & (p_s[np.minimum(j, len(p_s) - 1)] < e_s)
+            # "touches": within one long window of a long-window interval (a fragment
+            # of a pose split by a bump, not a hold of its own)
+            j = np.searchsorted(p_e + w, s_s, side="right")
+            touches = (j < len(p_s)) & (p_s[np.minimum(j, len(p_s) - 1)] - w < e_s)
             if np.any(((e_s - s_s) < min_len) & ~touches):
                 families.append((cfg.short_window_s, cfg.short_min_interval_s, ws, mv_s))
     cands: list[dict] = []
