@@ -1,11 +1,13 @@
 """The calibration entry point: a recording's arrays in, a record of DESIGN section 3 out.
 
-Pipeline: validate → static detection with its threshold sweep → robust
-accelerometer fit on interval statistics → gyro bias from the initial still
-period → gyro fit on the motions between static intervals (accelerometer
-uncertainty carried over; the bias pooled over the still poses, or interpolated
-between them, ``FitOptions.gyro_bias``) → noise (Allan) of the still period →
-quality flags.
+Pipeline: validate (the clock regularised: :mod:`timebase`; saturated samples
+masked: :mod:`saturation`) → static detection (candidates chosen by information
+among noise-consistent ones; the still start cut short when the device moved)
+→ robust accelerometer fit on interval statistics → gyro bias from the initial
+still period → gyro fit on the motions between static intervals (noise counted
+by its effective samples, :mod:`effective_samples`; accelerometer uncertainty
+carried over; the bias pooled over the still poses, or interpolated between
+them, ``FitOptions.gyro_bias``) → noise (Allan) of the still period → quality flags.
 """
 
 from __future__ import annotations
