@@ -631,7 +631,8 @@ def detect_static(
                  "trimmed": int(np.count_nonzero(level[good] > 0)),
                  "merged": int(good.sum() - len(ms)),
                  "found": nk, "intervals": len(ms), "inconsistent": n_bad,
-                 "consistent": n_bad == 0 or fixed, "_starts": ms, "_ends": me}
+                 "consistent": n_bad == 0 or fixed, "_starts": ms, "_ends": me,
+                 "_found": (s2[-1], e2[-1])}
             )  # fmt: skip
             seen[key] = cands[-1]
     for c in cands:
@@ -640,6 +641,19 @@ def detect_static(
     # a candidate identical to an earlier one (same intervals, looser k) can only tie it:
     # the earlier (tighter) one wins the tie-break anyway
     usable = [c for c in cands if len(c["_st"]) >= cfg.min_intervals]
+    relaxed = False
+    if not usable:
+        # the noise test left too few poses (a hand-held session is noisier than its still
+        # start on the table): keep the intervals as found, said in the reason, rather
+        # than refuse a session whose poses are all there
+        for c in cands:
+            if "_found" in c and len(c["_found"][0]) >= cfg.min_intervals:
+                c["_starts"], c["_ends"] = c["_found"]
+                c["_st"] = sums.stats(c["_starts"], c["_ends"])
+                c["samples"] = int(np.sum(c["_st"].n))
+                c["intervals"] = len(c["_starts"])
+                usable.append(c)
+        relaxed = bool(usable)
     if not usable:
         raise TooFewPosesError(most, cfg.min_intervals)
     full = [c for c in usable if c["consistent"]]
@@ -676,6 +690,12 @@ def detect_static(
         f"inconsistent intervals were left out of each and the most informative kept "
         f"({win['inconsistent']} left out)"
     )
+    if relaxed:
+        reason = (
+            "the still poses are noisier than the still start (hand-held?): too few passed "
+            "the noise test, so every interval was kept as found and the most informative "
+            "candidate chosen, each trimmed by the largest trim at both ends"
+        )
     if tighter:
         reason += f"; {len(tighter)} consistent candidates with fewer still samples brought less"
     keys = ("window_s", "k", "trim_s", "trimmed", "merged", "found", "intervals", "samples",

@@ -87,8 +87,16 @@ def test_agrees_with_the_authors_fit_within_its_std(record):
     # honest std: the author's values lie within 3σ of ours
     assert np.all(np.abs(_z(acc["bias"], acc["std"]["bias"], AUTHOR_ACC_BIAS)) < 3)
     assert np.all(np.abs(_z(acc["scale"], acc["std"]["scale"], AUTHOR_ACC_SCALE)) < 3)
-    assert np.all(np.abs(_z(gyr["scale"], gyr["std"]["scale"], AUTHOR_GYRO_SCALE)) < 3)
     assert np.all(np.abs(_z(gyr["offset"], gyr["std"]["bias"], AUTHOR_GYRO_OFFSET)) < 3)
+    # the gyroscope clipped during two of the motions: they are left out here (flagged),
+    # the author's fit kept them. A clipped rate integrates to too small a turn, which a
+    # fit that keeps it pays back with too large a scale: the author's x scale is larger
+    # than ours by more than our σ, the other axes agree within 3σ
+    assert rec["quality"]["input"]["gyro_saturated_motions"] >= 1
+    assert "gyro_saturated_excluded" in [f["code"] for f in rec["quality"]["flags"]]
+    z = _z(gyr["scale"], gyr["std"]["scale"], AUTHOR_GYRO_SCALE)
+    assert z[0] < -3 and abs(gyr["scale"][0] / AUTHOR_GYRO_SCALE[0] - 1) < 0.02
+    assert np.all(np.abs(z[1:]) < 3)
     # and the std is informative: scales to < 0.2 %, biases to < 0.02 g
     assert np.all(np.array(acc["std"]["scale"]) / np.array(acc["scale"]) < 2e-3)
     assert np.all(np.array(acc["std"]["bias"]) * np.array(acc["scale"]) < 0.2)
