@@ -64,8 +64,16 @@ FORMATS = ("csv", "vectornav", "witmotion")
 TEXT_FORMATS = ("csv", "vectornav")
 
 
-def make_parser(spec: DeviceSpec):
-    """The stream parser for the device string's ``format``."""
+def make_parser(spec: DeviceSpec, *, resync: bool = False):
+    """The stream parser for the device string's ``format``. ``resync``: the bytes come
+    from a connection opened mid-stream (text formats drop their first partial line)."""
+    parser = _make_parser(spec)
+    if resync and hasattr(parser, "resync"):
+        parser.resync = True
+    return parser
+
+
+def _make_parser(spec: DeviceSpec):
     fmt = spec.opt("format", "csv")
     if fmt == "csv":
         from drivers.serial.csv_format import DEFAULT_COLUMNS, CsvParser

@@ -196,10 +196,19 @@ class LineParser:
     def __init__(self) -> None:
         self._tail = b""
         self._slot = 0  # data lines seen (good or bad): the sample counter
+        #: a new connection starts anywhere in a line: drop the bytes before the first
+        #: newline (a CSV row torn there can parse as a wrong sample; set by the driver)
+        self.resync = False
 
     def feed(self, chunk: bytes) -> Parsed:
         """Decode the complete lines in ``self tail + chunk``; keep the rest."""
         buf = self._tail + chunk if self._tail else chunk
+        if self.resync:
+            first = buf.find(b"\n")
+            if first < 0:
+                self._tail = buf[-self.max_line :]
+                return Parsed.empty(0, self.has_temp)
+            buf, self.resync = buf[first + 1 :], False
         last = buf.rfind(b"\n")
         malformed = 0
         if last < 0:

@@ -102,7 +102,7 @@ class StreamDecoder:
         from drivers.serial import make_parser, wrap_seconds
 
         self.spec = spec
-        self.parser = make_parser(spec)
+        self.parser = make_parser(spec, resync=True)
         self.rate_hz = spec.opt_float("rate", 0.0) or None
         self.timeline = Timeline(self.rate_hz, wrap_seconds(spec))
         restore_timeline(self.timeline, timeline)

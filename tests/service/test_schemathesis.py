@@ -108,7 +108,7 @@ def test_api_fuzz_long(settings_) -> None:
     base = _schema(app).as_state_machine()
 
     class Machine(base):  # type: ignore[misc, valid-type]
-        def get_call_kwargs(self, case):  # noqa: ANN001, ANN201
+        def get_call_kwargs(self, case):
             return {"headers": HOST}
 
     try:
