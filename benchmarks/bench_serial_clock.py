@@ -95,7 +95,9 @@ def run_decoder(chunks: list[bytes], emit: np.ndarray, read_t: np.ndarray, clock
     dec = StreamDecoder(spec)
     # bytes of line i are readable from emit[i] + 0.3 ms (the UART and the USB)
     idx = np.searchsorted(emit + 3e-4, read_t, side="right")
-    blocks, lo = [], 0
+    # the reader joins a running stream: it drops the bytes up to the first newline
+    # (here the end of the line before the first), then counts from the next line
+    blocks, lo = dec.feed(b"\n", 0.0), 0
     for at, hi in zip(read_t, idx, strict=True):
         if hi > lo:
             blocks += dec.feed(b"".join(chunks[lo:hi]), float(at))

@@ -167,7 +167,7 @@ class ArrivalClock:
         slope = np.polyfit(a - a[0], r, 1)[0]  # s of residual per s of arrival
         if abs(slope) > self.max_rate_error:
             self.mode = "index"
-            ratio = 1.0 / max(1.0 - slope, 1e-9)
+            ratio = 1.0 - slope  # samples' worth of device time per host second
             self.note = (
                 f"arrivals run at {ratio:.3g}x the nominal {self.rate_hz:g} Hz (wrong rate= or "
                 "a simulated device faster than real time): stamped by sample index only"

@@ -190,11 +190,11 @@ def test_follow_prompt_reaches_the_simulated_device(serial_pair) -> None:
 def test_device_reboot_is_detected_and_params_reloaded(serial_pair) -> None:
     """A reboot: the clock restarts (counted, time stays monotonic) and the unsaved
     value is lost; the device's boot announcement keeps the un-correction exact."""
-    peer, drv = serial_pair("vectornav", reboot_after=5.0, speed=2.0)
+    peer, drv = serial_pair("vectornav", reboot_after=10.0, speed=2.0)
     drv.start()
     drv.set_param("ACC_OFF_X", 1.0)  # not saved: gone after the reboot
     assert peer.reboots == 0  # the reboot comes while streaming
-    b = collect(drv, 2400, timeout=10.0)
+    b = collect(drv, 3600, timeout=15.0)
     assert peer.reboots == 1 and drv.stats.reboots == 1
     assert np.all(np.diff(b.t) > 0) and drv.stats.gaps == 0
     # uncorrected x stays put across the write and the reboot (a step would be 1 m/s²)
