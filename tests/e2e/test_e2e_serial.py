@@ -16,10 +16,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
 @pytest.fixture
 def peer(request):
-    # 500 lines/s: parameter replies share the line with the samples, and with the
-    # peer, the reader, the fit and the API in one process on a loaded 2-core machine
-    # they were seen to queue seconds behind them at 1000 lines/s (see test_serial_session)
-    p = SerialPeer(request.param, rate_hz=50.0, speed=10.0, seed=31, warmup_s=60.0)
+    # 1000 lines/s: the port is read in its own process (drivers/serial/reader.py), so
+    # the replies do not queue behind the samples in this busy interpreter
+    p = SerialPeer(request.param, rate_hz=50.0, speed=20.0, seed=31, warmup_s=60.0)
     p.start()
     yield p
     p.stop()
@@ -27,7 +26,7 @@ def peer(request):
 
 @pytest.mark.parametrize("peer", ["csv", "vectornav"], indirect=True)
 def test_calibrate_serial_device_over_http(api, peer):
-    device = f"serial:{peer.path}?baud=921600&format={peer.fmt}&rate=50&param_timeout=3"
+    device = f"serial:{peer.path}?baud=921600&format={peer.fmt}&rate=50"
     snap, result = calibrate_over_http(api, device, poses=14, warmup_s=20)
     assert snap["stats"]["malformed"] == 0
     assert result["target"]["accel_model"] == "full"  # the station's firmware holds it all
