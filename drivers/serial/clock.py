@@ -17,7 +17,8 @@ next ``window_s`` seconds stands at least ``threshold`` samples above it,
 inserts the missing samples as a gap *before* the block where the step began:
 blocks are held back ``window_s`` seconds for that look-ahead. A host stall
 does not fool it (the catch-up read after a stall has a small residual again)
-unless it lasts longer than ``window_s``. Arrivals only move the index
+unless it lasts longer than ``window_s``. Losses in the first four windows
+(2 s) are not looked for: the rate check needs them. Arrivals only move the index
 forward; the stamps stay ``k·dt`` (the device's own rate), never host time.
 
 The clock switches itself off (``mode = "index"``) when the arrivals run at
@@ -115,7 +116,9 @@ class ArrivalClock:
         out: list[tuple[np.ndarray, Any]] = []
         while self._held and now - self._held[0].arrival >= self.window_s:
             head = self._held[0]
-            base = self._envelope(head.arrival)
+            # no correction before the rate check has seen 4 windows (a wrong rate= must
+            # not read as losses in the first seconds)
+            base = self._envelope(head.arrival) if len(self._hist_a) >= 4 else None
             if base is not None:
                 ahead = [
                     r

@@ -104,7 +104,9 @@ def test_api_fuzz_long(settings_) -> None:
 
     cases, failures = _fuzz(settings_, LONG_EXAMPLES, budget_s=LONG_BUDGET_S)
     assert cases > 300
-    app, store, _ = _app(settings_)
+    # a fresh data folder and database for the stateful run (the fakes' ids restart)
+    fresh = settings_.model_copy(update={"data_dir": settings_.data_dir.parent / "stateful"})
+    app, store, _ = _app(fresh)
     base = _schema(app).as_state_machine()
 
     class Machine(base):  # type: ignore[misc, valid-type]

@@ -53,7 +53,8 @@ def decode(lines, emit, reads, clock="auto"):
 def test_lines_lost_whole_are_found_where_they_were_lost() -> None:
     n = 12000  # 60 s
     rng = np.random.default_rng(4)
-    drop = np.sort(rng.choice(np.arange(100, n - 400), 25, replace=False))
+    # from 4 s on: the first 2 s hold the rate check (no loss is looked for there)
+    drop = np.sort(rng.choice(np.arange(800, n - 400), 25, replace=False))
     lines, emit, reads = stream(n, drop, 4)
     t, lost, state = decode(lines, emit, reads)
     good = np.setdiff1d(np.arange(n), drop)
