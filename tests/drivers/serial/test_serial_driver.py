@@ -194,7 +194,11 @@ def test_device_reboot_is_detected_and_params_reloaded(serial_pair) -> None:
     drv.start()
     drv.set_param("ACC_OFF_X", 1.0)  # not saved: gone after the reboot
     assert peer.reboots == 0  # the reboot comes while streaming
-    b = collect(drv, 3600, timeout=15.0)
+    got, deadline = [], time.monotonic() + 30.0
+    while peer.reboots == 0 and time.monotonic() < deadline:  # the reboot, whenever it comes
+        if (part := drv.read(timeout=0.2)) is not None:
+            got.append(part)
+    b = SampleBatch.concat([*got, collect(drv, 800)])
     assert peer.reboots == 1 and drv.stats.reboots == 1
     assert np.all(np.diff(b.t) > 0) and drv.stats.gaps == 0
     # uncorrected x stays put across the write and the reboot (a step would be 1 m/s²)
