@@ -92,6 +92,13 @@ def banner(page: object, contains: str, timeout: float = 30_000) -> str:
     return str(page.inner_text("#banner-title"))  # type: ignore[attr-defined]
 
 
+def finish_now(page: object) -> None:
+    """F, then confirm in the dialog that says what the fit will lack."""
+    page.keyboard.press("f")  # type: ignore[attr-defined]
+    page.wait_for_selector("#finish-dialog[open]")  # type: ignore[attr-defined]
+    page.click("#finish-yes")  # type: ignore[attr-defined]
+
+
 def poses_done(page: object) -> int:
     return int(page.inner_text("#poses-done"))  # type: ignore[attr-defined]
 
@@ -227,7 +234,7 @@ def test_refused_write_shows_rollback(page: object, station: object) -> None:
     page.wait_for_function(
         "Number(document.querySelector('#poses-done').textContent) >= 12", timeout=30_000
     )
-    page.keyboard.press("f")
+    finish_now(page)
     page.wait_for_selector("#write-button:not([disabled])", timeout=60_000)
     page.click("#write-button")
     page.wait_for_selector("#confirm-dialog[open]")
@@ -291,15 +298,19 @@ def test_polling_fallback_and_failed_fit(page: object, station: object) -> None:
     page.wait_for_function("Number(document.querySelector('#poses-done').textContent) >= 2")
     assert "accepted" in page.inner_text("#messages").lower()
     page.shots("polling")
-    # finishing with too few poses: the fit fails, the page says why and what to do
-    page.keyboard.press("f")
-    banner(page, "fit failed")
-    page.wait_for_selector("#steps li.failed")  # the error comes just before the state change
+    # finishing below the fit's minimum: the station refuses (409 too_few_poses), the
+    # page says why, and the session keeps collecting
+    finish_now(page)
+    banner(page, "not enough poses")
+    assert "pose" in page.inner_text("#banner-message")
     snap = station.api("GET", f"/api/sessions/{sid}").json()
-    assert snap["state"] == "failed"
-    assert page.inner_text("#banner-message") == snap["error"]["message"]
-    assert page.inner_text("#banner-hint").strip()
-    page.shots("fit-failed")
+    assert snap["state"] == "collecting"
+    visible(page, "collect")
+    page.shots("too-few-to-finish")
+    page.keyboard.press("Escape")
+    page.wait_for_selector("#cancel-dialog[open]")
+    page.click("#cancel-yes")
+    banner(page, "cancelled")
 
 
 def test_station_gone_keeps_what_the_operator_saw(page: object, own_station: object) -> None:

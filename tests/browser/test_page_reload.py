@@ -4,7 +4,7 @@ back: the list comes from the snapshot (``write.rollback``), the events are gone
 from __future__ import annotations
 
 import pytest
-from test_operator_page import SPEED, banner, fits_screen, start_from_page, visible
+from test_operator_page import SPEED, banner, finish_now, fits_screen, start_from_page, visible
 
 pytestmark = pytest.mark.browser
 
@@ -15,7 +15,7 @@ def _fail_a_write(page: object, station: object, fault: str, serial: str) -> str
     page.wait_for_function(  # type: ignore[attr-defined]
         "Number(document.querySelector('#poses-done').textContent) >= 12", timeout=30_000
     )
-    page.keyboard.press("f")  # type: ignore[attr-defined]
+    finish_now(page)
     page.wait_for_selector("#write-button:not([disabled])", timeout=60_000)  # type: ignore[attr-defined]
     page.click("#write-button")  # type: ignore[attr-defined]
     page.wait_for_selector("#confirm-dialog[open]")  # type: ignore[attr-defined]

@@ -5,7 +5,7 @@
 import { ApiError, get, getOptional, post, setTokenPrompt } from "./api.js";
 import { $, fill, h } from "./dom.js";
 import { LiveSession } from "./live.js";
-import { deviceChip, renderCollect, renderWarmup } from "./views/collect.js";
+import { coverageTarget, deviceChip, renderCollect, renderWarmup } from "./views/collect.js";
 import { loadHistory } from "./views/history.js";
 import { planTable, renderReview } from "./views/review.js";
 import { loadSessions } from "./views/sessions.js";
@@ -21,6 +21,7 @@ const STEP_OF = {
   writing: "write",
   verifying: "write",
   done: "done",
+  reconnecting: "collect",
 };
 const VIEW_OF = {
   connecting: "connecting",
@@ -31,6 +32,7 @@ const VIEW_OF = {
   writing: "write",
   verifying: "write",
   done: "write",
+  reconnecting: "collect",
 };
 const STEPS = ["start", "warmup", "collect", "review", "write", "done"];
 const ERROR_TITLES = {
@@ -47,7 +49,7 @@ const ERROR_TITLES = {
   no_motion: "The fit failed: no motion between poses",
   invalid_input: "The fit failed: unusable samples",
   internal_error: "The station hit an internal error",
-  interrupted: "The session was interrupted",
+  interrupted: "The station restarted during this session",
 };
 const NEXT_STEP = {
   device_disconnected: "Check the cable and power, then start a new calibration. The recording so far is kept by the station.",
@@ -75,6 +77,9 @@ function sessionState(id = null) {
     reviewDrawn: null,
     showResults: false,
     request: null, // last failed button request: {title, message, hint}
+    resumedKept: null, // poses kept when this session was resumed after a station restart
+    offlineFit: false, // state.result came from "fit what was collected"
+    busy: false, // a banner action is running
   };
 }
 
@@ -192,6 +197,11 @@ function setSnapshot(snap) {
   }
   if (state.rejection && (snap.poses || []).length > had) state.rejection = null; // a pose came since
   state.snap = snap;
+  if (snap.warmup && snap.warmup.resumed && state.resumedKept === null) {
+    // the poses the session came back with (later snapshots have more)
+    state.resumedKept = (snap.poses || []).length;
+    message(`Resumed after a station restart: ${state.resumedKept} pose${state.resumedKept === 1 ? "" : "s"} kept.`, "ok");
+  }
   if (state.request && state.request.network) state.request = null; // back in touch
   if (snap.write && Array.isArray(snap.write.writes)) state.writeEvents = [];
   noteState(snap.state);
@@ -241,7 +251,24 @@ async function handleEvent(type, data) {
       render(); // every step is shown, even one that a burst of events ends at once
       return;
     case "prompt":
-      snap.prompt = { text: data.text, target: data.target };
+      snap.prompt = strip(data); // text, target, kind ("reconnect"), notice
+      break;
+    case "reconnecting":
+      snap.reconnect = strip(data);
+      message("The device was disconnected: plug it back in, the session will continue.", "warn");
+      break;
+    case "reconnected":
+      snap.reconnect = strip(data);
+      message(`The device is back: the session continues (${(snap.poses || []).length} poses kept).`, "ok");
+      break;
+    case "reconnect_refused":
+      snap.reconnect = { ...(snap.reconnect || {}), refused: data.text, last_error: data.text };
+      message(data.text, "bad");
+      break;
+    case "stuck":
+    case "warmup_stuck":
+      snap.prompt = { ...(snap.prompt || {}), notice: strip(data) };
+      message(data.text, "warn");
       break;
     case "progress":
       snap.progress = { ...(snap.progress || {}), ...strip(data) };
@@ -278,6 +305,7 @@ async function handleEvent(type, data) {
       break;
     case "write":
       state.writeEvents = state.writeEvents.filter((w) => w.name !== data.name).concat([strip(data)]);
+      if (data.total !== undefined) state.writeTotal = data.total;
       if (data.ok === false) message(`Write of ${data.name} failed.`, "bad");
       break;
     case "rollback":
@@ -347,6 +375,8 @@ function currentView() {
     return state.lastActiveView || ((snap.poses || []).length ? "collect" : "start");
   }
   if (snap.state === "cancelled") return "start";
+  // a lost device: stay on the step it was lost in (warm-up or poses), under the banner
+  if (snap.state === "reconnecting") return VIEW_OF[(snap.reconnect && snap.reconnect.from) || ""] || state.lastActiveView || "collect";
   return VIEW_OF[snap.state] || "connecting";
 }
 
@@ -354,6 +384,7 @@ function renderSteps(view) {
   const snap = state.snap;
   const s = snap && snap.state;
   let step = s ? STEP_OF[s] || view : "start";
+  if (s === "reconnecting") step = view === "warmup" ? "warmup" : STEP_OF[(snap.reconnect && snap.reconnect.from) || ""] || "collect";
   if (s === "failed" || s === "cancelled") step = view === "collect" ? "collect" : view === "write" ? "write" : view;
   const at = STEPS.indexOf(step);
   document.querySelectorAll("#steps li").forEach((li, i) => {
@@ -371,7 +402,34 @@ function renderBanner() {
   let hint = "";
   let warn = false;
   const actions = [];
-  if (snap.state === "failed" || snap.error) {
+  const interrupted = snap.state === "failed" && snap.error && snap.error.code === "interrupted";
+  if (snap.state === "reconnecting") {
+    const rc = snap.reconnect || {};
+    const n = (snap.poses || []).length;
+    title = "Plug the device back in: the session will continue";
+    msg = `${n} pose${n === 1 ? "" : "s"} kept. Waiting for the same device${rc.timeout_s ? ` (up to ${Math.round(rc.timeout_s)} s)` : ""}.`;
+    // only a different device is worth saying: driver errors while it is away are for the log
+    hint = rc.refused || (rc.last_error && /different device/.test(rc.last_error) ? rc.last_error : "");
+    warn = true;
+  } else if (snap.state === "cancelled") {
+    title = "Calibration cancelled.";
+    msg = snap.error && snap.error.code === "interrupted" ? "Discarded: nothing was written to the device; the station keeps the recording." : "Nothing was written to the device.";
+    warn = true;
+    actions.push(h("button", { type: "button", class: "primary", id: "banner-restart" }, "Start again"));
+  } else if (interrupted && !state.offlineFit) {
+    const n = (snap.poses || []).length;
+    title = ERROR_TITLES.interrupted;
+    msg = `The device was not reachable when the station came back. ${n ? `${n} pose${n === 1 ? " was" : "s were"} collected before.` : ""}`;
+    hint = "Fit what was collected (nothing is written to the device), or discard the session.";
+    actions.push(h("button", { type: "button", class: "primary", id: "banner-fit", disabled: state.busy ? "" : null }, "Fit what was collected"));
+    actions.push(h("button", { type: "button", class: "danger-outline", id: "banner-discard", disabled: state.busy ? "" : null }, "Discard"));
+    actions.push(h("button", { type: "button", class: "secondary", id: "banner-restart" }, "Start again"));
+  } else if (interrupted && state.offlineFit) {
+    title = "Fitted from what was collected";
+    msg = "This calibration was not written to the device (outcome: not written). It is kept in this device's history.";
+    warn = true;
+    actions.push(h("button", { type: "button", class: "primary", id: "banner-restart" }, "Start again"));
+  } else if (snap.state === "failed" || snap.error) {
     const err = snap.error || {};
     const code = err.code || "";
     title = ERROR_TITLES[code] || (FIT_CODES.test(code) ? "The fit failed" : "The calibration stopped");
@@ -379,11 +437,6 @@ function renderBanner() {
     hint = err.hint || NEXT_STEP[code] || (FIT_CODES.test(code) ? "Collect more, better spread poses and keep the device still in each; start a new calibration." : "Start a new calibration.");
     actions.push(h("button", { type: "button", class: "primary", id: "banner-restart" }, "Start again"));
     if (state.result || snap.review) actions.push(h("button", { type: "button", class: "secondary", id: "banner-results" }, "Show results"));
-  } else if (snap.state === "cancelled") {
-    title = "Calibration cancelled.";
-    msg = "Nothing was written to the device.";
-    warn = true;
-    actions.push(h("button", { type: "button", class: "primary", id: "banner-restart" }, "Start again"));
   } else if (state.request) {
     title = state.request.title;
     msg = state.request.message;
@@ -482,10 +535,41 @@ async function act(path, body, title) {
   }
 }
 
+/** What a fit now would lack against the plan: fewer poses, coverage below its target. */
+export function finishLacks(snap, coverageTarget) {
+  const progress = snap.progress || {};
+  const done = Number(progress.poses_done ?? (snap.poses || []).length) || 0;
+  const needed = Number(progress.poses_needed) || 0;
+  const lacks = [];
+  if (needed && done < needed) lacks.push(`${needed - done} pose${needed - done === 1 ? "" : "s"} fewer than the plan's ${needed}: the parameters will be less certain.`);
+  const score = snap.coverage && Number(snap.coverage.score);
+  if (coverageTarget && Number.isFinite(score) && score < coverageTarget) {
+    lacks.push(`Coverage ${Math.round(score * 100)} %, below its target of ${Math.round(coverageTarget * 100)} %: some directions are poorly measured.`);
+  }
+  return { done, needed, lacks };
+}
+
 async function finishNow() {
   if (!state.snap || state.snap.state !== "collecting") return;
-  message("Finishing: fitting with the poses so far.", "");
-  await act("finish", {}, "Could not finish now");
+  const { done, needed, lacks } = finishLacks(state.snap, coverageTarget(state.snap));
+  $("finish-text").textContent = `Stop collecting and fit with the ${done} pose${done === 1 ? "" : "s"} so far${needed ? ` (the plan asks for ${needed})` : ""}?`;
+  fill($("finish-lacks"), lacks.length ? lacks.map((t) => h("li", {}, t)) : h("li", { class: "ok-text" }, "Nothing is missing: the plan's poses are in."));
+  if (!(await dialog("finish-dialog"))) return;
+  if (!state.snap || state.snap.state !== "collecting") return;
+  try {
+    const snap = await post(`/api/sessions/${encodeURIComponent(state.sessionId)}/finish`, {});
+    if (snap && snap.id === state.sessionId && snap.state) setSnapshot(snap);
+    state.request = null;
+    message("Finishing: fitting with the poses so far.", "");
+    state.live.refresh();
+  } catch (exc) {
+    if (exc instanceof ApiError && exc.code === "too_few_poses") {
+      // below the fit's minimum the station keeps collecting: say so, and how many more
+      state.request = { title: "Not enough poses to fit yet: keep collecting", message: exc.message, hint: exc.hint || "The session goes on: hold the next pose." };
+      message(exc.message, "warn");
+      invalidate();
+    } else requestFailed("Could not finish now", exc);
+  }
 }
 
 async function cancelSession() {
@@ -502,9 +586,51 @@ async function writeToDevice() {
   const d = snap.device || {};
   $("confirm-text").textContent = `Write ${n} parameter${n === 1 ? "" : "s"} to ${d.name || d.unique_id || d.string || "the device"}${snap.serial ? ` (serial ${snap.serial})` : ""}? Each value is read back; on any mismatch the old values are put back.${review.pass === false ? " WARNING: some checks failed." : ""}`;
   fill($("confirm-list"), planTable(review, state.result));
+  const rebootField = $("confirm-noreboot-field");
+  rebootField.hidden = !review.reboot_required;
+  $("confirm-noreboot").checked = false;
+  if (review.reboot_required) $("confirm-text").textContent += " The device is then rebooted and checked again (its own pre-arm verdict).";
   if (await dialog("confirm-dialog")) {
     state.showResults = false;
-    await act("write", { confirm: true }, "Could not write");
+    const reboot = !(review.reboot_required && $("confirm-noreboot").checked);
+    await act("write", { confirm: true, force: false, reboot }, "Could not write");
+  }
+}
+
+/** An interrupted session: fit its recording offline (nothing written) and show the record. */
+async function fitCollected() {
+  if (state.busy) return;
+  const sid = state.sessionId;
+  state.busy = true;
+  message("Fitting what was collected…", "");
+  invalidate();
+  try {
+    const record = await post(`/api/sessions/${encodeURIComponent(sid)}/fit`, {});
+    if (sid !== state.sessionId) return;
+    state.result = record;
+    state.resultFor = `${sid}|fitted`;
+    state.offlineFit = true;
+    state.showResults = true;
+    state.reviewDrawn = null;
+    state.request = null;
+    message("Fitted from the recording: not written to the device.", "ok");
+  } catch (exc) {
+    requestFailed("Could not fit what was collected", exc);
+  } finally {
+    state.busy = false;
+    invalidate();
+  }
+}
+
+async function discardSession() {
+  if (state.busy) return;
+  state.busy = true;
+  invalidate();
+  try {
+    await act("discard", {}, "Could not discard");
+  } finally {
+    state.busy = false;
+    invalidate();
   }
 }
 
@@ -571,6 +697,8 @@ function init() {
       state.reviewDrawn = null;
     }
     if (id === "banner-dismiss") state.request = null;
+    if (id === "banner-fit") fitCollected();
+    if (id === "banner-discard") discardSession();
     invalidate();
   });
   $("serial").addEventListener("input", () => {

@@ -57,6 +57,29 @@ export function num(v, digits = 4) {
   return String(Number(n.toPrecision(digits)));
 }
 
+/**
+ * A value to the digit of its 1σ: "0.99812 ± 0.00031" style; σ with 2 significant
+ * digits. Without a usable σ, `fallback` significant digits.
+ * @returns {{value: string, std: string}}
+ */
+export function bySigma(v, sd, fallback = 5) {
+  const n = Number(v);
+  const s = Number(sd);
+  if (v === null || v === undefined || !Number.isFinite(n)) return { value: num(v, fallback), std: "—" };
+  if (!(s > 0) || !Number.isFinite(s)) return { value: num(n, fallback), std: "—" };
+  const lead = Math.floor(Math.log10(s)); // exponent of σ's first digit
+  const step = lead - 1; // keep σ's second digit
+  if (Math.abs(n) >= 1e6 || (Math.abs(n) < 1e-4 && s < 1e-4)) {
+    // tiny or huge: a common exponent keeps the digits readable
+    const e = Math.floor(Math.log10(Math.max(Math.abs(n), s)));
+    const d = Math.max(0, e - step);
+    return { value: (n / 10 ** e).toFixed(d) + `e${e}`, std: (s / 10 ** e).toFixed(d) + `e${e}` };
+  }
+  const d = Math.max(0, -step);
+  const value = n.toFixed(Math.min(d, 12));
+  return { value: value === "-0" || /^-0\.0*$/.test(value) ? value.replace("-", "") : value, std: s.toFixed(Math.min(d, 12)) };
+}
+
 export function pct(f) {
   return `${Math.round(Math.max(0, Math.min(1, Number(f) || 0)) * 100)} %`;
 }

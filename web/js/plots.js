@@ -101,14 +101,14 @@ function yTicks(ctx, w, ax, unit) {
  * Grouped bars. `series`: [{name, color, values: number[]}], all the same length
  * (one group per x). Log axis when `log` (non-positive values are left out).
  */
-export function drawBars(canvas, { title, series, unit = "", log = false, xlabel = "" }) {
+export function drawBars(canvas, { title, series, unit = "", log = false, xlabel = "", emptyText = "no data in the record" }) {
   const { ctx, w, h } = prepare(canvas);
   frame(ctx, w, h, title);
   const n = Math.max(0, ...series.map((s) => s.values.length));
   const all = series.flatMap((s) => s.values);
   const ax = n ? yAxis(all, log, PAD.t + 4, h - PAD.b) : null;
   if (!ax) {
-    empty(ctx, w, h, "no data in the record");
+    empty(ctx, w, h, emptyText);
     return;
   }
   yTicks(ctx, w, ax, unit);
@@ -135,13 +135,13 @@ export function drawBars(canvas, { title, series, unit = "", log = false, xlabel
 }
 
 /** Log-log lines: `x` shared, `series`: [{name, color, values}]. */
-export function drawLogLog(canvas, { title, x, series, unit = "", xlabel = "" }) {
+export function drawLogLog(canvas, { title, x, series, unit = "", xlabel = "", emptyText = "no Allan deviation in the record" }) {
   const { ctx, w, h } = prepare(canvas);
   frame(ctx, w, h, title);
   const xs = (x || []).filter((v) => v > 0);
   const ax = xs.length ? yAxis(series.flatMap((s) => s.values), true, PAD.t + 4, h - PAD.b) : null;
   if (!ax || xs.length < 2) {
-    empty(ctx, w, h, "no Allan deviation in the record");
+    empty(ctx, w, h, emptyText);
     return;
   }
   yTicks(ctx, w, ax, unit);

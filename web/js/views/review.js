@@ -2,7 +2,7 @@
 // written (old → new) and the full vs stored model residuals.
 
 import { COLORS } from "../canvas.js";
-import { $, fill, h, num, table } from "../dom.js";
+import { $, bySigma, fill, h, num, table } from "../dom.js";
 import { drawBars, drawLogLog } from "../plots.js";
 
 const NAMES = {
@@ -12,17 +12,76 @@ const NAMES = {
 const AXES = ["x", "y", "z"];
 const RAD2DEG = 180 / Math.PI;
 
+/** Radians shown in degrees (3 significant digits), "—" when absent. */
+function deg(rad) {
+  return rad === null || rad === undefined ? "—" : num(Number(rad) * RAD2DEG, 3);
+}
+
+/** One spelling of units on the page. */
+export function unitText(u) {
+  if (!u) return "";
+  return String(u).replace("m/s^2", "m/s²").replace(/^deg$/, "°").replace("deg/s", "°/s");
+}
+
+/** Human names of the station's checks (profile limit keys); {label, unit, angle}. */
+const CHECK_NAMES = {
+  accel_residual_rms_max: ["Accelerometer fit residual (RMS)", "m/s²"],
+  gyro_residual_rms_max: ["Gyroscope fit residual (RMS)", "°", true],
+  accel_scale_max_dev: ["Accelerometer scale error, largest axis", ""],
+  accel_offset_max: ["Accelerometer offset, largest axis", "m/s²"],
+  gyro_offset_max: ["Gyroscope offset, largest axis", "rad/s"],
+  quality_errors: ["Data quality errors", ""],
+  verify_accel_norm_max: ["|a| − g after writing", "m/s²"],
+  verify_gyro_max: ["|ω| at rest after writing", "rad/s"],
+};
+
+/** {imu, label, unit, value, limit} of a check, in words and in the page's units. */
+export function describeCheck(c) {
+  let name = String(c.name || "");
+  let imu = "";
+  const m = /^(IMU [^:]+|[^:]+?): (.+)$/.exec(name);
+  if (m && (c.imu !== undefined || /^IMU /.test(m[1]))) {
+    imu = m[1];
+    name = m[2];
+  }
+  const known = CHECK_NAMES[name];
+  let label = c.label || (known ? known[0] : name.startsWith("range:") ? `${name.slice(6)} within its documented range` : name.replace(/_/g, " "));
+  let unit = unitText(c.unit || (known ? known[1] : ""));
+  let value = Number(c.value);
+  let limit = c.limit === null || c.limit === undefined ? null : Number(c.limit);
+  if (known && known[2]) {
+    value *= RAD2DEG; // angles in degrees, as in the plots
+    if (limit !== null) limit *= RAD2DEG;
+  }
+  if (name.startsWith("range:")) unit = "";
+  if (imu && !c.label) label = `${imu}: ${label}`;
+  const lo = c.min ?? c.lower ?? c.low;
+  const hi = c.max ?? c.upper ?? c.high;
+  const limitText =
+    lo !== undefined && hi !== undefined && lo !== null && hi !== null
+      ? `${num(lo, 3)} … ${num(hi, 3)}`
+      : limit === null
+        ? "—"
+        : name === "quality_errors"
+          ? `${num(limit, 3)} allowed`
+          : name.startsWith("range:")
+            ? `bound ${num(limit, 4)}`
+            : `≤ ${num(limit, 3)}`;
+  return { imu, label, unit, value, limit, limitText };
+}
+
 function sensorRows(record, sensor, title) {
   const s = record && record[sensor];
   if (!s) return [];
   const std = s.std || {};
-  const units = (record.units && record.units[sensor]) || "raw";
-  const rows = [{ group: `${title} (bias: ${units})` }];
+  const units = unitText((record.units && record.units[sensor]) || "raw");
+  const rows = [{ group: `${title} (bias in ${units})` }];
   const part = (key, names) => {
     (s[key] || []).forEach((v, i) => {
       const sd = std[key] ? std[key][i] : null;
+      const f = bySigma(v, sd, 6); // the value to the digit of its σ
       rows.push({
-        cells: [`${key} ${names[i]}`, num(v, 6), { text: sd === null || sd === undefined ? "—" : `± ${num(sd, 2)}`, class: "std" }],
+        cells: [`${key} ${names[i]}`, f.value, { text: f.std === "—" ? "—" : `± ${f.std}`, class: "std" }],
         attrs: { "data-param": `${sensor}.${key}.${names[i]}` },
       });
     });
@@ -31,7 +90,8 @@ function sensorRows(record, sensor, title) {
   part("scale", AXES.map((a) => `s_${a}`));
   part("bias", AXES.map((a) => `b_${a}`));
   if (s.residual_rms !== undefined) {
-    rows.push({ cells: [`residual RMS (${sensor === "accelerometer" ? "m/s²" : "rad"})`, num(s.residual_rms, 3), ""] });
+    const acc = sensor === "accelerometer";
+    rows.push({ cells: [`residual RMS (${acc ? "m/s²" : "°"})`, num(acc ? s.residual_rms : Number(s.residual_rms) * RAD2DEG, 3), ""] });
   }
   return rows;
 }
@@ -39,15 +99,20 @@ function sensorRows(record, sensor, title) {
 function checkRows(review) {
   // failed checks first: they are what the operator must read
   const checks = [...((review && review.checks) || [])].sort((a, b) => Number(a.pass) - Number(b.pass));
-  return checks.map((c) => ({
-    cells: [c.name, num(c.value, 3), num(c.limit, 3), { text: c.pass ? "PASS" : "FAIL", class: c.pass ? "pass" : "fail" }],
-    attrs: { "data-check": c.name },
-  }));
+  return checks.map((c) => {
+    const d = describeCheck(c);
+    return {
+      cells: [{ text: d.label, title: c.name }, `${num(d.value, 3)}${d.unit ? ` ${d.unit}` : ""}`, `${d.limitText}${d.unit && d.limit !== null ? ` ${d.unit}` : ""}`, { text: c.pass ? "PASS" : "FAIL", class: c.pass ? "pass" : "fail" }],
+      attrs: { "data-check": c.name },
+    };
+  });
 }
 
-function drawPlots(record) {
+function drawPlots(record, fitting) {
   const poses = (record && record.poses) || [];
+  const emptyText = fitting ? "fitting…" : "no data in the record";
   drawBars($("pl-accel"), {
+    emptyText,
     title: "|a| − g per pose (RMS)",
     unit: "m/s²",
     log: true,
@@ -59,8 +124,9 @@ function drawPlots(record) {
   });
   const motions = (record && record.motions) || [];
   drawBars($("pl-gyro"), {
+    emptyText,
     title: "Gyro residual per motion",
-    unit: "deg",
+    unit: "°",
     xlabel: "motion",
     series: [{ name: "angle error", color: COLORS.accent, values: motions.map((m) => Number(m.gyro_residual_rad) * RAD2DEG) }],
   });
@@ -72,6 +138,7 @@ function drawPlots(record) {
     const allan = (noise[sensor] && noise[sensor].allan) || {};
     const adev = allan.adev || [];
     drawLogLog($(id), {
+      emptyText: fitting ? "fitting…" : "no Allan deviation in the record",
       title,
       unit,
       xlabel: "τ (s)",
@@ -97,18 +164,25 @@ export function renderReview(state) {
   } else if (review) {
     verdict.textContent = review.pass ? "All checks passed: ready to write" : "Some checks failed";
     verdict.className = `verdict ${review.pass ? "pass" : "fail"}`;
+  } else if (record) {
+    // fitted offline from what an ended session collected: nothing goes to the device
+    verdict.textContent = "Fitted from what was collected: not written to the device";
+    verdict.className = "verdict";
   }
   $("write-button").disabled = snap.state !== "review";
+  $("write-button").hidden = ["failed", "cancelled"].includes(snap.state); // nothing can be written any more
   $("discard-button").hidden = snap.state !== "review" && snap.state !== "fitting";
 
-  const key = `${state.sessionId}|${Boolean(record)}|${JSON.stringify(review || null).length}`;
+  const fitting = snap.state === "fitting" || (!record && !review && snap.state !== "failed");
+  const key = `${state.sessionId}|${Boolean(record)}|${fitting}|${JSON.stringify(review || null).length}|${JSON.stringify(snap.imus || []).length}`;
   if (state.reviewDrawn === key) return; // tables and plots change only with new data
   state.reviewDrawn = key;
 
   const rows = [...sensorRows(record, "accelerometer", "Accelerometer"), ...sensorRows(record, "gyroscope", "Gyroscope")];
   const extra = [];
+  const poseCount = (snap.progress && snap.progress.poses_done) ?? (snap.poses || []).length;
   $("review-sub").textContent = record
-    ? `${record.samples ?? "?"} samples at ${num(record.rate_hz, 4)} Hz · ${record.static_intervals ?? "?"} still intervals · g = ${num(record.gravity, 6)} m/s²`
+    ? `${poseCount ? `${poseCount} poses · ` : ""}${record.samples ?? "?"} samples at ${num(record.rate_hz, 4)} Hz · g = ${num(record.gravity, 6)} m/s²${review && review.profile ? ` · limits of profile ${review.profile}` : ""}`
     : "";
   // the engine's quality remarks worth the operator's attention (info ones are not)
   const flags = ((record && record.quality && record.quality.flags) || []).filter((f) => f.severity && f.severity !== "info");
@@ -136,13 +210,63 @@ export function renderReview(state) {
     review
       ? table(["", "full model", "stored"], [
           ["accel RMS (m/s²)", num(full.accel_residual_rms, 3), num(stored.accel_residual_rms, 3)],
-          ["gyro RMS (rad)", num(full.gyro_residual_rms, 3), num(stored.gyro_residual_rms, 3)],
+          ["gyro RMS (°)", deg(full.gyro_residual_rms), deg(stored.gyro_residual_rms)],
         ])
       : h("p", { class: "muted" }, "—"),
   );
 
   fill($("writes-plan"), planTable(review, record));
-  drawPlots(record);
+  renderImus(snap, review);
+  drawPlots(record, fitting);
+}
+
+/** Several IMUs: each one's result side by side, and how well they agree after calibration. */
+function renderImus(snap, review) {
+  const imus = Array.isArray(snap.imus) ? snap.imus : [];
+  const card = $("imus-card");
+  card.hidden = imus.length < 2;
+  if (card.hidden) return;
+  const reviews = new Map(((review && review.imus) || []).map((r) => [r.instance, r]));
+  const head = ["", ...imus.map((m) => m.label || `IMU ${m.instance}`)];
+  const rows = [];
+  const vec = (sensor, key, names, digits, scaleBy = 1) => {
+    names.forEach((n, i) => {
+      rows.push({
+        cells: [`${sensor === "accelerometer" ? "accel" : "gyro"} ${key} ${n}`, ...imus.map((m) => {
+          const v = m[sensor] && m[sensor][key] ? m[sensor][key][i] : null;
+          return v === null || v === undefined ? "—" : num(Number(v) * scaleBy, digits);
+        })],
+      });
+    });
+  };
+  rows.push({ cells: ["sensor", ...imus.map((m) => (m.sensor ? [m.sensor.kind, m.sensor.accel_id].filter((x) => x !== null && x !== undefined).join(" · ") : "—"))] });
+  rows.push({ cells: ["poses", ...imus.map((m) => String(m.poses ?? "—"))] });
+  rows.push({ group: "Accelerometer (bias in m/s²)" });
+  vec("accelerometer", "scale", ["x", "y", "z"], 6);
+  vec("accelerometer", "bias", ["x", "y", "z"], 4);
+  rows.push({ group: "Gyroscope (bias in rad/s)" });
+  vec("gyroscope", "bias", ["x", "y", "z"], 4);
+  rows.push({
+    cells: ["checks", ...imus.map((m) => {
+      const r = reviews.get(m.instance) || m.review;
+      if (!r || r.pass === undefined) return "—";
+      return { text: r.pass ? "PASS" : "FAIL", class: r.pass ? "pass" : "fail" };
+    })],
+  });
+  fill($("imus-table"), table(head, rows, { class: "imus" }));
+  const agreement = (review && review.agreement) || [];
+  fill(
+    $("agreement-table"),
+    agreement.length
+      ? table(
+          ["check", "difference", "limit", ""],
+          agreement.map((c) => {
+            const u = unitText(c.unit || "m/s²");
+            return { cells: [c.label || c.name, `${num(c.value, 3)} ${u}`, `≤ ${num(c.limit, 3)} ${u}`, { text: c.pass ? "PASS" : "FAIL", class: c.pass ? "pass" : "fail" }], attrs: { "data-agreement": c.name } };
+          }),
+        )
+      : h("p", { class: "muted" }, review ? "No agreement check for this device." : "—"),
+  );
 }
 
 /** Old → new of what will be written: review.params, else the record's params. */

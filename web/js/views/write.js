@@ -41,9 +41,11 @@ export function renderWrite(state) {
     verifying: ["Checking the device with its new calibration…", ""],
     done: !verify
       ? ["Done", "pass"] // e.g. a session known only from the records: claim no more
-      : verify.ok === false
-        ? ["Written, but the check on the device failed", "fail"]
-        : ["Done: calibration written and verified", "pass"],
+      : verify.unverified
+        ? ["Written, not verified", "warn"]
+        : verify.ok === false
+          ? ["Written, but the check on the device failed", "fail"]
+          : ["Done: calibration written and verified", "pass"],
     failed: ["Writing failed: see what happened above", "fail"],
   };
   const [text, cls] = texts[snap.state] || [snap.state || "", ""];
@@ -53,9 +55,12 @@ export function renderWrite(state) {
 
   const writes = writesOf(state);
   const okCount = writes.filter((w) => w.ok).length;
+  // over every parameter of every IMU, not only those written so far
+  const total = Math.max(Number((write && write.total) ?? state.writeTotal ?? 0) || 0, writes.length);
+  const allOk = okCount === total && writes.every((w) => w.ok);
   fill(
     $("writes-table"),
-    writes.length ? h("p", { class: okCount === writes.length ? "pass-line" : "fail-line" }, `${okCount} of ${writes.length} written and read back OK`) : null,
+    writes.length || total ? h("p", { class: allOk ? "pass-line" : snap.state === "writing" ? "" : "fail-line", id: "writes-count" }, `${okCount} of ${total} written and read back OK`) : null,
     writes.length
       ? table(
           ["parameter", "old", "new", "read back", ""],
@@ -89,14 +94,39 @@ export function renderWrite(state) {
 
   const box = $("verify-box");
   if (verify) {
+    const imus = Array.isArray(verify.imus) ? verify.imus : [];
+    const reboot = verify.reboot;
+    const devChecks = Array.isArray(verify.device_checks) ? verify.device_checks : [];
     fill(
       box,
-      h("p", { class: `big ${verify.ok ? "ok" : "bad"}` }, verify.ok ? "Verified on the device" : "Verification failed"),
-      verify.message ? h("p", {}, verify.message) : null,
-      table(["measured", "value"], [
-        ["|a| − g (m/s²)", num(verify.accel_norm_error, 3)],
-        ["|ω| at rest (rad/s)", num(verify.gyro_norm, 3)],
-      ]),
+      h(
+        "p",
+        { class: `big ${verify.unverified ? "warn-text" : verify.ok ? "ok" : "bad"}` },
+        verify.unverified ? "Written, not verified" : verify.ok ? "Verified on the device" : "Verification failed",
+      ),
+      verify.unverified ? h("p", { class: "warn-line" }, verify.unverified) : null,
+      verify.message && verify.message !== verify.unverified ? h("p", {}, verify.message) : null,
+      reboot
+        ? h("p", { class: reboot.ok ? "pass-line" : "fail-line", id: "verify-reboot" }, `Reboot: ${reboot.ok ? "came back" : "FAILED"}${reboot.wall_s !== undefined && reboot.wall_s !== null ? ` in ${num(reboot.wall_s, 2)} s` : ""}${reboot.message ? ` — ${reboot.message}` : ""}`)
+        : null,
+      imus.length > 1
+        ? table(
+            ["IMU", "|a| − g (m/s²)", "|ω| at rest (rad/s)", ""],
+            imus.map((v) => [v.label || `IMU ${v.instance}`, num(v.accel_norm_error, 3), num(v.gyro_norm, 3), { text: v.ok === false ? "FAIL" : "OK", class: v.ok === false ? "fail" : "pass" }]),
+          )
+        : table(["measured", "value"], [
+            ["|a| − g (m/s²)", num(verify.accel_norm_error, 3)],
+            ["|ω| at rest (rad/s)", num(verify.gyro_norm, 3)],
+          ]),
+      devChecks.length
+        ? [
+            h("h2", {}, "The device's own checks"),
+            table(
+              ["check", "", ""],
+              devChecks.map((c) => ({ cells: [c.name, c.message || "", { text: c.pass ? "PASS" : "FAIL", class: c.pass ? "pass" : "fail" }], attrs: { "data-device-check": c.name } })),
+            ),
+          ]
+        : null,
     );
   } else {
     fill(box, h("p", { class: "muted" }, snap.state === "failed" ? "Not verified: nothing new is on the device." : "Waiting for the write to finish…"));

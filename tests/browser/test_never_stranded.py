@@ -1,0 +1,453 @@
+"""The operator is never stranded (issues 9, 10, 11): a lost device is waited for
+with a plain banner, an interrupted session offers its poses, finishing asks first
+and is refused below the fit's minimum without losing anything, a session with no
+pose for a while says why, several IMUs show side by side, and the current prompt,
+hold ring and progress stay above the fold from 1024×768 to 1920×1080.
+
+Real ``station serve`` + simulated device where the station can produce the case;
+a route stub (``page.route``) where it needs a station restart.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+from test_operator_page import banner, finish_now, start_from_page, visible
+
+pytestmark = pytest.mark.browser
+
+#: every banner / prompt text the reconnect step showed, recorded as it appears
+RECORD_RECONNECT = """
+window.__reconnect = [];
+document.addEventListener('DOMContentLoaded', () => {
+  const obs = new MutationObserver(() => {
+    const b = document.querySelector('#banner');
+    const title = document.querySelector('#banner-title').textContent;
+    if (b.hidden || !title.startsWith('Plug the device back in')) return;
+    const entry = {title, text: b.innerText, prompt: document.querySelector('#prompt-text').textContent,
+                   collect: !document.querySelector('#view-collect').hidden};
+    const last = window.__reconnect[window.__reconnect.length - 1];
+    if (!last || last.text !== entry.text || last.prompt !== entry.prompt) window.__reconnect.push(entry);
+  });
+  obs.observe(document.body, {subtree: true, childList: true, characterData: true, attributes: true});
+});
+"""
+
+
+@pytest.mark.slow
+def test_unplugged_device_is_waited_for_with_a_plain_banner(page: object, station: object) -> None:
+    page.add_init_script(RECORD_RECONNECT)  # type: ignore[attr-defined]
+    sid = start_from_page(page, station, "sim:?speed=50&unplug_after=40&replug_s=3", "DUT-RC-1")
+    visible(page, "collect")
+    title = banner(page, "Plug the device back in", timeout=40_000)
+    assert title == "Plug the device back in: the session will continue"
+    seen = page.evaluate("window.__reconnect[0]")  # type: ignore[attr-defined]
+    # plain words: no file path, no command line, no driver text
+    assert not re.search(r"station calibrate|/tmp/|\.jsonl|Traceback|Errno", seen["text"]), seen
+    assert re.search(r"\d+ poses? kept", seen["text"]), seen
+    # no stale pose prompt while the device is away, and the poses step stays on screen
+    assert seen["prompt"] == "Device disconnected: plug it back in", seen
+    assert seen["collect"], seen
+    page.shots("reconnecting")  # type: ignore[attr-defined]
+    kept = int(re.search(r"(\d+) poses? kept", seen["text"]).group(1))
+    # the same device comes back: the banner goes, the session collects again, poses kept
+    page.wait_for_function(  # type: ignore[attr-defined]
+        "document.querySelector('#banner').hidden", timeout=40_000
+    )
+    snap = station.api("GET", f"/api/sessions/{sid}").json()
+    assert snap["state"] in ("collecting", "fitting", "review"), snap["state"]
+    assert snap["reconnect"]["resumed"] is True
+    assert len(snap["poses"]) >= kept
+    if snap["state"] == "collecting":
+        visible(page, "collect")
+        assert page.inner_text("#prompt-text") != "Device disconnected: plug it back in"
+    assert "The device is back" in page.inner_text("#messages") or snap["state"] != "collecting"
+    page.shots("reconnected")  # type: ignore[attr-defined]
+    station.api("POST", f"/api/sessions/{sid}/cancel")
+
+
+def test_finish_asks_first_and_below_the_minimum_keeps_collecting(
+    page: object, station: object
+) -> None:
+    sid = start_from_page(page, station, "sim:?speed=25&seed=4", "DUT-FIN-1")
+    visible(page, "collect")
+    page.wait_for_function("Number(document.querySelector('#poses-done').textContent) >= 2")
+    # F opens a confirmation that says what the fit would lack; "keep collecting" is the default
+    page.keyboard.press("f")  # type: ignore[attr-defined]
+    page.wait_for_selector("#finish-dialog[open]")  # type: ignore[attr-defined]
+    lacks = page.inner_text("#finish-lacks")  # type: ignore[attr-defined]
+    needed = station.api("GET", f"/api/sessions/{sid}").json()["progress"]["poses_needed"]
+    assert f"fewer than the plan's {needed}" in lacks, lacks
+    assert page.evaluate("document.activeElement.id") == "finish-no"  # type: ignore[attr-defined]
+    page.shots("finish-confirm")  # type: ignore[attr-defined]
+    page.keyboard.press("Escape")  # type: ignore[attr-defined]
+    assert station.api("GET", f"/api/sessions/{sid}").json()["state"] == "collecting"
+    # confirmed below the fit's minimum: 409 too_few_poses, said plainly, nothing lost
+    finish_now(page)
+    banner(page, "Not enough poses to fit yet")
+    msg = page.inner_text("#banner-message")  # type: ignore[attr-defined]
+    assert "pose" in msg and msg.strip(), msg
+    snap = station.api("GET", f"/api/sessions/{sid}").json()
+    assert snap["state"] == "collecting"
+    visible(page, "collect")
+    page.shots("finish-refused")  # type: ignore[attr-defined]
+    station.api("POST", f"/api/sessions/{sid}/cancel")
+
+
+def test_no_pose_for_a_while_raises_a_notice_with_the_way_out(
+    page: object, station: object
+) -> None:
+    # the simulated operator stays 600 device-s at each pose: after the warm-up pose
+    # nothing new is offered and the station says why (too close / wrong orientation)
+    sid = start_from_page(page, station, "sim:?speed=100&seed=8&hold=600", "DUT-STUCK-1")
+    visible(page, "collect")
+    page.wait_for_selector("#pose-notice:not([hidden])", timeout=40_000)  # type: ignore[attr-defined]
+    snap = station.api("GET", f"/api/sessions/{sid}").json()
+    notice = (snap.get("prompt") or {}).get("notice")
+    assert notice and notice["reason"] in ("wrong_orientation", "too_close", "not_still"), snap
+    text = page.inner_text("#pose-notice")  # type: ignore[attr-defined]
+    titles = {
+        "wrong_orientation": "Wrong orientation",
+        "too_close": "Too close to an earlier pose",
+        "not_still": "does not stay still",
+    }
+    assert titles[notice["reason"]] in text, text
+    # the way out is on screen: finish now, or how many more poses are needed
+    assert re.search(r"finish now|more pose", text), text
+    # the time left is shown from the pace
+    assert re.search(r"about \d+ (s|min) left", page.inner_text("#eta")), page.inner_text("#eta")  # type: ignore[attr-defined]
+    page.shots("stuck-notice")  # type: ignore[attr-defined]
+    station.api("POST", f"/api/sessions/{sid}/cancel")
+
+
+# ------------------------------------------------------------- route stubs
+
+SID = "stub-0001"
+
+
+def _snapshot(**over: object) -> dict:
+    base = {
+        "id": SID,
+        "state": "failed",
+        "created_at": "2026-12-17T10:00:00Z",
+        "updated_at": "2026-12-17T10:05:00Z",
+        "device": {"string": "sim:?seed=1", "kind": "sim", "unique_id": "SIM-1", "name": "sim"},
+        "serial": "DUT-INT-1",
+        "plan": "default",
+        "prompt": None,
+        "progress": {"poses_done": 14, "poses_needed": 24, "warmup": 1.0},
+        "live": {},
+        "poses": [{"index": i, "gravity": [0, 0, 1], "t": [i, i + 1]} for i in range(14)],
+        "coverage": {"score": 0.7},
+        "stats": {"samples": 1000},
+        "review": None,
+        "write": None,
+        "verify": None,
+        "error": {
+            "code": "interrupted",
+            "message": "the session was interrupted by a station restart and its device is not reachable",
+        },
+        "imus": [],
+        "warmup": {},
+        "reconnect": None,
+        "warnings": [],
+    }
+    base.update(over)
+    return base
+
+
+RECORD = {
+    "id": "cal-9",
+    "outcome": "not_written",
+    "samples": 12000,
+    "rate_hz": 200.0,
+    "gravity": 9.80665,
+    "units": {"accelerometer": "m/s^2", "gyroscope": "rad/s"},
+    "accelerometer": {
+        "misalignment": [0.001234567, -0.0005, 0.0002],
+        "scale": [1.001234567, 0.998765432, 1.0004],
+        "bias": [0.0512345678, -0.021, 0.0333],
+        "std": {
+            "misalignment": [1e-4, 1e-4, 1e-4],
+            "scale": [3.1e-4, 3e-4, 3e-4],
+            "bias": [0.0021, 0.002, 0.002],
+        },
+        "residual_rms": 0.004,
+    },
+    "gyroscope": {
+        "misalignment": [0.001, 0.0, 0.0, 0.0, 0.0, 0.0],
+        "scale": [1.0, 1.0, 1.0],
+        "bias": [0.0012, -0.0004, 0.0001],
+        "std": {},
+        "residual_rms": 0.0012,
+    },
+    "poses": [],
+    "motions": [],
+    "noise": {},
+}
+
+
+def _stub(page: object, snapshots: dict[str, dict], calls: list[str]) -> None:
+    """Answer the page's API calls for SID from `snapshots` (key: the current one)."""
+
+    def handle(route: object) -> None:
+        req = route.request  # type: ignore[attr-defined]
+        path = req.url.split("://", 1)[1].split("/", 1)[1].split("?")[0]
+        calls.append(f"{req.method} /{path}")
+        body: object
+        if path.endswith("/events"):
+            route.abort()  # type: ignore[attr-defined]
+            return
+        if req.method == "POST" and path.endswith("/fit"):
+            body = RECORD
+        elif req.method == "POST" and path.endswith("/discard"):
+            snapshots["now"] = {**snapshots["now"], "state": "cancelled"}
+            body = snapshots["now"]
+        elif path.endswith("/result"):
+            route.fulfill(
+                status=404,
+                content_type="application/json",  # type: ignore[attr-defined]
+                body=json.dumps({"error": {"code": "not_found", "message": "no result"}}),
+            )
+            return
+        else:
+            body = snapshots["now"]
+        route.fulfill(status=200, content_type="application/json", body=json.dumps(body))  # type: ignore[attr-defined]
+
+    page.route(f"**/api/sessions/{SID}**", handle)  # type: ignore[attr-defined]
+
+
+def test_interrupted_session_offers_fit_and_discard(page: object, station: object) -> None:
+    snaps = {"now": _snapshot()}
+    calls: list[str] = []
+    _stub(page, snaps, calls)
+    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
+    assert banner(page, "station restarted") == "The station restarted during this session"
+    assert "14 poses were collected" in page.inner_text("#banner-message")  # type: ignore[attr-defined]
+    assert page.is_visible("#banner-fit") and page.is_visible("#banner-discard")  # type: ignore[attr-defined]
+    page.shots("interrupted-offer")  # type: ignore[attr-defined]
+    page.click("#banner-fit")  # type: ignore[attr-defined]
+    visible(page, "review")
+    assert "not written" in page.inner_text("#verdict")  # type: ignore[attr-defined]
+    assert f"POST /api/sessions/{SID}/fit" in calls
+    # the record is shown, each value to the digit of its σ
+    row = page.inner_text('#params-table tr[data-param="accelerometer.scale.s_x"]')  # type: ignore[attr-defined]
+    assert "1.00123" in row and "± 0.00031" in row and "1.001234567" not in row, row
+    assert banner(page, "Fitted from what was collected")
+    page.shots("interrupted-fitted")  # type: ignore[attr-defined]
+
+
+def test_interrupted_session_can_be_discarded(page: object, station: object) -> None:
+    snaps = {"now": _snapshot()}
+    calls: list[str] = []
+    _stub(page, snaps, calls)
+    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
+    banner(page, "station restarted")
+    page.click("#banner-discard")  # type: ignore[attr-defined]
+    banner(page, "cancelled")
+    assert f"POST /api/sessions/{SID}/discard" in calls
+    assert "Discarded" in page.inner_text("#banner-message")  # type: ignore[attr-defined]
+
+
+def test_resumed_session_says_so(page: object, station: object) -> None:
+    snaps = {
+        "now": _snapshot(
+            state="collecting",
+            error=None,
+            warmup={"resumed": True},
+            prompt={"text": "Pose 15 of 24: +X axis up", "target": [1, 0, 0]},
+            progress={
+                "poses_done": 14,
+                "poses_needed": 24,
+                "remaining_s": 61.0,
+                "per_pose_s": 6.1,
+                "hold": 0,
+            },
+        )
+    }
+    _stub(page, snaps, [])
+    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
+    visible(page, "collect")
+    page.wait_for_selector("#resume-note:not([hidden])")  # type: ignore[attr-defined]
+    assert page.inner_text("#resume-note") == "Resumed after a station restart: 14 poses kept"  # type: ignore[attr-defined]
+    assert page.inner_text("#eta").startswith("about 60 s left")  # type: ignore[attr-defined]
+    # one pose count: the prompt's "Pose 15 of 24" follows 14 done of 24
+    assert page.inner_text("#poses-done") == "14" and page.inner_text("#poses-needed") == "24"  # type: ignore[attr-defined]
+
+
+def test_tiles_and_wrong_orientation(page: object, station: object) -> None:
+    tiles = [
+        {
+            "id": "z_up",
+            "name": "top up",
+            "gravity": [0, 0, 1],
+            "tolerance_deg": 10,
+            "kind": "face",
+            "state": "done",
+        },
+        {
+            "id": "z_down",
+            "name": "top down",
+            "gravity": [0, 0, -1],
+            "tolerance_deg": 10,
+            "kind": "face",
+            "state": "current",
+        },
+        {
+            "id": "x_up",
+            "name": "front up",
+            "gravity": [1, 0, 0],
+            "tolerance_deg": 10,
+            "kind": "face",
+            "state": "todo",
+        },
+    ]
+    notice = {
+        "reason": "wrong_orientation",
+        "text": "The device is still but 80° away from the asked pose: turn it",
+    }
+    snaps = {
+        "now": _snapshot(
+            state="collecting",
+            error=None,
+            tiles=tiles,
+            prompt={"text": "Put it top down", "target": [0, 0, -1], "notice": notice},
+            live={"gravity": [1, 0, 0], "still": True, "accel_norm": 9.81},
+            progress={"poses_done": 1, "poses_needed": 3, "hold": 0},
+        )
+    }
+    _stub(page, snaps, [])
+    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
+    visible(page, "collect")
+    page.wait_for_selector("#tiles:not([hidden])")  # type: ignore[attr-defined]
+    states = page.eval_on_selector_all(  # type: ignore[attr-defined]
+        "#tiles li[data-tile]", "els => els.map(e => [e.dataset.tile, e.className])"
+    )
+    assert states == [
+        ["z_up", "tile done"],
+        ["z_down", "tile current wrong"],
+        ["x_up", "tile todo"],
+    ]
+    assert "±10°" in page.inner_text("#tiles")  # type: ignore[attr-defined]
+    assert "turn until the tile lights" in page.inner_text("#tiles")  # type: ignore[attr-defined]
+    assert "Wrong orientation" in page.inner_text("#pose-notice")  # type: ignore[attr-defined]
+    page.shots("tiles")  # type: ignore[attr-defined]
+
+
+def test_several_imus_side_by_side(page: object, station: object) -> None:
+    imu = lambda i, b: {  # noqa: E731
+        "instance": i,
+        "label": f"IMU {i}",
+        "sensor": {"accel_id": 1000 + i, "gyro_id": 2000 + i, "kind": "sim", "source": "RAW_IMU"},
+        "poses": 24,
+        "still": True,
+        "accelerometer": {
+            "scale": [1.001, 0.999, 1.0],
+            "bias": [b, 0.01, -0.02],
+            "misalignment": [0, 0, 0],
+        },
+        "gyroscope": {"scale": [1, 1, 1], "bias": [0.001, 0, 0], "misalignment": [0] * 6},
+        "review": {"pass": True},
+        "verify": None,
+        "calibration_id": f"cal-{i}",
+    }
+    review = {
+        "pass": False,
+        "checks": [
+            {
+                "name": "IMU 0: accel_offset_max",
+                "value": 0.05,
+                "limit": 1.0,
+                "pass": True,
+                "imu": 0,
+            },
+            {
+                "name": "IMU 1: accel_offset_max",
+                "value": 0.07,
+                "limit": 1.0,
+                "pass": True,
+                "imu": 1,
+            },
+        ],
+        "imus": [
+            {"instance": 0, "label": "IMU 0", "pass": True},
+            {"instance": 1, "label": "IMU 1", "pass": True},
+        ],
+        "agreement": [
+            {
+                "name": "imu_agreement:IMU 0-IMU 1",
+                "label": "IMU 1 agrees with IMU 0 (after calibration)",
+                "value": 0.9,
+                "limit": 0.75,
+                "unit": "m/s^2",
+                "pass": False,
+            },
+        ],
+        "params": [{"name": "INS_ACCOFFS_X", "old": 0, "new": 0.05, "imu": 0}],
+        "reboot_required": True,
+        "full_model": {},
+        "stored_model": {},
+    }
+    snaps = {
+        "now": _snapshot(
+            state="review", error=None, imus=[imu(0, 0.05), imu(1, 0.07)], review=review
+        )
+    }
+    _stub(page, snaps, [])
+    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
+    visible(page, "review")
+    page.wait_for_selector("#imus-card:not([hidden])")  # type: ignore[attr-defined]
+    head = page.inner_text("#imus-table thead")  # type: ignore[attr-defined]
+    assert "IMU 0" in head and "IMU 1" in head, head
+    agree = page.inner_text("#agreement-table")  # type: ignore[attr-defined]
+    assert (
+        "IMU 1 agrees with IMU 0" in agree
+        and "0.9 m/s²" in agree
+        and "≤ 0.75 m/s²" in agree
+        and "FAIL" in agree
+    ), agree
+    checks = page.inner_text("#checks-table")  # type: ignore[attr-defined]
+    assert "IMU 1: Accelerometer offset, largest axis" in checks and "≤ 1 m/s²" in checks, checks
+    # the confirm dialog offers to write without the reboot (then unverified)
+    page.click("#write-button")  # type: ignore[attr-defined]
+    page.wait_for_selector("#confirm-dialog[open]")  # type: ignore[attr-defined]
+    assert page.is_visible("#confirm-noreboot-field")  # type: ignore[attr-defined]
+    page.shots("imus")  # type: ignore[attr-defined]
+    page.click("#confirm-no")  # type: ignore[attr-defined]
+
+
+# ------------------------------------------------------------ above the fold
+
+FOLD = """() => {
+  const out = {};
+  for (const id of ['prompt-text', 'cv-hold', 'poses-done', 'eta', 'finish-button']) {
+    const r = document.getElementById(id).getBoundingClientRect();
+    out[id] = {bottom: r.bottom, right: r.right, height: r.height, width: r.width};
+  }
+  out.vh = innerHeight; out.vw = innerWidth;
+  out.scrollTop = document.querySelector('main').scrollTop;
+  out.pics = document.getElementById('cv-now').getBoundingClientRect().width;
+  return out;
+}"""
+
+
+@pytest.mark.slow
+def test_prompt_ring_and_progress_above_the_fold(page: object, station: object) -> None:
+    sid = start_from_page(page, station, "sim:?speed=5&seed=5", "DUT-FOLD-1")
+    visible(page, "collect", timeout=60_000)
+    widths = {}
+    for w, h in ((1024, 768), (1280, 800), (1920, 1080)):
+        page.set_viewport_size({"width": w, "height": h})  # type: ignore[attr-defined]
+        page.wait_for_timeout(300)  # type: ignore[attr-defined]
+        m = page.evaluate(FOLD)  # type: ignore[attr-defined]
+        assert m["scrollTop"] == 0
+        for key in ("prompt-text", "cv-hold", "poses-done", "eta", "finish-button"):
+            assert m[key]["bottom"] <= h and m[key]["right"] <= w, (w, h, key, m)
+        assert m["cv-hold"]["height"] > 100, m
+        widths[w] = m["pics"]
+        page.shots(f"fold-{w}x{h}")  # type: ignore[attr-defined]
+    # large screens use the space: the pictures grow with the window
+    assert widths[1920] > widths[1024] * 1.3, widths
+    station.api("POST", f"/api/sessions/{sid}/cancel")
