@@ -71,9 +71,10 @@ def test_unplugged_device_is_waited_for_with_a_plain_banner(page: object, statio
 def test_finish_asks_first_and_below_the_minimum_keeps_collecting(
     page: object, station: object
 ) -> None:
-    sid = start_from_page(page, station, "sim:?speed=25&seed=4", "DUT-FIN-1")
+    # the simulated operator stays at the warm-up pose: the session stays below the minimum
+    sid = start_from_page(page, station, "sim:?speed=50&seed=4&hold=600", "DUT-FIN-1")
     visible(page, "collect")
-    page.wait_for_function("Number(document.querySelector('#poses-done').textContent) >= 2")
+    page.wait_for_function("Number(document.querySelector('#poses-done').textContent) >= 1")
     # F opens a confirmation that says what the fit would lack; "keep collecting" is the default
     page.keyboard.press("f")  # type: ignore[attr-defined]
     page.wait_for_selector("#finish-dialog[open]")  # type: ignore[attr-defined]
