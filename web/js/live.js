@@ -10,6 +10,8 @@ import { get } from "./api.js";
 export const EVENT_TYPES = [
   "snapshot", "state", "prompt", "progress", "live", "warmup_restart", "pose_accepted",
   "pose_rejected", "review", "write", "rollback", "verify", "error",
+  // a lost device waited for; no pose or warm-up for a while (issues 10, 11)
+  "reconnecting", "reconnected", "reconnect_refused", "stuck", "warmup_stuck",
 ];
 
 const TERMINAL = new Set(["done", "failed", "cancelled"]);
