@@ -164,7 +164,13 @@ def test_whole_calibration_start_to_done(page: object, station: object) -> None:
         cells = page.query_selector_all(f"#params-table tr[data-param='{sensor}.{key}.{name}'] td")
         value = float(cells[1].inner_text())
         want = result[sensor][key][i]
-        assert value == pytest.approx(want, rel=1e-5, abs=1e-9)
+        # shown to the digit of its 1σ (σ's second significant digit): off by at most
+        # half that digit, σ/20
+        sd = ((result[sensor].get("std") or {}).get(key) or [None] * 9)[i]
+        if sd:
+            assert abs(value - want) <= sd / 20 + 1e-12, (value, want, sd)
+        else:
+            assert value == pytest.approx(want, rel=1e-5, abs=1e-9)
         assert cells[2].inner_text().startswith("± ")
     checks = page.query_selector_all("#checks-table tr[data-check]")
     assert len(checks) == len(snap["review"]["checks"])
@@ -209,9 +215,43 @@ def test_whole_calibration_start_to_done(page: object, station: object) -> None:
 
 
 def test_disconnect_mid_session_is_shown_with_next_step(page: object, station: object) -> None:
-    # the sim device warms up 35 device-s, then unplugs at 60 s: in mid-collection
-    start_from_page(page, station, f"sim:?speed={SPEED}&seed=2&unplug_after=60", "DUT-WEB-2")
-    visible(page, "collect")
+    # a device that does not come back within the reconnect wait ends the session
+    # failed (the station now waits for a lost device, see test_never_stranded.py):
+    # the snapshot of such a session comes from a route stub
+    import json
+
+    sid = "stub-disc-1"
+    snap = {
+        "id": sid,
+        "state": "failed",
+        "updated_at": "2026-12-17T10:05:00Z",
+        "device": {
+            "string": "sim:?speed=25&seed=2&unplug_after=60",
+            "kind": "sim",
+            "unique_id": "SIM-2",
+        },
+        "serial": "DUT-WEB-2",
+        "progress": {"poses_done": 5, "poses_needed": 24},
+        "poses": [{"index": i, "gravity": [0, 0, 1], "t": [i, i + 1]} for i in range(5)],
+        "live": {},
+        "error": {
+            "code": "device_disconnected",
+            "message": "the device did not come back within 60 s",
+            "hint": "the poses collected so far are kept with the session: reconnect the device "
+            "and start a new session, or fit what was collected",
+        },
+    }
+
+    def handle(route: object) -> None:
+        if route.request.url.endswith("/events"):  # type: ignore[attr-defined]
+            route.abort()  # type: ignore[attr-defined]
+        elif route.request.url.endswith("/result"):  # type: ignore[attr-defined]
+            route.fulfill(status=404, content_type="application/json", body="{}")  # type: ignore[attr-defined]
+        else:
+            route.fulfill(status=200, content_type="application/json", body=json.dumps(snap))  # type: ignore[attr-defined]
+
+    page.route(f"**/api/sessions/{sid}**", handle)
+    page.goto(f"{station.url}/#session={sid}")
     assert banner(page, "Device disconnected") == "Device disconnected"
     assert page.inner_text("#banner-message").strip()
     assert page.inner_text("#banner-hint").strip()

@@ -205,7 +205,7 @@ export function renderCollect(state) {
   $("coverage-score").textContent =
     cov && cov.score !== undefined
       ? posesIn < 9
-        ? `coverage: scored from 9 poses${aim}`
+        ? `coverage: shown from 9 poses on${aim}`
         : `coverage ${pct(cov.score)}${aim}`
       : "";
   renderTiles(snap, away);
