@@ -467,3 +467,74 @@ def test_prompt_ring_and_progress_above_the_fold(page: object, station: object) 
     # large screens use the space: the pictures grow with the window
     assert widths[1920] > widths[1024] * 1.3, widths
     station.api("POST", f"/api/sessions/{sid}/cancel")
+
+
+def test_warmup_that_keeps_restarting_says_why(page: object, station: object) -> None:
+    notice = {
+        "reason": "warmup_restarts",
+        "text": "The warm-up restarted 5 times: the device is moved or the bench shakes",
+        "restarts": 5,
+    }
+    snaps = {
+        "now": _snapshot(
+            state="warmup",
+            error=None,
+            poses=[],
+            prompt={"text": "Keep the device still", "target": None, "notice": notice},
+            progress={"warmup": 0.2},
+        )
+    }
+    _stub(page, snaps, [])
+    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
+    visible(page, "warmup")
+    page.wait_for_selector("#warmup-notice:not([hidden])")  # type: ignore[attr-defined]
+    text = page.inner_text("#warmup-notice")  # type: ignore[attr-defined]
+    assert text.startswith("The warm-up keeps restarting") and "restarted 5 times" in text, text
+
+
+def test_write_progress_over_all_imus_and_unverified_done(page: object, station: object) -> None:
+    writes = [
+        {"name": f"INS_ACC{s}OFFS_X", "old": 0, "new": 0.05, "read_back": 0.05, "ok": True}
+        for s in ("", "2")
+    ]
+    verify = {
+        "ok": False,
+        "unverified": "written without the reboot the ID parameters need: not verified",
+        "imus": [
+            {
+                "instance": 0,
+                "label": "IMU 0",
+                "accel_norm_error": 0.003,
+                "gyro_norm": 0.0004,
+                "ok": True,
+            },
+            {
+                "instance": 1,
+                "label": "IMU 1",
+                "accel_norm_error": 0.004,
+                "gyro_norm": 0.0005,
+                "ok": True,
+            },
+        ],
+        "device_checks": [
+            {"name": "PreArm: accelerometers", "pass": True, "message": "consistent"}
+        ],
+        "reboot": {"ok": True, "message": "heartbeat back", "wall_s": 4.2},
+    }
+    snaps = {
+        "now": _snapshot(
+            state="done",
+            error=None,
+            write={"writes": writes, "total": 24, "rolled_back": False},
+            verify=verify,
+        )
+    }
+    _stub(page, snaps, [])
+    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
+    visible(page, "write")
+    page.wait_for_selector("#writes-count")  # type: ignore[attr-defined]
+    assert page.inner_text("#writes-count") == "2 of 24 written and read back OK"  # type: ignore[attr-defined]
+    assert page.inner_text("#write-verdict") == "Written, not verified"  # type: ignore[attr-defined]
+    box = page.inner_text("#verify-box")  # type: ignore[attr-defined]
+    assert "not verified" in box and "PreArm: accelerometers" in box and "IMU 1" in box, box
+    assert "Reboot: came back in 4.2 s" in box, box
