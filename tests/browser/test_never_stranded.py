@@ -415,8 +415,11 @@ def test_several_imus_side_by_side(page: object, station: object) -> None:
     page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
     visible(page, "review")
     page.wait_for_selector("#imus-card:not([hidden])")  # type: ignore[attr-defined]
-    head = page.inner_text("#imus-table thead")  # type: ignore[attr-defined]
-    assert "IMU 0" in head and "IMU 1" in head, head
+    rows = page.eval_on_selector_all(  # type: ignore[attr-defined]
+        "#imus-table tr[data-imu]", "els => els.map(e => e.innerText)"
+    )
+    assert len(rows) == 2 and rows[0].startswith("IMU 0") and rows[1].startswith("IMU 1"), rows
+    assert "0.07" in rows[1] and "1000" in rows[0], rows
     agree = page.inner_text("#agreement-table")  # type: ignore[attr-defined]
     assert (
         "IMU 1 agrees with IMU 0" in agree
@@ -425,6 +428,7 @@ def test_several_imus_side_by_side(page: object, station: object) -> None:
         and "FAIL" in agree
     ), agree
     checks = page.inner_text("#checks-table")  # type: ignore[attr-defined]
+    assert "2 of 3 checks pass" in checks, checks
     assert "IMU 1: Accelerometer offset, largest axis" in checks and "≤ 1 m/s²" in checks, checks
     # the confirm dialog offers to write without the reboot (then unverified)
     page.click("#write-button")  # type: ignore[attr-defined]

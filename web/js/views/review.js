@@ -189,8 +189,10 @@ export function renderReview(state) {
   for (const f of flags) extra.push(h("p", { class: f.severity === "error" ? "fail-line" : "warn-line" }, `${f.severity}: ${f.message}`));
   fill($("params-table"), rows.length ? table(["parameter", "value", "1σ"], rows) : h("p", { class: "muted" }, "Waiting for the result…"));
 
-  const checks = checkRows(review);
-  const all = (review && review.checks) || [];
+  // the IMUs' agreement is a check like the others: it counts in "k of n pass"
+  const agreementChecks = ((review && review.agreement) || []).filter((c) => !((review && review.checks) || []).some((o) => o.name === c.name));
+  const all = [...((review && review.checks) || []), ...agreementChecks];
+  const checks = checkRows({ checks: all });
   const passed = all.filter((c) => c.pass).length;
   fill(
     $("checks-table"),
@@ -227,31 +229,27 @@ function renderImus(snap, review) {
   card.hidden = imus.length < 2;
   if (card.hidden) return;
   const reviews = new Map(((review && review.imus) || []).map((r) => [r.instance, r]));
-  const head = ["", ...imus.map((m) => m.label || `IMU ${m.instance}`)];
-  const rows = [];
-  const vec = (sensor, key, names, digits, scaleBy = 1) => {
-    names.forEach((n, i) => {
-      rows.push({
-        cells: [`${sensor === "accelerometer" ? "accel" : "gyro"} ${key} ${n}`, ...imus.map((m) => {
-          const v = m[sensor] && m[sensor][key] ? m[sensor][key][i] : null;
-          return v === null || v === undefined ? "—" : num(Number(v) * scaleBy, digits);
-        })],
-      });
-    });
+  // one row per IMU, the same columns for each: compared at a glance, and short
+  const head = ["IMU", "sensor", "poses", "accel scale x · y · z", "accel bias x · y · z (m/s²)", "gyro bias x · y · z (rad/s)", "checks"];
+  const trio = (m, sensor, key, digits) => {
+    const v = m[sensor] && m[sensor][key];
+    return Array.isArray(v) ? v.map((x) => num(x, digits)).join(" · ") : "—";
   };
-  rows.push({ cells: ["sensor", ...imus.map((m) => (m.sensor ? [m.sensor.kind, m.sensor.accel_id].filter((x) => x !== null && x !== undefined).join(" · ") : "—"))] });
-  rows.push({ cells: ["poses", ...imus.map((m) => String(m.poses ?? "—"))] });
-  rows.push({ group: "Accelerometer (bias in m/s²)" });
-  vec("accelerometer", "scale", ["x", "y", "z"], 6);
-  vec("accelerometer", "bias", ["x", "y", "z"], 4);
-  rows.push({ group: "Gyroscope (bias in rad/s)" });
-  vec("gyroscope", "bias", ["x", "y", "z"], 4);
-  rows.push({
-    cells: ["checks", ...imus.map((m) => {
-      const r = reviews.get(m.instance) || m.review;
-      if (!r || r.pass === undefined) return "—";
-      return { text: r.pass ? "PASS" : "FAIL", class: r.pass ? "pass" : "fail" };
-    })],
+  const rows = imus.map((m) => {
+    const r = reviews.get(m.instance) || m.review;
+    const sensor = m.sensor ? [m.sensor.kind, m.sensor.accel_id].filter((x) => x !== null && x !== undefined).join(" · ") : "—";
+    return {
+      cells: [
+        m.label || `IMU ${m.instance}`,
+        sensor,
+        String(m.poses ?? "—"),
+        trio(m, "accelerometer", "scale", 6),
+        trio(m, "accelerometer", "bias", 3),
+        trio(m, "gyroscope", "bias", 3),
+        !r || r.pass === undefined ? "—" : { text: r.pass ? "PASS" : "FAIL", class: r.pass ? "pass" : "fail" },
+      ],
+      attrs: { "data-imu": m.instance },
+    };
   });
   fill($("imus-table"), table(head, rows, { class: "imus" }));
   const agreement = (review && review.agreement) || [];
