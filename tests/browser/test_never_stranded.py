@@ -216,6 +216,13 @@ def _stub(page: object, snapshots: dict[str, dict], calls: list[str]) -> None:
         if path.endswith("/events"):
             route.abort()  # type: ignore[attr-defined]
             return
+        if req.method == "POST" and path.endswith("/fit") and snapshots.get("fit_error"):
+            route.fulfill(
+                status=409,
+                content_type="application/json",  # type: ignore[attr-defined]
+                body=json.dumps({"error": snapshots["fit_error"]}),
+            )
+            return
         if req.method == "POST" and path.endswith("/fit"):
             body = RECORD
         elif req.method == "POST" and path.endswith("/discard"):
@@ -542,3 +549,22 @@ def test_write_progress_over_all_imus_and_unverified_done(page: object, station:
     box = page.inner_text("#verify-box")  # type: ignore[attr-defined]
     assert "not verified" in box and "PreArm: accelerometers" in box and "IMU 1" in box, box
     assert "Reboot: came back in 4.2 s" in box, box
+
+
+def test_interrupted_session_too_short_to_fit_says_why(page: object, station: object) -> None:
+    snaps = {
+        "now": _snapshot(),
+        "fit_error": {
+            "code": "too_few_poses",
+            "message": "3 poses were collected; the fit needs 12",
+        },
+    }
+    _stub(page, snaps, [])
+    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
+    banner(page, "station restarted")
+    page.click("#banner-fit")  # type: ignore[attr-defined]
+    page.wait_for_function(  # type: ignore[attr-defined]
+        "document.querySelector('#banner-hint').textContent.includes('the fit needs 12')"
+    )
+    # the offer stays: discarding is still possible
+    assert page.is_visible("#banner-discard")  # type: ignore[attr-defined]

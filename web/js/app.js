@@ -246,7 +246,8 @@ async function handleEvent(type, data) {
       snap.state = data.to;
       if (data.to !== "collecting") state.rejection = null;
       noteState(data.to);
-      if (data.reason) message(data.reason, data.to === "failed" ? "bad" : "");
+      // the driver's words for a lost device are for the log; the banner says what to do
+      if (data.reason && data.to !== "reconnecting") message(data.reason, data.to === "failed" ? "bad" : "");
       state.live.refresh(); // the full picture of the new state
       render(); // every step is shown, even one that a burst of events ends at once
       return;
@@ -421,6 +422,8 @@ function renderBanner() {
     title = ERROR_TITLES.interrupted;
     msg = `The device was not reachable when the station came back. ${n ? `${n} pose${n === 1 ? " was" : "s were"} collected before.` : ""}`;
     hint = "Fit what was collected (nothing is written to the device), or discard the session.";
+    // a fit or discard that failed says why here (too few poses to fit, …)
+    if (state.request) hint = `${state.request.title}: ${state.request.message}${state.request.hint ? ` — ${state.request.hint}` : ""}`;
     actions.push(h("button", { type: "button", class: "primary", id: "banner-fit", disabled: state.busy ? "" : null }, "Fit what was collected"));
     actions.push(h("button", { type: "button", class: "danger-outline", id: "banner-discard", disabled: state.busy ? "" : null }, "Discard"));
     actions.push(h("button", { type: "button", class: "secondary", id: "banner-restart" }, "Start again"));

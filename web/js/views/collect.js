@@ -80,7 +80,14 @@ export function renderWarmup(state) {
   showNotice($("warmup-notice"), wn && wn.reason === "warmup_restarts" ? { ...wn, title: NOTICE_TITLES.warmup_restarts } : null);
   const live = snap.live || {};
   const st = $("warmup-still");
-  st.textContent = live.still === undefined || live.still === null ? "" : live.still ? "The device is still." : "The device is moving: put it down and let go.";
+  st.textContent =
+    snap.state === "reconnecting"
+      ? "Waiting for the device to be plugged back in…"
+      : live.still === undefined || live.still === null
+        ? ""
+        : live.still
+          ? "The device is still."
+          : "The device is moving: put it down and let go.";
   st.className = `lead ${live.still ? "ok-text" : "warn-text"}`;
 }
 
