@@ -92,6 +92,13 @@ def banner(page: object, contains: str, timeout: float = 30_000) -> str:
     return str(page.inner_text("#banner-title"))  # type: ignore[attr-defined]
 
 
+def finish_now(page: object) -> None:
+    """F, then confirm in the dialog that says what the fit will lack."""
+    page.keyboard.press("f")  # type: ignore[attr-defined]
+    page.wait_for_selector("#finish-dialog[open]")  # type: ignore[attr-defined]
+    page.click("#finish-yes")  # type: ignore[attr-defined]
+
+
 def poses_done(page: object) -> int:
     return int(page.inner_text("#poses-done"))  # type: ignore[attr-defined]
 
@@ -157,7 +164,13 @@ def test_whole_calibration_start_to_done(page: object, station: object) -> None:
         cells = page.query_selector_all(f"#params-table tr[data-param='{sensor}.{key}.{name}'] td")
         value = float(cells[1].inner_text())
         want = result[sensor][key][i]
-        assert value == pytest.approx(want, rel=1e-5, abs=1e-9)
+        # shown to the digit of its 1σ (σ's second significant digit): off by at most
+        # half that digit, σ/20
+        sd = ((result[sensor].get("std") or {}).get(key) or [None] * 9)[i]
+        if sd:
+            assert abs(value - want) <= sd / 20 + 1e-12, (value, want, sd)
+        else:
+            assert value == pytest.approx(want, rel=1e-5, abs=1e-9)
         assert cells[2].inner_text().startswith("± ")
     checks = page.query_selector_all("#checks-table tr[data-check]")
     assert len(checks) == len(snap["review"]["checks"])
@@ -202,9 +215,43 @@ def test_whole_calibration_start_to_done(page: object, station: object) -> None:
 
 
 def test_disconnect_mid_session_is_shown_with_next_step(page: object, station: object) -> None:
-    # the sim device warms up 35 device-s, then unplugs at 60 s: in mid-collection
-    start_from_page(page, station, f"sim:?speed={SPEED}&seed=2&unplug_after=60", "DUT-WEB-2")
-    visible(page, "collect")
+    # a device that does not come back within the reconnect wait ends the session
+    # failed (the station now waits for a lost device, see test_never_stranded.py):
+    # the snapshot of such a session comes from a route stub
+    import json
+
+    sid = "stub-disc-1"
+    snap = {
+        "id": sid,
+        "state": "failed",
+        "updated_at": "2026-12-17T10:05:00Z",
+        "device": {
+            "string": "sim:?speed=25&seed=2&unplug_after=60",
+            "kind": "sim",
+            "unique_id": "SIM-2",
+        },
+        "serial": "DUT-WEB-2",
+        "progress": {"poses_done": 5, "poses_needed": 24},
+        "poses": [{"index": i, "gravity": [0, 0, 1], "t": [i, i + 1]} for i in range(5)],
+        "live": {},
+        "error": {
+            "code": "device_disconnected",
+            "message": "the device did not come back within 60 s",
+            "hint": "the poses collected so far are kept with the session: reconnect the device "
+            "and start a new session, or fit what was collected",
+        },
+    }
+
+    def handle(route: object) -> None:
+        if route.request.url.endswith("/events"):  # type: ignore[attr-defined]
+            route.abort()  # type: ignore[attr-defined]
+        elif route.request.url.endswith("/result"):  # type: ignore[attr-defined]
+            route.fulfill(status=404, content_type="application/json", body="{}")  # type: ignore[attr-defined]
+        else:
+            route.fulfill(status=200, content_type="application/json", body=json.dumps(snap))  # type: ignore[attr-defined]
+
+    page.route(f"**/api/sessions/{sid}**", handle)
+    page.goto(f"{station.url}/#session={sid}")
     assert banner(page, "Device disconnected") == "Device disconnected"
     assert page.inner_text("#banner-message").strip()
     assert page.inner_text("#banner-hint").strip()
@@ -227,7 +274,7 @@ def test_refused_write_shows_rollback(page: object, station: object) -> None:
     page.wait_for_function(
         "Number(document.querySelector('#poses-done').textContent) >= 12", timeout=30_000
     )
-    page.keyboard.press("f")
+    finish_now(page)
     page.wait_for_selector("#write-button:not([disabled])", timeout=60_000)
     page.click("#write-button")
     page.wait_for_selector("#confirm-dialog[open]")
@@ -291,15 +338,19 @@ def test_polling_fallback_and_failed_fit(page: object, station: object) -> None:
     page.wait_for_function("Number(document.querySelector('#poses-done').textContent) >= 2")
     assert "accepted" in page.inner_text("#messages").lower()
     page.shots("polling")
-    # finishing with too few poses: the fit fails, the page says why and what to do
-    page.keyboard.press("f")
-    banner(page, "fit failed")
-    page.wait_for_selector("#steps li.failed")  # the error comes just before the state change
+    # finishing below the fit's minimum: the station refuses (409 too_few_poses), the
+    # page says why, and the session keeps collecting
+    finish_now(page)
+    banner(page, "not enough poses")
+    assert "pose" in page.inner_text("#banner-message")
     snap = station.api("GET", f"/api/sessions/{sid}").json()
-    assert snap["state"] == "failed"
-    assert page.inner_text("#banner-message") == snap["error"]["message"]
-    assert page.inner_text("#banner-hint").strip()
-    page.shots("fit-failed")
+    assert snap["state"] == "collecting"
+    visible(page, "collect")
+    page.shots("too-few-to-finish")
+    page.keyboard.press("Escape")
+    page.wait_for_selector("#cancel-dialog[open]")
+    page.click("#cancel-yes")
+    banner(page, "cancelled")
 
 
 def test_station_gone_keeps_what_the_operator_saw(page: object, own_station: object) -> None:
