@@ -155,8 +155,9 @@ OPTIONS: dict[str, dict[str, Opt]] = {
         "param_timeout": _f("s per parameter answer", 0.0, 600.0),
         "retries": _i("tries per parameter request", 1, 100, ex="3"),
         "reconnect": _i("reconnect attempts", 0, 100_000, ex="20"),
-        "accel_id": _i("PX4 accelerometer device id", ex="1310988"),
-        "gyro_id": _i("PX4 gyroscope device id", ex="1310988"),
+        # one per streamed IMU, in instance order (PX4 publishes no running sensor's id)
+        "accel_id": Opt("ints", "PX4 accelerometer device ids", lo=0, example="1310988,1442060"),
+        "gyro_id": Opt("ints", "PX4 gyroscope device ids", lo=0, example="2490380,2621452"),
     },
     "can": {
         **_SIM_DEVICE,

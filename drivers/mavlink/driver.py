@@ -219,6 +219,13 @@ def unique_id_of(msg: Any) -> str:
     return f"{int(msg.uid):016x}" if msg.uid else ""
 
 
+#: which written parameters each overriding setting replaces (for the read-back after a reboot)
+_OVERRIDE_AFFECTS = {
+    "INS_GYR_CAL": r"^INS_GYR\d?OFFS_[XYZ]$",
+    "SENS_IMU_AUTOCAL": r"^CAL_(ACC|GYRO)\d_[XYZ]OFF$",
+}
+
+
 class MavlinkDriver(Driver):
     """ArduPilot / PX4 over any pymavlink connection. See the module docstring."""
 
@@ -1526,7 +1533,16 @@ class MavlinkDriver(Driver):
         for name, active, effect, keep in table:
             value = values.get(name)
             if value is not None and active(value):
-                out.append({"param": name, "value": value, "effect": effect, "keep": keep})
+                out.append(
+                    {
+                        "param": name,
+                        "value": value,
+                        "effect": effect,
+                        "keep": keep,
+                        # the written parameters it replaces (a regular expression)
+                        "affects": _OVERRIDE_AFFECTS.get(name),
+                    }
+                )
         return out
 
     def statustexts(self) -> list[str]:

@@ -125,6 +125,16 @@ class DeviceLink:
             if batch.t[0] <= last:
                 stream.t_offset = last + 1.0 / max(stream.rate, 1e-9) - float(batch.t[0])
             self.breaks.append((last, float("nan")))
+        if stream.clock_may_restart:
+            last = stream.t_device
+            back = np.flatnonzero(np.diff(batch.t) < 0)
+            if back.size:  # samples from before the reboot, then the new epoch
+                batch = batch.part(slice(int(back[-1]) + 1, None))
+                stream.clock_may_restart = False
+                stream.t_device = None
+            elif last is not None and batch.t[0] < last:
+                stream.clock_may_restart = False
+                stream.t_device = None
         if stream.t_offset:
             batch = SampleBatch(
                 batch.t + stream.t_offset, batch.accel, batch.gyro, batch.temp, batch.imu

@@ -92,6 +92,8 @@ class SensorStream:
         self.resume_t: float | None = None
         #: added to this stream's device times (a device clock that restarted during a resume)
         self.t_offset = 0.0
+        #: the station rebooted the device: its clock restarts once (not a fault)
+        self.clock_may_restart = False
         self.run: StillRun | None = None
         self.still = False
         self.last_gravity: np.ndarray | None = None

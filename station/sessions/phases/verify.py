@@ -108,6 +108,8 @@ def _reboot_and_read_back(s: Session) -> dict[str, Any]:
     assert driver is not None
     s.set_prompt("Rebooting the device so that the new values take effect: keep it still", None)
     t0 = time.monotonic()
+    for stream in s.streams:
+        stream.clock_may_restart = True
     try:
         driver.stop()
         driver.reboot()
@@ -127,10 +129,16 @@ def _reboot_and_read_back(s: Session) -> dict[str, Any]:
             + ", ".join(written)
             + "); power-cycle the device and check them",
         ) from None
-    for stream in s.streams:  # the clock restarted: new runs, new detectors
-        stream.t_device = None
+    for stream in s.streams:  # the clock restarts: new runs, new detectors
+        stream.clock_may_restart = True
         stream.detector = live.LiveDetector(stream.window)
+    import re
+
+    overrides: list[dict[str, Any]] = []
+    with contextlib.suppress(DriverError):
+        overrides = [o for o in driver.firmware_overrides() if o.get("affects")]
     mismatches = []
+    relearned = []
     for w in (s.write_result or {}).get("writes", []):
         try:
             value = float(driver.get_param(w["name"]))
@@ -138,12 +146,28 @@ def _reboot_and_read_back(s: Session) -> dict[str, Any]:
             mismatches.append(f"{w['name']}: unreadable after the reboot ({exc.message})")
             continue
         if not read_back_matches(w["new"], value):
+            by = next((o for o in overrides if re.match(o["affects"], w["name"])), None)
+            if by is not None:  # the firmware replaced it at boot, as the review said
+                relearned.append(
+                    {"name": w["name"], "value": value, "written": w["new"], "by": by["param"]}
+                )
+                continue
             mismatches.append(f"{w['name']}: {value!r} after the reboot, {w['new']!r} written")
     return {
         "ok": not mismatches,
+        "relearned": relearned,
         "wall_s": round(time.monotonic() - t0, 3),
         "read_back": len((s.write_result or {}).get("writes", [])),
-        "message": "every written value read back after the reboot"
+        "message": (
+            "every written value read back after the reboot"
+            + (
+                f" ({len(relearned)} re-learned at boot by "
+                + ", ".join(sorted({r["by"] for r in relearned}))
+                + ", as the review said)"
+                if relearned
+                else ""
+            )
+        )
         if not mismatches
         else "values changed by the reboot: " + "; ".join(mismatches),
     }
@@ -177,6 +201,21 @@ def _corrected_still(s: Session) -> dict[int, dict[str, Any]]:
             if res is not None:
                 results[inst] = res
     return results
+
+
+def _limits(s: Session, stream: SensorStream) -> dict[str, Any]:
+    """The verification limits of one IMU: the profile's, widened to what the model the
+    device stores can do. A device holding offsets and per-axis scales only cannot hold
+    the misalignment, which leaves |a| off by up to ~ε·g at a pose (ε ~ 0.01 rad): 4× the
+    stored model's residual over the still poses is what its corrected output can show."""
+    from station.targets import DEFAULT_VERIFY_ACCEL_NORM_MAX
+
+    limits = dict(s.cfg.limits)
+    stored = ((stream.stored or {}).get("accelerometer") or {}).get("residual_rms")
+    base = float(limits.get("verify_accel_norm_max") or DEFAULT_VERIFY_ACCEL_NORM_MAX)
+    if stored is not None and np.isfinite(stored):
+        limits["verify_accel_norm_max"] = max(base, 4.0 * float(stored))
+    return limits
 
 
 def _advance(
@@ -213,7 +252,7 @@ def _advance(
         st["t1"] = float(dec.t[sl][-1])
     if st["t0"] is not None and st["t1"] - st["t0"] >= s.cfg.verify_s:
         res = verify_checks(
-            np.concatenate(st["a"]), np.concatenate(st["g"]), s.cfg.gravity, s.cfg.limits
+            np.concatenate(st["a"]), np.concatenate(st["g"]), s.cfg.gravity, _limits(s, stream)
         )
         res["t"] = [round(st["t0"], 4), round(st["t1"], 4)]
         return res
