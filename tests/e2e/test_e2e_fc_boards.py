@@ -18,7 +18,12 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
 BOARDS = {
     "ardupilot": {"imus": 3, "board_rotation": 101, "custom_rpy": (10.0, -25.0, 130.0)},
-    "px4": {"imus": 2, "board_rotation": 44, "board_trims": (1.5, -2.0, 4.0), "px4_swap_slots": True},
+    "px4": {
+        "imus": 2,
+        "board_rotation": 44,
+        "board_trims": (1.5, -2.0, 4.0),
+        "px4_swap_slots": True,
+    },
 }
 
 
