@@ -122,6 +122,7 @@ def _fit_stream(s: Session, stream: SensorStream, i: int, n: int) -> None:
         "init_s": init_s,
         "warnings": list(rec.warnings),
         "breaks": closed,
+        "clock": (getattr(s.info, "details", None) or {}).get("clock"),
     }
     record["session"] = {
         "id": s.id,

@@ -56,6 +56,9 @@ def recording_meta(s: Session, stream: SensorStream) -> dict[str, Any]:
         "rate_hz": s.cfg.rate_hz,
         "sensor": stream.sensor(),
         "request": s.cfg.request,
+        # how the device's samples were timed (streams without device time: the
+        # sample-index clock disciplined by arrival times, drivers/serial/clock.py)
+        "clock": (getattr(info, "details", None) or {}).get("clock"),
         "note": "fit with: station calibrate FILE --init-s <init_s> --gravity <gravity>",
     }
 
