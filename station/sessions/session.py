@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -42,6 +43,20 @@ from station.states import STATES, TERMINAL  # noqa: F401  (STATES re-exported)
 log = logging.getLogger(__name__)
 
 LIVE_EVENT_PERIOD_S = 0.1  # wall: `live` events at most 10 Hz
+#: store calls that change the database: kept and retried in order when it is away
+STORE_WRITES = frozenset(
+    {
+        "create_session",
+        "update_session",
+        "upsert_device",
+        "save_calibration",
+        "record_param_write",
+        "set_outcome",
+        "set_session_outcome",
+    }
+)
+STORE_RETRY_S = 2.0  # wall s between attempts to write what the database missed
+STORE_GIVE_UP_S = 3600.0  # wall s a finished session keeps retrying in the background
 
 
 @dataclass
@@ -151,6 +166,8 @@ class Session:
         self._last_live_wall = 0.0
         self.warmup_info: dict[str, Any] | None = None
         self.store_errors = 0
+        self._store_pending: list[tuple[str, tuple, dict, Any]] = []
+        self._store_retry_wall = -math.inf
         self.state_before_reconnect: str | None = None
         if cfg.resume:
             self.store_call("update_session", self.id, state="connecting", error=None)
@@ -336,20 +353,57 @@ class Session:
             with contextlib.suppress(DriverError):  # a hint only
                 driver.follow_prompt(local)
 
-    def store_call(self, name: str, *args: Any, **kwargs: Any) -> Any:
-        """Storage must not stop a calibration: failures are logged and shown as warnings."""
+    def store_call(
+        self, name: str, *args: Any, on_result: Callable[[Any], None] | None = None, **kwargs: Any
+    ) -> Any:
+        """Storage must not stop a calibration: failures are logged and shown as warnings,
+        and writes are kept in order and written when the database is back (a database
+        restarted under a running session loses nothing; ``on_result`` gets the answer of
+        a write done later, e.g. the id of a saved calibration)."""
         if self.store is None:
             return None
-        try:
-            return getattr(self.store, name)(*args, **kwargs)
-        except Exception as exc:
-            self.store_errors += 1
-            msg = f"storage: {name} failed: {exc}"
-            log.warning("session %s: %s", self.id, msg)
-            with self.lock:
-                if len(self.warnings) < 20:
-                    self.warnings.append(msg)
+        if self._store_pending and not self._flush_store():
+            if name in STORE_WRITES:
+                self._store_pending.append((name, args, kwargs, on_result))
             return None
+        try:
+            result = getattr(self.store, name)(*args, **kwargs)
+        except Exception as exc:
+            self._store_failed(name, exc)
+            if name in STORE_WRITES:
+                self._store_pending.append((name, args, kwargs, on_result))
+            return None
+        if on_result is not None:
+            on_result(result)
+        return result
+
+    def _store_failed(self, name: str, exc: Exception) -> None:
+        self.store_errors += 1
+        msg = f"storage: {name} failed: {exc} (kept: written when the database is back)"
+        log.warning("session %s: %s", self.id, msg)
+        with self.lock:
+            if len(self.warnings) < 20:
+                self.warnings.append(msg)
+
+    def _flush_store(self, force: bool = False) -> bool:
+        """Write what the database missed, oldest first; True when nothing is left.
+        Tries at most every STORE_RETRY_S (wall) unless ``force``."""
+        now = time.monotonic()
+        if not force and now - self._store_retry_wall < STORE_RETRY_S:
+            return not self._store_pending
+        self._store_retry_wall = now
+        while self._store_pending:
+            name, args, kwargs, on_result = self._store_pending[0]
+            try:
+                result = getattr(self.store, name)(*args, **kwargs)
+            except Exception:
+                return False
+            self._store_pending.pop(0)
+            if on_result is not None:
+                on_result(result)
+        with self.lock:
+            self.warnings.append("storage: the database is back; every record was written")
+        return True
 
     def notify(self, kind: str, payload: dict[str, Any]) -> None:
         """Events to the line (webhooks / MQTT); never blocks or fails the session."""
@@ -503,11 +557,33 @@ class Session:
             self.close_driver()
             if self.shared_sequencer:
                 self.sequencer.leave(self.id)
+            self._flush_store(force=True)
             phases.outcome.settle(self, final[0])
             if self._on_end is not None:
                 self._on_end(self)
             self.set_state(*final)
             self.events.close()
+            if self._store_pending:
+                self._retry_store_in_background()
+
+    def _retry_store_in_background(self) -> None:
+        """The session is over but the database is still away: keep trying on a thread of
+        its own until it is back (or STORE_GIVE_UP_S), so the records are not lost."""
+
+        def retry() -> None:
+            end = time.monotonic() + STORE_GIVE_UP_S
+            while self._store_pending and time.monotonic() < end:
+                time.sleep(STORE_RETRY_S)
+                self._flush_store(force=True)
+            if self._store_pending:
+                log.error(
+                    "session %s: %d database write(s) lost after %g s; the recording is kept",
+                    self.id,
+                    len(self._store_pending),
+                    STORE_GIVE_UP_S,
+                )
+
+        threading.Thread(target=retry, name=f"store-retry-{self.id}", daemon=True).start()
 
     def fail(self, code: str, message: str, hint: str | None) -> tuple[str, str]:
         """Record the error (and its event); the state becomes ``failed`` after cleanup."""

@@ -20,6 +20,7 @@ import numpy as np
 
 from drivers.base import ImuInfo, SampleBatch
 from station.sessions import detector as live
+from station.sessions.failures import Failure
 
 log = logging.getLogger(__name__)
 
@@ -144,7 +145,15 @@ class SensorStream:
 
     def append(self, batch: SampleBatch) -> None:
         if self.writer is not None and len(batch):
-            self.writer.append(batch.t, batch.accel, batch.gyro, batch.temp)
+            try:
+                self.writer.append(batch.t, batch.accel, batch.gyro, batch.temp)
+            except OSError as exc:  # a full or read-only data folder: say so, keep what is on disk
+                raise Failure(
+                    "recording_failed",
+                    f"cannot write the session recording {self.recording_path}: {exc.strerror or exc}",
+                    "free space in the data folder or fix its permissions, then start a new "
+                    f"session; the {self.recorded} samples written so far are kept",
+                ) from None
             self.recorded += len(batch)
 
     def finish_recording(self, delete: bool = False) -> None:

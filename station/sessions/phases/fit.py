@@ -53,13 +53,18 @@ def run(s: Session) -> None:
         rec["review"] = stream.review
         if review.get("product"):
             rec["product"] = review["product"]["product"]
-        stream.calibration_id = s.store_call(
+
+        def saved(cid: Any, stream: Any = stream) -> None:  # now, or when the database is back
+            stream.calibration_id = cid
+
+        s.store_call(
             "save_calibration",
             s.id,
             s.cfg.serial,
             rec,
             passed=bool(review["pass"]),
             product=rec.get("product"),
+            on_result=saved,
         )
     with s.lock:
         s.calibration_ids = [st.calibration_id for st in s.streams if st.calibration_id]

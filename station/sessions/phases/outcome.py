@@ -26,9 +26,10 @@ def of_session(s: Session, final_state: str) -> str:
 def settle(s: Session, final_state: str) -> None:
     """Store the outcome of every record of the session and tell the line."""
     ids = [st.calibration_id for st in s.streams if st.calibration_id is not None]
+    outcome = of_session(s, final_state)
+    _outcome_when_saved(s, outcome)
     if not ids:
         return
-    outcome = of_session(s, final_state)
     if s.store is not None and hasattr(s.store, "set_outcome"):
         for cid in ids:
             s.store_call("set_outcome", cid, outcome)
@@ -52,3 +53,19 @@ def settle(s: Session, final_state: str) -> None:
             "record": s.record,
         },
     )
+
+
+def _outcome_when_saved(s: Session, outcome: str) -> None:
+    """Records still waiting for the database get their outcome when they are saved."""
+    store = s.store
+    for i, (name, args, kwargs, on_result) in enumerate(list(s._store_pending)):
+        if name != "save_calibration":
+            continue
+
+        def then(cid: object, first: object = on_result) -> None:
+            if callable(first):
+                first(cid)
+            if cid is not None and hasattr(store, "set_outcome"):
+                store.set_outcome(cid, outcome)
+
+        s._store_pending[i] = (name, args, kwargs, then)
