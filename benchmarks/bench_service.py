@@ -45,7 +45,9 @@ def start_server(data_dir: Path) -> tuple[subprocess.Popen, str, Path]:
     )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
-        match = re.search(r"Uvicorn running on (http://[0-9.:]+)", log.read_text())
+        match = re.search(
+            r"(?:Uvicorn running on|serving on \S+ port \d+,) (http://[0-9.:]+)", log.read_text()
+        )
         if match:
             return proc, match.group(1), log
         if proc.poll() is not None:

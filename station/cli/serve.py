@@ -131,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     server = StationServer(config)
     port = sock.getsockname()[1]
     print(
-        f"station: serving on {settings.host} port {port} "
+        f"station: serving on {settings.host} port {port}, http://{settings.host}:{port}/ "
         f"(data {settings.data_dir}, token {'set' if settings.token else 'not set'})",
         file=sys.stderr,
         flush=True,

@@ -52,7 +52,9 @@ def serve(data_dir: Path, *extra: str, env: dict[str, str] | None = None) -> Ser
     )
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
-        match = re.search(r"Uvicorn running on (http://[0-9.:]+)", log.read_text())
+        match = re.search(
+            r"(?:Uvicorn running on|serving on \S+ port \d+,) (http://[0-9.:]+)", log.read_text()
+        )
         if match:
             return Served(proc, match.group(1), log)
         if proc.poll() is not None:
