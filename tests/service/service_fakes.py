@@ -239,6 +239,18 @@ class FakeManager:
             raise InvalidState("cancel", s.state, ("a live state",))
         s.move("cancelled")
 
+    def fit_recorded(self, session_id: str) -> dict[str, Any]:
+        s = self.get(session_id)
+        if s.state not in ("failed", "cancelled"):
+            raise InvalidState("fit", s.state, ("failed", "cancelled"))
+        return {**(s.record or {"schema": "station.calibration/1"}), "outcome": "not_written"}
+
+    def discard(self, session_id: str) -> None:
+        s = self.get(session_id)
+        if s.state != "failed":
+            raise InvalidState("discard", s.state, ("failed",))
+        s.move("cancelled")
+
     def result(self, session_id: str) -> dict[str, Any] | None:
         s = self.get(session_id)
         return None if s.record is None else {**s.record, "params": {"ACC_OFF_X": 0.1}}

@@ -156,7 +156,7 @@ def test_a_slot_failing_at_connect_does_not_hold_up_the_others(make_manager) -> 
             CreateRun(
                 devices=[
                     f"sim:?seed=1{fast}",
-                    f"sim:?seed=2{fast}&speed=fast",  # refused by the driver while connecting
+                    "mavlink:tcp:127.0.0.1:9?timeout=1",  # nothing listens: fails connecting
                     f"sim:?seed=3{fast}&mount=0,1,0,0",
                 ],
                 slots=[[1, 0, 0, 0], [1, 0, 0, 0], [0, 1, 0, 0]],
@@ -171,7 +171,7 @@ def test_a_slot_failing_at_connect_does_not_hold_up_the_others(make_manager) -> 
         snap = run.snapshot()
         assert snap["state"] == "review", snap
         assert [s["state"] for s in snap["slots"]] == ["review", "failed", "review"]
-        assert snap["slots"][1]["error"]["code"] == "bad_device_string"
+        assert snap["slots"][1]["error"]["code"] == "device_not_found"
         with pytest.raises(InvalidState):
             run.finish()
         out = run.write(force=True, wait_s=1)

@@ -287,7 +287,11 @@ def test_node_reboot_is_counted_and_the_saved_calibration_comes_back(make_node, 
 @pytest.mark.parametrize(
     ("text", "error", "match"),
     [
-        ("can:virtual:0?protocol=j1939", "BadDeviceString", "unknown CAN protocol"),
+        (
+            "can:virtual:0?protocol=j1939",
+            "BadDeviceString",
+            "unknown CAN protocol|must be one of dronecan, dbc",
+        ),
         ("can:virtual?protocol=dronecan", "BadDeviceString", "INTERFACE:CHANNEL"),
         ("can:nosuchbus:0?protocol=dronecan", "DeviceNotFound", "cannot open CAN bus"),
         ("can:socketcan:nosuchcan9?protocol=dronecan", "DeviceNotFound", "cannot open CAN bus"),

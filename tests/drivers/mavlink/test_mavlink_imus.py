@@ -112,7 +112,7 @@ def test_imu_selection(make_vehicle, connect) -> None:
     assert single.info.imu_instances() == [1] and single.imu == 1
     with pytest.raises(DriverError, match="has no IMU 2"):
         connect(make_vehicle(imus=2), imu="0,2")
-    with pytest.raises(BadDeviceString, match="IMU instances 0, 1 and 2"):
+    with pytest.raises(BadDeviceString, match=r"IMU instances 0, 1 and 2|each ≥ 0 and ≤ 2"):
         connect(vehicle, imu=3)
     with pytest.raises(BadDeviceString):
         connect(vehicle, imu="x")

@@ -23,6 +23,7 @@ from mavlink_helpers import collect
 from pymavlink.dialects.v20 import all as mav
 
 from drivers.base import SampleBatch
+from drivers.device_string import BadDeviceString
 from drivers.errors import DeviceDisconnected, DeviceNotFound, DeviceTimeout, WriteRefused
 from drivers.mavlink import MavlinkDriver
 from drivers.registry import open_driver
@@ -415,8 +416,11 @@ def test_udpout_with_nobody_listening_times_out_with_a_hint() -> None:
     assert "is the vehicle listening there" in info.value.hint
 
 
-def test_bad_udp_address_is_device_not_found() -> None:
-    with pytest.raises(DeviceNotFound, match="not a UDP address"):
+def test_bad_udp_address_is_refused_with_the_form_it_needs() -> None:
+    # checked when the device string is read (drivers/options.py), before any socket
+    with pytest.raises(
+        (DeviceNotFound, BadDeviceString), match=r"udpin:HOST:PORT|not a UDP address"
+    ):
         open_driver("mavlink:udpin:14550").open()
 
 
