@@ -20,19 +20,11 @@ import numpy as np
 from fastapi.testclient import TestClient
 
 from drivers.simulated.device import OperatorConfig
-from drivers.simulated.mavlink_vehicle import MavlinkVehicle
+from drivers.simulated.mavlink_vehicle import ROTATED_BOARDS, MavlinkVehicle
 from station.api.app import create_app
 from station.settings import Settings
 
-BOARDS = {
-    "ardupilot": {"imus": 3, "board_rotation": 101, "custom_rpy": (10.0, -25.0, 130.0)},
-    "px4": {
-        "imus": 2,
-        "board_rotation": 44,
-        "board_trims": (1.5, -2.0, 4.0),
-        "px4_swap_slots": True,
-    },
-}
+BOARDS = ROTATED_BOARDS
 
 
 def _wait(client: TestClient, sid: str, states: set[str], timeout: float) -> dict:

@@ -133,6 +133,20 @@ class VehicleConfig:
     operator: OperatorConfig | None = None
 
 
+#: rotated multi-IMU boards used by the flight-controller tests and benchmark (VehicleConfig
+#: keyword arguments): a Cube-like ArduPilot board on a custom rotation, a PX4 board on
+#: rotation 44 with trims and its calibration slots in another order than its IMUs
+ROTATED_BOARDS: dict[str, dict[str, Any]] = {
+    "ardupilot": {"imus": 3, "board_rotation": 101, "custom_rpy": (10.0, -25.0, 130.0)},
+    "px4": {
+        "imus": 2,
+        "board_rotation": 44,
+        "board_trims": (1.5, -2.0, 4.0),
+        "px4_swap_slots": True,
+    },
+}
+
+
 def _f32(x: float) -> float:
     return struct.unpack("<f", struct.pack("<f", x))[0]
 

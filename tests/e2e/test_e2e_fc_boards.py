@@ -12,19 +12,11 @@ import pytest
 from e2e_helpers import wait_for_state
 
 from drivers.simulated.device import OperatorConfig
-from drivers.simulated.mavlink_vehicle import MavlinkVehicle
+from drivers.simulated.mavlink_vehicle import ROTATED_BOARDS, MavlinkVehicle
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
-BOARDS = {
-    "ardupilot": {"imus": 3, "board_rotation": 101, "custom_rpy": (10.0, -25.0, 130.0)},
-    "px4": {
-        "imus": 2,
-        "board_rotation": 44,
-        "board_trims": (1.5, -2.0, 4.0),
-        "px4_swap_slots": True,
-    },
-}
+BOARDS = ROTATED_BOARDS
 
 
 @pytest.fixture(params=sorted(BOARDS))

@@ -16,16 +16,22 @@ def _truth(driver, instance: int):
     return imu.intrinsics
 
 
-def test_three_imus_one_session_each_fitted_written_and_verified(make_manager, store):
+def _keeping_drivers():
+    """A driver factory that keeps the drivers it opens (their truth, after the session)."""
+    from drivers.registry import open_driver
+
     drivers = []
 
     def factory(text):
-        from drivers.registry import open_driver
-
         d = open_driver(text)
         drivers.append(d)
         return d
 
+    return drivers, factory
+
+
+def test_three_imus_one_session_each_fitted_written_and_verified(make_manager, store):
+    drivers, factory = _keeping_drivers()
     m = make_manager(driver_factory=factory)
     s = m.create(CreateSession(device=f"sim:?{FAST}", poses=14, warmup_s=15))
     assert wait_state(s, "review", timeout=120) == "review"
@@ -57,15 +63,7 @@ def test_three_imus_one_session_each_fitted_written_and_verified(make_manager, s
 
 
 def test_a_refused_write_on_the_second_imu_rolls_back_the_first(make_manager):
-    drivers = []
-
-    def factory(text):
-        from drivers.registry import open_driver
-
-        d = open_driver(text)
-        drivers.append(d)
-        return d
-
+    drivers, factory = _keeping_drivers()
     m = make_manager(driver_factory=factory)
     s = m.create(CreateSession(device=f"sim:?{FAST}&refuse=ACC2_OFF_Y", poses=14, warmup_s=15))
     assert wait_state(s, "review", timeout=120) == "review"

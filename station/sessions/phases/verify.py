@@ -204,17 +204,34 @@ def _corrected_still(s: Session) -> dict[int, dict[str, Any]]:
 
 
 def _limits(s: Session, stream: SensorStream) -> dict[str, Any]:
-    """The verification limits of one IMU: the profile's, widened to what the model the
-    device stores can do. A device holding offsets and per-axis scales only cannot hold
-    the misalignment, which leaves |a| off by up to ~ε·g at a pose (ε ~ 0.01 rad): 4× the
-    stored model's residual over the still poses is what its corrected output can show."""
+    """The verification limits of one IMU: the profile's, widened by what the model the
+    device stores cannot hold. A device holding offsets and per-axis scales only (no
+    misalignment) outputs, at an orientation u still under gravity g,
+    ``c = S (M⁻¹ g u + o_full − o_stored)``: its |c| differs from g by up to the largest
+    ``| |c| − g |`` over the sphere, which is computed here from the two fits (the full
+    model is the truth as well as the station knows it). The check then tests that the
+    device applies what was written, at whatever orientation it is verified."""
+    from station.calibration.coverage import fibonacci_sphere
     from station.targets import DEFAULT_VERIFY_ACCEL_NORM_MAX
 
     limits = dict(s.cfg.limits)
-    stored = ((stream.stored or {}).get("accelerometer") or {}).get("residual_rms")
     base = float(limits.get("verify_accel_norm_max") or DEFAULT_VERIFY_ACCEL_NORM_MAX)
-    if stored is not None and np.isfinite(stored):
-        limits["verify_accel_norm_max"] = max(base, 4.0 * float(stored))
+    full = (stream.record or {}).get("accelerometer") or {}
+    stored = (stream.stored or {}).get("accelerometer") or {}
+    try:
+        m_full = np.asarray(full["matrix"], float).reshape(3, 3)
+        o_full = np.asarray(full["offset"], float).reshape(3)
+        m_st = np.asarray(stored["matrix"], float).reshape(3, 3)
+        o_st = np.asarray(stored["offset"], float).reshape(3)
+    except (KeyError, TypeError, ValueError):
+        return limits
+    g = s.cfg.gravity
+    u = fibonacci_sphere(2000)
+    raw = np.linalg.solve(m_full, (g * u).T).T + o_full  # (k, 3) raw reading at each u
+    c = (raw - o_st) @ m_st.T
+    worst = float(np.max(np.abs(np.linalg.norm(c, axis=1) - g)))
+    limits["verify_accel_norm_max"] = base + worst
+    limits["verify_model_limit_m_s2"] = worst
     return limits
 
 
