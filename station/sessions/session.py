@@ -32,6 +32,7 @@ from drivers.base import Driver
 from drivers.errors import DeviceDisconnected, DeviceTimeout, DriverError
 from station.calibration.errors import CalibrationError
 from station.errors import StationError
+from station.memory import release_free_memory
 from station.sessions.events import EventBus, utc_now_iso
 from station.sessions.failures import Cancelled, Failure
 from station.sessions.link import DeviceLink
@@ -565,6 +566,7 @@ class Session:
             self.events.close()
             if self._store_pending:
                 self._retry_store_in_background()
+            release_free_memory()  # the fit's temporaries: see station/memory.py
 
     def _retry_store_in_background(self) -> None:
         """The session is over but the database is still away: keep trying on a thread of
