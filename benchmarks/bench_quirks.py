@@ -10,7 +10,9 @@ the engine's fit, and
   the samples that are really independent (a stream held or interpolated from a
   slower native rate: hold duration × native rate samples; saturated poses left out);
 * gyro error RMS / the gyro Cramér–Rao bound (station/calibration/gyro_bound.py,
-  noise per sample scaled by √(rate / native rate) for a held stream), per group;
+  noise per sample scaled by √(rate / native rate) for a held stream), per group,
+  on the same samples: the holds the accel bound counts (a clipped hold is no
+  pose), the motions without a clipped rate, and a drifting bias as its random walk;
 * (estimate − truth)/std RMS per group (1 = honest std).
 
 Prints a table per quirk and ends with one JSON line. BLAS threads limited to one.
@@ -101,13 +103,20 @@ def rms(x) -> float:
 _BOUND_CACHE: dict = {}
 
 
-def gyro_bound(cfg: RecordingConfig, acc_eff: float, gyro_eff: float) -> np.ndarray:
+def gyro_bound(
+    cfg: RecordingConfig, acc_eff: float, gyro_eff: float, usable: np.ndarray
+) -> np.ndarray:
     """Gyro Cramér–Rao std (12,) of the session ``cfg`` (its trajectory, noiseless),
-    with per-sample noise acc_eff, gyro_eff; motions during which the true rate
-    passes ``gyro_range`` bring nothing (no fit can use them). Cached: quirks of
-    the clock and the link leave the trajectory unchanged."""
+    with per-sample noise acc_eff, gyro_eff, on the same samples a fit can use:
+    only the ``usable`` holds (K,) bool are still poses (a hold with an accel axis
+    clipped has no gravity direction: the motions either side of it are one
+    motion, as in the engine and in the accel bound above), and motions during
+    which the true rate passes ``gyro_range`` bring nothing (no fit can use
+    them). A drifting bias (``gyro_bias_walk``) is in the bound as the random
+    walk it is (gyro_bound's ``bias_walk``: the bias group is then the first
+    interval's mean bias, what the interpolated model reports). Cached: quirks of the clock and the link leave the trajectory unchanged."""
     key = (cfg.seed, cfg.rate_hz, cfg.poses, cfg.hold_s, cfg.init_still_s, acc_eff, gyro_eff,
-           cfg.gyro_range)  # fmt: skip
+           cfg.gyro_range, usable.tobytes(), cfg.gyro_bias_walk)  # fmt: skip
     if key not in _BOUND_CACHE:
         clean_cfg = RecordingConfig(
             seed=cfg.seed, rate_hz=cfg.rate_hz, poses=cfg.poses, hold_s=cfg.hold_s,
@@ -117,7 +126,7 @@ def gyro_bound(cfg: RecordingConfig, acc_eff: float, gyro_eff: float) -> np.ndar
         i = clean.intrinsics
         ta = np.concatenate([i.acc_misalignment, i.acc_scale, i.acc_bias])
         tg = np.concatenate([i.gyro_misalignment, i.gyro_scale, i.gyro_bias])
-        s, e = true_static_ranges(clean.holds, clean.rate_hz)
+        s, e = true_static_ranges(clean.holds[usable], clean.rate_hz)
         exclude = None
         if cfg.gyro_range > 0:
             c = np.concatenate(
@@ -126,7 +135,7 @@ def gyro_bound(cfg: RecordingConfig, acc_eff: float, gyro_eff: float) -> np.ndar
             exclude = c[s[1:]] > c[e[:-1]]
         cov = gyro_cramer_rao_cov(
             clean.t, clean.accel, clean.gyro, s, e, ta, tg, acc_eff, gyro_eff, clean.gravity,
-            exclude_motions=exclude,
+            exclude_motions=exclude, bias_walk=cfg.gyro_bias_walk,
         )  # fmt: skip
         _BOUND_CACHE[key] = np.sqrt(np.diag(cov))
     return _BOUND_CACHE[key]
@@ -173,6 +182,7 @@ def run_quirk(name: str, seeds: int) -> dict:
                 cfg,
                 cfg.acc_noise * math.sqrt(rate / acc_native),
                 cfg.gyro_noise * math.sqrt(rate / gyro_native),
+                usable,
             )
         )
         intervals.append(res.static_intervals)

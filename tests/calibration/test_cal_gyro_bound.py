@@ -141,3 +141,45 @@ def test_fit_uses_all_still_poses_for_the_bias(robust):
     assert np.all(gf.std[9:12] < 0.75 * std_init)
     assert np.all(np.abs(gf.theta[9:12] - tg[9:12]) < 5 * gf.std[9:12])
     assert np.all(np.abs(gf.theta[:9] - tg[:9]) < 5 * gf.std[:9])
+
+
+@functools.lru_cache(maxsize=1)
+def _small_clean():
+    """A shorter session (12 poses, 10 s still start) for the drift bounds: quick."""
+    rec = simulate_recording(
+        RecordingConfig(seed=2, poses=12, init_still_s=10.0, acc_noise=0.0, gyro_noise=0.0)
+    )
+    i = rec.intrinsics
+    ta = np.concatenate([i.acc_misalignment, i.acc_scale, i.acc_bias])
+    tg = np.concatenate([i.gyro_misalignment, i.gyro_scale, i.gyro_bias])
+    s, e = true_static_ranges(rec.holds, rec.rate_hz)
+    return rec, ta, tg, s, e
+
+
+def _small_crb(bias_walk: float) -> np.ndarray:
+    rec, ta, tg, s, e = _small_clean()
+    cov = gyro_cramer_rao_cov(
+        rec.t, rec.accel, rec.gyro, s, e, ta, tg, ACC_NOISE, GYRO_NOISE, rec.gravity,
+        bias_walk=bias_walk,
+    )  # fmt: skip
+    return np.sqrt(np.diag(cov))
+
+
+def test_drift_bound_is_the_constant_bias_bound_without_drift():
+    """A vanishing walk: per-interval still means carry what the pooled mean does."""
+    assert np.allclose(_small_crb(1e-10), _small_crb(0.0), rtol=1e-4)
+
+
+def test_drift_loosens_the_bound_and_the_bias_is_the_first_intervals():
+    _, _, tg, s, e = _small_clean()
+    still, drift = _small_crb(0.0), _small_crb(1e-4)
+    assert np.all(drift >= still * (1 - 1e-6))
+    # the walk's size on this session: ~20 % on misalignment and scale (its rate
+    # error integrated over each motion is comparable with the white noise's)
+    assert np.sqrt(np.mean(drift[:9] ** 2)) > 1.05 * np.sqrt(np.mean(still[:9] ** 2))
+    # the bias group is the first interval's mean: its own samples bound it (σ/√n₀),
+    # the other poses, whose bias has walked away, help little
+    first_only = GYRO_NOISE / np.sqrt(float(e[0] - s[0])) / tg[6:9]
+    assert np.all(drift[9:12] <= first_only * 1.0001)
+    assert np.all(drift[9:12] > 0.8 * first_only)
+    assert np.all(drift[9:12] > 1.5 * still[9:12])
