@@ -39,6 +39,7 @@ import numpy as np
 from station.calibration.gyro_fit import Motions, build_motions, preintegrate, tangent_basis
 from station.calibration.model import accel_matrix, gyro_matrix
 from station.calibration.rotations import qexp_t, qmatrix_t, segment_prefix, skew
+from station.numeric import median
 
 
 def gyro_fisher(
@@ -188,7 +189,7 @@ def _drift_covariance(
     tot = h.sum(axis=1)  # (rows, 3)
     h[:, starts[0] : ends[0], :] -= tot[:, None, :] / (ends[0] - starts[0])
     g = np.cumsum(h[:, ::-1, :], axis=1)[:, ::-1, :].reshape(rows, -1)
-    dt = float(np.median(np.diff(t)))
+    dt = float(median(np.diff(t)))
     return bias_walk**2 * dt * (g @ g.T)
 
 

@@ -24,6 +24,8 @@ import math
 
 import numpy as np
 
+from station.numeric import median, unique_sorted_ints
+
 BI_FACTOR = math.sqrt(2.0 * math.log(2.0) / math.pi)  # ≈ 0.6643
 
 
@@ -43,7 +45,7 @@ def allan_deviation(
     theta = np.zeros((n + 1, y.shape[1]))
     np.cumsum((y - y.mean(axis=0)) * dt, axis=0, out=theta[1:])  # mean removed: precision only
     m_max = n // 3
-    ms = np.unique(
+    ms = unique_sorted_ints(
         np.round(
             np.logspace(0, math.log10(m_max), max(2, int(taus_per_decade * math.log10(m_max)) + 1))
         ).astype(int)
@@ -64,7 +66,7 @@ def noise_coefficients(tau: np.ndarray, adev: np.ndarray) -> dict[str, np.ndarra
     short = tau <= 1.0
     if short.sum() < 3:
         short = np.arange(len(tau)) < max(3, len(tau) // 3)
-    rw = np.median(adev[short] * np.sqrt(tau[short])[:, None], axis=0)
+    rw = median(adev[short] * np.sqrt(tau[short])[:, None], axis=0)
     i_min = np.argmin(adev, axis=0)
     floor_reached = bool(np.all(i_min < len(tau) - 1))
     bi = adev[i_min, np.arange(adev.shape[1])] / BI_FACTOR

@@ -72,6 +72,7 @@ import numpy as np
 
 from station.calibration import accel_fit, effective_samples
 from station.calibration.errors import InvalidInputError, NotStillError, TooFewPosesError
+from station.numeric import median
 
 #: threshold multiple at which the short-window probe looks for short holds
 SHORT_PROBE_K = 3.0
@@ -307,7 +308,7 @@ def sample_rate(t: np.ndarray) -> float:
     """Sample rate (Hz) from the median time step."""
     if len(t) < 2:
         raise InvalidInputError("the recording has fewer than 2 samples")
-    dt = float(np.median(np.diff(t)))
+    dt = float(median(np.diff(t)))
     if not dt > 0:
         raise InvalidInputError(
             "timestamps do not increase",
@@ -377,7 +378,7 @@ def still_period(
     motion started and which ``--init-s`` would do.
     """
     ref_n = max(2 * window, n_init // 10)
-    ref = float(np.median(mvar[window - 1 : min(ref_n, n_init)]))
+    ref = float(median(mvar[window - 1 : min(ref_n, n_init)]))
     ref = max(ref, 1e-300)
     moving = np.flatnonzero(mvar[window - 1 : n_init] > cfg.init_still_ratio * ref)
     if len(moving) == 0:
@@ -747,7 +748,7 @@ def _robust_quick_fit(
         return th
     e = accel_fit.interval_residuals(th, st, gravity)
     sig = math.sqrt(np.sum(accel_fit.radial_scatter(th, st)) / max(np.sum(st.n - 1), 1))
-    mad = 1.4826 * float(np.median(np.abs(e - np.median(e))))
+    mad = 1.4826 * float(median(np.abs(e - median(e))))
     inl = np.abs(e) <= 5.0 * max(sig, mad, 1e-300)
     if not inl.all() and inl.sum() >= min_intervals:
         th = accel_fit.quick_fit(th, st.subset(inl), gravity)

@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from station.numeric import median
+
 #: share of zero steps above which the clock is taken as coarser than the samples
 REPEAT_SHARE = 0.05
 #: stamps scattering less than this share of a period around the grid are exact
@@ -64,7 +66,7 @@ def _grid_indices(t: np.ndarray, t0: float) -> np.ndarray | None:
     """
     n = t.shape[0]
     lag = min(LAG, n - 1)
-    period = float(np.median((t[lag:] - t[:-lag]) / lag))
+    period = float(median((t[lag:] - t[:-lag]) / lag))
     if not period > 0 or abs(period / t0 - 1.0) > 0.5:
         period = t0
     idx = np.empty(n)
@@ -117,7 +119,7 @@ def regularise(t: np.ndarray) -> tuple[np.ndarray, dict | None]:
     pos = dt[dt > 0]
     if len(pos) == 0:
         return t, None
-    t0 = float(np.median(pos))
+    t0 = float(median(pos))
     zero = dt == 0
     if not zero.any() and float(np.max(np.abs(dt - t0))) <= EXACT_SHARE * t0:
         return t, None  # an exact clock (the common case): nothing to do, O(n)
@@ -126,7 +128,7 @@ def regularise(t: np.ndarray) -> tuple[np.ndarray, dict | None]:
         idx = np.arange(n, dtype=float)
         a, period = _line(idx, t)
         grid = a + period * idx
-        tick = float(np.median(pos))
+        tick = float(median(pos))
         if period <= 0 or np.max(np.abs(t - grid)) > 1.01 * tick + 1e-9:
             return t, None
         return grid, {

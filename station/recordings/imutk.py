@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from station.numeric import median
 from station.recordings.csvfile import format_rows
 from station.recordings.errors import MismatchedPair, TooShort
 from station.recordings.textparse import parse_table
@@ -57,7 +58,7 @@ def match_pair(
     ta, tg = acc[:, 0], gyr[:, 0]
     finite_a, finite_g = ta[np.isfinite(ta)], tg[np.isfinite(tg)]
     d = np.diff(finite_a)
-    step = float(np.median(d[d > 0])) if (d > 0).any() else 0.0
+    step = float(median(d[d > 0])) if (d > 0).any() else 0.0
     if ta.shape == tg.shape and np.allclose(ta, tg, rtol=0, atol=0.01 * step, equal_nan=True):
         return ta, acc[:, 1:], gyr[:, 1:], []
     hint = "give the accelerometer and gyroscope files of the same recording"

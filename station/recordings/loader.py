@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from station.numeric import median, quantile
 from station.recordings.csvfile import read_csv
 from station.recordings.errors import (
     ColumnError,
@@ -95,7 +96,7 @@ def epoch_seconds(t: np.ndarray, label: str) -> tuple[np.ndarray, list[str], dic
     finite = t[np.isfinite(t)]
     if finite.size < 2 or float(finite[0]) < EPOCH_RANGE_S[1]:
         return t, [], None
-    step = float(np.median(np.diff(finite)))
+    step = float(median(np.diff(finite)))
     for div, word, unit in EPOCH_UNITS:
         start = float(finite[0]) / div
         if EPOCH_RANGE_S[0] <= start < EPOCH_RANGE_S[1] and step > 0:
@@ -137,11 +138,11 @@ def gravity_likeness(x: np.ndarray, rate_hz: float) -> float | None:
         return None
     blocks = x[: nb * w].reshape(nb, w, 3)
     var = np.linalg.norm(blocks.var(axis=1), axis=1)
-    still = var <= np.quantile(var, STILL_SHARE)
+    still = var <= quantile(var, STILL_SHARE)
     means = blocks.mean(axis=1)[still]
-    lo, hi = np.percentile(x, [0.5, 99.5], axis=0)
+    lo, hi = quantile(x, [0.005, 0.995], axis=0)
     span = float(np.linalg.norm(hi - lo))
-    noise = math.sqrt(float(np.median(var[still])))
+    noise = math.sqrt(float(median(var[still])))
     # no verdict on a recording without clear motion (a still device, a drifting
     # bias): the spread of its still readings says nothing about which sensor it is
     if not (span > MIN_MOTION_SPAN * noise and means.shape[0] >= 5):

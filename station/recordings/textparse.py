@@ -13,11 +13,8 @@ from __future__ import annotations
 import os
 import threading
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.csv as pa_csv
 
 from station.recordings.errors import ColumnError, NonNumericCell
 
@@ -83,6 +80,11 @@ def _parse_csv_chunk(chunk: bytes, sep: str, ncols: int, n_lines: int) -> np.nda
     No null values: an empty cell is an error (as for numpy's parser), while
     ``nan``/``inf`` read as floats.
     """
+    # imported here: whitespace tables (imu_tk) never need Arrow, and importing it
+    # is a large share of a whole `station calibrate` process
+    import pyarrow as pa
+    import pyarrow.csv as pa_csv
+
     names = [f"c{i}" for i in range(ncols)]
     try:
         table = pa_csv.read_csv(
@@ -181,6 +183,8 @@ def parse_table(
 
     threads = min(MAX_THREADS, os.cpu_count() or 1, len(chunks))
     if threads > 1:
+        from concurrent.futures import ThreadPoolExecutor  # only for a multi-chunk file
+
         with ThreadPoolExecutor(threads) as pool:
             results = list(pool.map(work, chunks))
     else:

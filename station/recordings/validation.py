@@ -17,6 +17,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from station.numeric import median
 from station.recordings.errors import (
     InvalidRows,
     IrregularTime,
@@ -194,7 +195,7 @@ def _retime_quantised(t, rows, first_line, warnings, report):
     km, tm = k.mean(), t.mean()
     slope = float(((k - km) * (t - tm)).sum() / ((k - km) ** 2).sum())
     fit = tm + slope * (k - km)
-    tick = float(np.median(dt[dt > 0])) if (dt > 0).any() else 0.0
+    tick = float(median(dt[dt > 0])) if (dt > 0).any() else 0.0
     worst = float(np.abs(t - fit).max())
     if slope <= 0 or tick <= 0 or worst > 1.01 * tick + 1e-9:
         first = np.flatnonzero(dt == 0)[0] + 1
@@ -303,7 +304,7 @@ def preprocess(
         t = _retime_quantised(t, rows, first_line, warnings, report)
 
     dt = np.diff(t)
-    step = float(np.median(dt))
+    step = float(median(dt))
     irregular, missing, long_gap = _classify(dt, step, policy.max_bridge_samples)
     n_irr = int(irregular.sum())
     report["nominal_step_s"] = step
