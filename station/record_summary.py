@@ -40,22 +40,30 @@ def _num(x: Any, digits: int = 6) -> str:
 
 
 def _param_lines(
-    sensor: dict[str, Any], group: str, names: tuple[str, ...], held: bool = False
+    sensor: dict[str, Any], group: str, names: tuple[str, ...], held: set[str] | None = None
 ) -> list[str]:
+    """One line per parameter of ``group``; those named in ``held`` say so."""
     values = sensor.get(group) or []
     stds = (sensor.get("std") or {}).get(group) or [None] * len(values)
+    held = held or set()
     lines = []
     for i, (name, value) in enumerate(zip(names, values, strict=False)):
         std = stds[i] if i < len(stds) else None
         label = f"{group if i == 0 else '':<13}{name:<5}"
-        tail = "held (not determined by the poses)" if held else f"± {_num(std, 2)}"
+        tail = "held (not determined by the poses)" if name in held else f"± {_num(std, 2)}"
         lines.append(f"    {label}{_num(value, 7):>14} {tail}")
     return lines
 
 
-def _held_groups(record: dict[str, Any], sensor: str) -> set[str]:
+def _held_groups(record: dict[str, Any], sensor: str) -> dict[str, set[str]]:
+    """Group → the names of its held parameters (the fit holds only those the poses
+    do not determine; an entry without ``parameters`` holds its whole group: "*")."""
     held = (record.get("model_used") or {}).get("held") or []
-    return {h.get("group", "") for h in held if isinstance(h, dict) and h.get("sensor") == sensor}
+    out: dict[str, set[str]] = {}
+    for h in held:
+        if isinstance(h, dict) and h.get("sensor") == sensor:
+            out.setdefault(h.get("group", ""), set()).update(h.get("parameters") or ["*"])
+    return out
 
 
 def _sensor_block(
@@ -64,16 +72,21 @@ def _sensor_block(
     mis: tuple[str, ...],
     unit: str,
     rms_unit: str,
-    held: set[str] | None = None,
+    held: dict[str, set[str]] | None = None,
 ) -> list[str]:
     if not sensor:
         return []
-    held = held or set()
+    held = held or {}
+
+    def names_held(group: str, names: tuple[str, ...]) -> set[str]:
+        h = held.get(group, set())
+        return set(names) if "*" in h else h
+
     model = f", model {sensor['model']}" if sensor.get("model") else ""
     out = [f"{title} (raw unit: {unit}{model})" if unit else f"{title}{model}"]
-    out += _param_lines(sensor, "misalignment", mis, "misalignment" in held)
+    out += _param_lines(sensor, "misalignment", mis, names_held("misalignment", mis))
     scale_names = tuple(f"s_{a}" for a in AXES)
-    out += _param_lines(sensor, "scale", scale_names, "scale" in held)
+    out += _param_lines(sensor, "scale", scale_names, names_held("scale", scale_names))
     out += _param_lines(sensor, "bias", tuple(f"b_{a}" for a in AXES))
     if unit == "counts" and sensor.get("scale"):
         si = "m/s²" if title.startswith("Acc") else "rad/s"
@@ -125,8 +138,11 @@ def _held_lines(record: dict[str, Any]) -> list[str]:
         if not isinstance(h, dict):
             continue
         value = h.get("value")
+        params = h.get("parameters") or []
+        names = f" {', '.join(params)}" if params else ""
         out.append(
-            f"Held: {h.get('sensor')} {h.get('group')} at {_num(value, 6)} ({h.get('why', '')}); "
+            f"Held: {h.get('sensor')} {h.get('group')}{names} at {_num(value, 6)} "
+            f"({h.get('why', '')}); "
             "see the quality flags for the poses that would determine it"
         )
     return out

@@ -32,6 +32,7 @@ import numpy as np
 from station.calibration.errors import FitFailedError, TooFewPosesError
 from station.calibration.lsq import levenberg_marquardt
 from station.calibration.model import accel_dr_dtheta, accel_matrix, accel_params_from_matrix
+from station.numeric import median
 
 FULL = np.arange(9)
 _IU = np.triu_indices(3)
@@ -186,7 +187,7 @@ def initial_guess(means: np.ndarray, gravity: float) -> np.ndarray:
     around the mean of the poses is used instead.
     """
     center0 = means.mean(axis=0)
-    spread = float(np.median(np.linalg.norm(means - center0, axis=1)))
+    spread = float(median(np.linalg.norm(means - center0, axis=1)))
     if not np.isfinite(spread) or spread <= 0:
         spread = 1.0
     x = (means - center0) / spread
@@ -327,6 +328,7 @@ def fit_accel(
     max_outlier_fraction: float = 0.2,
     inflation: float = 1.0,
     exclude: np.ndarray | None = None,
+    held: np.ndarray | None = None,
 ) -> AccelFit:
     """Levenberg–Marquardt fit of the accelerometer intrinsics on interval statistics.
 
@@ -338,9 +340,13 @@ def fit_accel(
     (:mod:`effective_samples`): an interval of n samples holds n/τ independent
     ones, so the noise of its mean is τ × the within-interval variance / n.
     ``exclude`` (K,) bool: intervals left out from the start (e.g. saturated),
-    reported in ``outlier``.
+    reported in ``outlier``. ``held``: indices of parameters kept at their starting
+    value (misalignment at 0) besides the model's: the observability policy holds
+    only what the poses cannot determine.
     """
     free = FULL if model == "full" else SCALE_BIAS
+    if held is not None and len(held):
+        free = np.array([i for i in free if i not in {int(h) for h in held}], dtype=int)
     tau = max(float(inflation), 1.0)
     k = len(st)
     if k < len(free):
@@ -348,6 +354,8 @@ def fit_accel(
     th = initial_guess(st.mean, gravity) if theta0 is None else np.asarray(theta0, float).copy()
     if model != "full":
         th[0:3] = 0.0
+    held_mis = [i for i in range(3) if i not in free]
+    th[held_mis] = 0.0
     prior = WeakPrior.around(th, st, gravity)
     keep = np.ones(k, dtype=bool) if exclude is None else ~np.asarray(exclude, bool)
     nfev = 0
@@ -363,7 +371,7 @@ def fit_accel(
         if not robust or (~keep).sum() >= max_out or keep.sum() <= len(free) + 1:
             break
         # robust spread of e: the white-noise level, or the MAD when model errors dominate
-        mad = 1.4826 * float(np.median(np.abs(e[keep] - np.median(e[keep]))))
+        mad = 1.4826 * float(median(np.abs(e[keep] - median(e[keep]))))
         scale = max(np.sqrt(within), mad, 1e-300)
         z = np.where(keep, np.abs(e) / scale, 0.0)
         worst = int(np.argmax(z))

@@ -38,6 +38,7 @@ from station.calibration.static_detection import (
     detect_static,
     sample_rate,
 )
+from station.numeric import median
 
 Progress = Callable[[str, float], None]
 
@@ -287,7 +288,7 @@ def _validate(
             f"timestamps do not increase at row {i + 1} ({t[i]:.6f} → {t[i + 1]:.6f} s)",
             hint="time must be monotonic seconds; re-time a quantised clock from the sample index",
         )
-    med = float(np.median(dt))
+    med = float(median(dt))
     if np.any(dt > 10 * med):
         i = int(np.flatnonzero(dt > 10 * med)[0])
         raise InvalidInputError(
@@ -408,7 +409,7 @@ def calibrate(
     # rail there (its gyro and noise are still good): the accel fit leaves it out
     accel_exclude = _saturated_intervals(acc_sat, si) if acc_sat.any() else None
 
-    def fit_accel_stage(model: str) -> accel_fit.AccelFit:
+    def fit_accel_stage(model: str, held: list[int] | None = None) -> accel_fit.AccelFit:
         return accel_fit.fit_accel(
             st,
             gravity,
@@ -418,6 +419,7 @@ def calibrate(
             outlier_sigma=opts.outlier_sigma,
             inflation=si.accel_inflation,
             exclude=accel_exclude,
+            held=None if not held else np.asarray(held, int),
         )
 
     held: list[dict] = []
@@ -476,10 +478,25 @@ def calibrate(
     dt = 1.0 / rate
 
     def fit_gyro_stage(
-        bias_model: str, g_model: str = opts.gyro_model, nominal: float | None = None
+        bias_model: str,
+        g_model: str = opts.gyro_model,
+        nominal: float | None = None,
+        held: list[int] | None = None,
     ) -> tuple[gyro_fit.GyroFit, str, float | None]:
         """The gyro fit of one model; ``nominal``: the scale the ``bias`` model holds
-        (default: the unit's, told from a ``scale_bias`` fit first)."""
+        (default: the unit's, told from a ``scale_bias`` fit first), and the held
+        scales' value with ``held`` (indices < 9 kept at 0 / ``nominal``)."""
+        if held:
+            th0 = th_g0.copy()
+            th0[[i for i in held if i < 6]] = 0.0
+            th0[[i for i in held if 6 <= i < 9]] = nominal
+            gf = gyro_fit.fit_gyro(
+                mo, u, sigma_u, th0, bias_std, raw_std, model=g_model,
+                refine_bias=opts.refine_gyro_bias, robust=opts.robust,
+                outlier_sigma=opts.outlier_sigma, du_dtheta_a=du, accel_cov=af.cov,
+                bias_model=bias_model, exclude=g_exclude, held=np.asarray(held, int),
+            )  # fmt: skip
+            return (gf, *units.gyro_units(gf.theta[6:9]))
         if g_model != "bias" or nominal is None:
             fit_model = "scale_bias" if g_model == "bias" else g_model
             gf = gyro_fit.fit_gyro(
@@ -696,8 +713,87 @@ def _gravity_dirs(af: accel_fit.AccelFit, st: accel_fit.IntervalStats) -> np.nda
     return r / np.linalg.norm(r, axis=1, keepdims=True)
 
 
+def _fit_accel_partial(
+    fit: Callable[..., accel_fit.AccelFit],
+    af: accel_fit.AccelFit,
+    reduced: accel_fit.AccelFit,
+    st: accel_fit.IntervalStats,
+    gravity: float,
+    held: list[dict],
+    flags: list[dict],
+) -> accel_fit.AccelFit | None:
+    """Hold at 0 only the accelerometer misalignments the poses do not determine
+    (e.g. no pose tilts x and z together: a_zy), the rest of the full model fitted.
+    None when that does not settle (every misalignment, or a scale or bias,
+    undetermined, or scales off the ``reduced`` (scale_bias) fit's by more than a
+    sensor's spread: a degenerate minimum): the caller holds the whole group."""
+    nat0 = quality.accel_natural_std(af.theta, af.std, gravity)
+    weak = quality.undetermined(nat0, af.free, 3, quality.SPREAD_ACCEL_BIAS_G)
+    hold: set[int] = set()
+    cur = af
+    for _ in range(3):  # three misalignments at most
+        new = set(weak.get("misalignment", [])) - hold
+        if not new:
+            return None  # a scale or bias undetermined with the misalignments held
+        # a free undetermined misalignment also blurs the scales it trades with:
+        # hold it first, then see what is still undetermined
+        hold |= new
+        if len(hold) >= 3:
+            return None
+        cur = fit("full", sorted(hold))
+        weak = quality.undetermined(
+            quality.accel_natural_std(cur.theta, cur.std, gravity),
+            cur.free, 3, quality.SPREAD_ACCEL_BIAS_G,
+        )  # fmt: skip
+        if not weak:
+            break
+    else:
+        return None
+    if np.any(np.abs(cur.theta[3:6] / reduced.theta[3:6] - 1) > quality.SPREAD_SCALE):
+        return None  # holding fewer misalignments moved a scale beyond a sensor's spread
+    names = [quality.ACCEL_MISALIGNMENT_NAMES[i] for i in sorted(hold)]
+    u = _gravity_dirs(af, st)
+    why = (
+        "every pose is near one of the six faces (an axis vertical), which cannot show them"
+        if quality.near_faces(u)
+        else "no pose tilts "
+        + " or ".join(quality.ACCEL_MISALIGNMENT_AXES[n] for n in names)
+        + " together"
+    )
+    held.append(
+        {
+            "sensor": "accelerometer",
+            "group": "misalignment",
+            "parameters": names,
+            "value": 0.0,
+            "std_if_fitted": {n: float(nat0[i]) for n, i in zip(names, sorted(hold), strict=True)},
+            "fitted": {n: float(af.theta[i]) for n, i in zip(names, sorted(hold), strict=True)},
+            "limit": quality.SPREAD_MISALIGNMENT,
+            "why": why,
+        }
+    )
+    stds = ", ".join(
+        f"{n} {quality.fmt_std(nat0[i], 'misalignment')}"
+        for n, i in zip(names, sorted(hold), strict=True)
+    )
+    need = "; ".join(
+        f"{n}: a pose with {quality.ACCEL_MISALIGNMENT_AXES[n]} both ~45° from vertical"
+        for n in names
+    )
+    flags.append(
+        quality.flag(
+            "accel_model_reduced",
+            "warning",
+            f"the poses do not determine the accelerometer misalignment {', '.join(names)} (1σ {stds}): "
+            f"{why}. Held at 0, the other parameters fitted (model partial). To determine it, "
+            f"add poses tilted between the axes ({need})",
+        )
+    )
+    return cur
+
+
 def _fit_accel_observable(
-    fit: Callable[[str], accel_fit.AccelFit],
+    fit: Callable[..., accel_fit.AccelFit],
     model: str,
     st: accel_fit.IntervalStats,
     gravity: float,
@@ -722,6 +818,10 @@ def _fit_accel_observable(
             reduced.free, 3, quality.SPREAD_ACCEL_BIAS_G,
         )  # fmt: skip
         if not weak2:
+            # scales and biases are determined: hold only the misalignments that are not
+            part = _fit_accel_partial(fit, af, reduced, st, gravity, held, flags)
+            if part is not None:
+                return part, "partial"
             names = [quality.ACCEL_MISALIGNMENT_NAMES[i] for i in (mis or [0, 1, 2])]
             stds = ", ".join(
                 f"{n} {quality.fmt_std(nat[i], 'misalignment')}"
@@ -821,10 +921,16 @@ def _fit_gyro_observable(
     flags: list[dict],
     full_failed: bool = False,
 ) -> tuple[gyro_fit.GyroFit, str, float | None, str, bool]:
-    """The largest gyroscope model the motions determine: the requested one, then
-    misalignment held at 0 (``scale_bias``), then scale held at the unit's nominal
-    (``bias``, only when the unit is known); an error flag when even that is not
-    possible. Returns (fit, unit, nominal, model used, refitted?)."""
+    """The largest gyroscope model the motions determine: the requested one, with
+    only the parameters the motions do not determine held (misalignments at 0,
+    scales at the unit's nominal: :func:`_fit_gyro_partial`); when that does not
+    settle, whole groups: misalignment held at 0 (``scale_bias``), then scale held
+    at the unit's nominal (``bias``, only when the unit is known); an error flag
+    when even that is not possible. Returns (fit, unit, nominal, model used, refitted?)."""
+    if not full_failed:
+        part = _fit_gyro_partial(fit, gf, model, held, flags)
+        if part is not None:
+            return part
     names6 = list(quality.GYRO_MISALIGNMENT_NAMES)
     used, refit = model, False
     theta_first = gf.theta.copy()  # the requested model's fit, for the held entries
@@ -951,6 +1057,121 @@ def _fit_gyro_observable(
                 )
             )
     return gf, g_unit, g_nominal, used, refit
+
+
+def _gyro_weak(g: gyro_fit.GyroFit) -> tuple[dict[str, list[int]], np.ndarray]:
+    """Gyro parameters the fit ``g`` does not determine (quality.undetermined), and
+    the natural 1σ of all."""
+    nat = quality.gyro_natural_std(g.theta, g.std)
+    free = g.free[g.free < 9] if len(g.free) else g.free
+    return quality.undetermined(nat, free, 6, None), nat
+
+
+def _fit_gyro_partial(
+    fit: Callable[..., tuple[gyro_fit.GyroFit, str, float | None]],
+    gf: gyro_fit.GyroFit,
+    model: str,
+    held: list[dict],
+    flags: list[dict],
+) -> tuple[gyro_fit.GyroFit, str, float | None, str, bool] | None:
+    """Hold only the gyro parameters the motions do not determine (e.g. motions
+    that never turn about z: s_z at the unit's nominal and the misalignments the
+    fit then cannot see at 0, the rest fitted), refitting until every free one
+    is determined. None when that does not settle (a whole group undetermined,
+    no nominal scale for the unit, a refit that fails): the caller holds whole
+    groups. With nothing undetermined, ``gf`` as it is."""
+    weak, nat0 = _gyro_weak(gf)
+    g_unit, g_nominal = units.gyro_units(gf.theta[6:9])
+    if not weak:
+        return gf, g_unit, g_nominal, model, False
+    theta_first = gf.theta.copy()
+    hold: set[int] = set()
+    cur = gf
+    for _ in range(4):  # each round holds more of 9 parameters; a few rounds settle
+        new = set(weak.get("misalignment", []) if model == "full" else [])
+        new |= set(weak.get("scale", []))
+        if weak.get("misalignment") and model != "full":
+            return None
+        if not new:
+            break
+        hold |= new
+        scales = sorted(i for i in hold if i >= 6)
+        if len(scales) == 3 or (hold >= set(range(6)) and not scales):
+            return None  # a whole group: the caller's named smaller models say it best
+        if scales:
+            g_unit, g_nominal = units.gyro_units(
+                theta_first[[i for i in range(6, 9) if i not in hold]]
+            )
+            if g_nominal is None:
+                return None  # counts: no nominal to hold a scale at (the caller's error flag)
+        try:
+            cur, _, _ = fit(cur.bias_model, model, g_nominal, sorted(hold))
+        except FitFailedError:
+            return None
+        weak, _ = _gyro_weak(cur)
+    else:
+        return None
+    if weak:
+        return None
+    names6 = list(quality.GYRO_MISALIGNMENT_NAMES)
+    mis = sorted(i for i in hold if i < 6)
+    scales = sorted(i for i in hold if i >= 6)
+    parts = []
+    if mis:
+        held.append(
+            {
+                "sensor": "gyroscope",
+                "group": "misalignment",
+                "parameters": [names6[i] for i in mis],
+                "value": 0.0,
+                "std_if_fitted": {names6[i]: float(nat0[i]) for i in mis},
+                "fitted": {names6[i]: float(theta_first[i]) for i in mis},
+                "limit": quality.SPREAD_MISALIGNMENT,
+                "why": "the motions between the poses do not turn the device enough to show them",
+            }
+        )
+        parts.append(
+            "misalignment "
+            + ", ".join(f"{names6[i]} (1σ {quality.fmt_std(nat0[i], 'misalignment')})" for i in mis)
+            + " held at 0"
+        )
+    about = ", ".join("xyz"[i - 6] for i in scales)
+    if scales:
+        held.append(
+            {
+                "sensor": "gyroscope",
+                "group": "scale",
+                "parameters": [f"s_{'xyz'[i - 6]}" for i in scales],
+                "value": float(g_nominal),
+                "std_if_fitted": {f"s_{'xyz'[i - 6]}": float(nat0[i]) for i in scales},
+                "fitted": {f"s_{'xyz'[i - 6]}": float(theta_first[i]) for i in scales},
+                "limit": quality.SPREAD_SCALE,
+                "why": f"the motions do not turn the device enough about {about}",
+            }
+        )
+        parts.append(
+            "scale "
+            + ", ".join(
+                f"s_{'xyz'[i - 6]} (1σ {quality.fmt_std(nat0[i], 'scale')})" for i in scales
+            )
+            + f" held at the nominal {g_nominal:g} for {g_unit}"
+        )
+    used = "partial"
+    todo = (
+        f"turn the device about {about} between poses, by 90° or more"
+        if scales
+        else "turn the device about each of its three axes between poses, by 90° or more"
+    )
+    flags.append(
+        quality.flag(
+            "gyro_model_reduced",
+            "warning",
+            "the motions do not determine every gyroscope parameter: "
+            + "; ".join(parts)
+            + f"; the others fitted (model {used}). To determine them, {todo}",
+        )
+    )
+    return cur, *units.gyro_units(cur.theta[6:9]), used, True
 
 
 def _gyro_drift(

@@ -82,6 +82,7 @@ from station.calibration.rotations import (
     skew,
     so3_exp,
 )
+from station.numeric import median, quantile
 
 FULL = np.arange(12)
 SCALE_BIAS = np.arange(6, 12)
@@ -294,7 +295,7 @@ def initial_scale(mo: Motions, u: np.ndarray, bias: np.ndarray) -> float:
             "no motion between static poses turns the device by more than 10°",
             hint="turn the device to clearly different orientations between still poses",
         )
-    return float(np.percentile(alpha[ok] / integ[ok], 90))
+    return float(quantile(alpha[ok] / integ[ok], 0.9))
 
 
 def static_bias(
@@ -394,14 +395,14 @@ def interval_biases(
         cand[0] = False
         if cand.sum() < 3:
             break
-        scale = max(1.0, float(np.median(z[cand])) / 0.6745)  # median |N(0, 1)|
+        scale = max(1.0, float(median(z[cand])) / 0.6745)  # median |N(0, 1)|
         zz = np.where(cand[:, None], z / scale, 0.0).max(axis=1)
         worst = int(np.argmax(zz))
         if zz[worst] <= outlier_sigma or keep.sum() <= 4:
             break
         keep[worst] = False
     pred, _ = _neighbour_prediction(c, meas, sd, keep)
-    h = n * float(np.median(mo.dt))  # s, each interval's length
+    h = n * float(median(mo.dt))  # s, each interval's length
     gap = np.diff(c) - (h[:-1] + h[1:]) / 6.0  # > 0: the intervals do not overlap
     k_idx = np.flatnonzero(keep)
     d = np.diff(meas[k_idx], axis=0)
@@ -410,7 +411,7 @@ def interval_biases(
     q2 = np.maximum(np.sum(d * d - v, axis=0), 0.0) / max(float(np.sum(g_k)), 1e-300)
     # floor: a walk 1000× below the noise of a mean over a typical gap (no drift seen;
     # keeps the random-walk rows finite: the biases then move together, as if pooled)
-    q2_min = (1e-3 * np.median(sd, axis=0)) ** 2 / max(float(np.median(gap)), 1e-300)
+    q2_min = (1e-3 * median(sd, axis=0)) ** 2 / max(float(median(gap)), 1e-300)
     return IntervalBiases(
         measured=meas,
         std=sd,
@@ -421,14 +422,22 @@ def interval_biases(
     )
 
 
-def _free_params(model: str, refine_bias: bool) -> np.ndarray:
+def _free_params(model: str, refine_bias: bool, held: np.ndarray | None = None) -> np.ndarray:
+    """Indices fitted: the model's, less the ``held`` ones (misalignment/scale, < 9)."""
     if model == "full":
-        return FULL if refine_bias else FULL_FIXED_BIAS
-    if model == "scale_bias":
-        return SCALE_BIAS if refine_bias else SCALE_FIXED_BIAS
-    if model == "bias":
-        return np.empty(0, dtype=int)
-    raise ValueError(f"unknown gyro model {model!r}")
+        free = FULL if refine_bias else FULL_FIXED_BIAS
+    elif model == "scale_bias":
+        free = SCALE_BIAS if refine_bias else SCALE_FIXED_BIAS
+    elif model == "bias":
+        free = np.empty(0, dtype=int)
+    else:
+        raise ValueError(f"unknown gyro model {model!r}")
+    if held is None or len(held) == 0:
+        return free
+    held = np.asarray(held, int)
+    if np.any((held < 0) | (held >= 9)):
+        raise ValueError("only misalignment and scale parameters (indices 0–8) can be held")
+    return np.array([i for i in free if i not in set(held.tolist())], dtype=int)
 
 
 def _motion_noise_cov(
@@ -528,6 +537,7 @@ def _fit_gyro_interpolated(
     accel_cov: np.ndarray | None,
     max_outer: int,
     exclude: np.ndarray | None = None,
+    held: np.ndarray | None = None,
 ) -> GyroFit:
     """:func:`fit_gyro` with ``bias_model="interpolated"`` (module docstring).
 
@@ -545,7 +555,7 @@ def _fit_gyro_interpolated(
     """
     if mo.static_sum is None or mo.static_t is None or mo.frac0 is None:
         raise ValueError("the interpolated gyro bias needs the static intervals' gyro sums")
-    free12 = _free_params(model, refine_bias)
+    free12 = _free_params(model, refine_bias, held)
     free = free12[free12 < 9]
     nf = len(free)
     bias_free = bool(np.any(free12 >= 9))
@@ -814,6 +824,7 @@ def fit_gyro(
     max_outer: int = 8,
     bias_model: str = "pooled",
     exclude: np.ndarray | None = None,
+    held: np.ndarray | None = None,
 ) -> GyroFit:
     """Fit the gyroscope intrinsics.
 
@@ -830,16 +841,18 @@ def fit_gyro(
     still intervals as its prior (module docstring); ``interpolated`` — the bias
     may drift (module docstring, "Interpolated bias"; :func:`_fit_gyro_interpolated`).
     exclude: (M,) bool, motions left out from the start (e.g. the gyro saturated
-    during them); they are reported as outliers.
+    during them); they are reported as outliers. held: indices (< 9) of
+    misalignment/scale parameters kept at theta0's value besides the model's
+    (the observability policy holds only what the motions cannot determine).
     """
     if bias_model not in BIAS_MODELS:
         raise ValueError(f"unknown gyro bias model {bias_model!r}")
     if bias_model == "interpolated":
         return _fit_gyro_interpolated(
             mo, u, sigma_u, theta0, rate_std_raw, model, refine_bias, robust, outlier_sigma,
-            max_outlier_fraction, du_dtheta_a, accel_cov, max_outer, exclude,
+            max_outlier_fraction, du_dtheta_a, accel_cov, max_outer, exclude, held,
         )  # fmt: skip
-    free = _free_params(model, refine_bias)
+    free = _free_params(model, refine_bias, held)
     b0 = theta0[9:12].copy()
     nm = len(mo.lengths)
     prior_w = 1.0 / np.maximum(bias_std, 1e-300)
@@ -921,7 +934,7 @@ def fit_gyro(
         sol = levenberg_marquardt(fun, np.zeros(len(free)), jac, xtol=1e-12, ftol=1e-14)
         return sol.x, int(sol.nfev)
 
-    t_motion = float(np.median(mo.durations()))
+    t_motion = float(median(mo.durations()))
     natural = np.concatenate(
         [np.ones(6), 1.0 / np.abs(theta0[6:9]), np.abs(theta0[6:9]) * t_motion]
     )
@@ -1019,7 +1032,7 @@ def _worst_motion(z: np.ndarray, keep: np.ndarray, outlier_sigma: float) -> int 
     """
     if keep.sum() <= 3:
         return None
-    scale = max(1.0, float(np.median(z[keep])) / 1.1774)  # median of a 2-dof chi is 1.1774
+    scale = max(1.0, float(median(z[keep])) / 1.1774)  # median of a 2-dof chi is 1.1774
     zz = np.where(keep, z / scale, 0.0)
     worst = int(np.argmax(zz))
     return worst if zz[worst] > outlier_sigma else None

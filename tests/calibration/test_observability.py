@@ -110,18 +110,59 @@ def test_the_decision_does_not_depend_on_the_last_bits():
     assert [f["code"] for f in r1.flags] == [f["code"] for f in r2.flags]
 
 
-def test_gyro_never_turned_about_z_holds_its_scale_at_the_units_nominal():
+def test_gyro_never_turned_about_z_holds_only_what_it_cannot_determine():
     from obs_helpers import xy_turns_session
 
-    t, a, g, _ = xy_turns_session(1, units="si")
+    t, a, g, intr = xy_turns_session(1, units="si")
     res = calibrate(t, a, g)
-    assert res.gyro_model_used == "bias"
+    assert res.gyro_model_used == "partial"
     held = {h["group"]: h for h in res.held if h["sensor"] == "gyroscope"}
-    assert held["scale"]["value"] == 1.0 and "z" in held["scale"]["why"]  # rad/s: nominal 1
-    assert "misalignment" in held
+    # only s_z is held (at the unit's nominal: rad/s → 1), not the x and y scales the
+    # turns determine; of the misalignments, only those the z rate would show
+    assert held["scale"]["parameters"] == ["s_z"]
+    assert held["scale"]["value"] == 1.0 and "z" in held["scale"]["why"]
+    assert held["misalignment"]["parameters"] == ["g_zy", "g_zx"]
+    assert res.gyro_theta[8] == 1.0 and res.gyro_std[8] == 0.0
+    assert res.gyro_theta[1] == 0.0 and res.gyro_theta[3] == 0.0  # g_zy, g_zx
+    # s_x, s_y fitted, with their std, and right
+    z = (res.gyro_theta[6:8] - intr.gyro_scale[0:2]) / res.gyro_std[6:8]
+    assert np.all(res.gyro_std[6:8] > 0) and np.all(np.abs(z) < 4), z
+    assert np.all(res.gyro_std[[0, 2, 4, 5]] > 0) and res.gyro_std[1] == res.gyro_std[3] == 0
     msgs = [f["message"] for f in res.flags if f["code"] == "gyro_model_reduced"]
-    assert any("turn the device about z" in m for m in msgs)
+    assert len(msgs) == 1 and "turn the device about z" in msgs[0]
+    assert "s_z" in msgs[0] and "model partial" in msgs[0] and "s_x" not in msgs[0]
     assert not [f for f in res.flags if f["severity"] == "error"]
+    rec = json.loads(json.dumps(res.to_record()))
+    assert rec["model_used"]["gyroscope"] == rec["gyroscope"]["model"] == "partial"
+
+
+def test_accel_poses_never_tilting_y_and_z_together_hold_only_a_zx():
+    r = np.sqrt(0.5)
+    edges = np.array(
+        [
+            [r, r, 0],
+            [r, -r, 0],
+            [-r, r, 0],
+            [-r, -r, 0],
+            [r, 0, r],
+            [r, 0, -r],
+            [-r, 0, r],
+            [-r, 0, -r],
+        ]
+    )  # x–y and x–z edges only
+    t, a, g, intr = session(np.vstack([FACES, edges, FACES]), seed=3, tilt_deg=0.0)
+    res = calibrate(t, a, g)
+    assert res.accel_model_used == "partial"
+    held = [h for h in res.held if h["sensor"] == "accelerometer"]
+    assert len(held) == 1 and held[0]["parameters"] == ["a_zx"] and held[0]["value"] == 0.0
+    assert "y and z" in held[0]["why"]
+    assert res.accel_theta[2] == 0.0 and res.accel_std[2] == 0.0
+    # a_yz and a_zy are fitted and right; the scales are not blurred by the held one
+    z = (res.accel_theta[0:2] - intr.acc_misalignment[0:2]) / res.accel_std[0:2]
+    assert np.all(res.accel_std[0:2] > 0) and np.all(np.abs(z) < 4), z
+    assert np.all(np.abs(res.accel_theta[3:6] / intr.acc_scale - 1) < 2e-3)
+    msg = next(f["message"] for f in res.flags if f["code"] == "accel_model_reduced")
+    assert "a_zx" in msg and "a_yz" not in msg and "45°" in msg and "model partial" in msg
 
 
 def test_gyro_never_turned_about_z_in_counts_is_an_error_flag():

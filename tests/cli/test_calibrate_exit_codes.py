@@ -65,7 +65,7 @@ def test_a_clean_fit_exits_0_with_no_error_flags_accepted(tmp_path, capsys):
     assert rec["quality"]["error_flags_accepted"] is False
     # the smaller model is an honest result, not an error: exit 0, said in the summary
     assert rec["model_used"]["accelerometer"] == "scale_bias"
-    assert "Held: accelerometer misalignment at 0" in stdout
+    assert "Held: accelerometer misalignment a_yz, a_zy, a_zx at 0" in stdout
     assert "held (not determined by the poses)" in stdout
 
 

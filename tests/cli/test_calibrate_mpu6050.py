@@ -68,11 +68,15 @@ def test_ten_poses_are_fitted_with_a_warning_not_refused(record):
 
 def test_what_the_ten_poses_cannot_determine_is_held_and_said(record):
     rec, _ = record
-    # a_yz is seen to ±3.5° only by these poses: the accelerometer misalignment is held
+    # a_yz is seen to ±3.5° only by these poses: it alone is held, the two other
+    # misalignments the poses do determine are fitted (model partial)
     held = {(h["sensor"], h["group"]): h for h in rec["model_used"]["held"]}
     assert ("accelerometer", "misalignment") in held
+    assert held[("accelerometer", "misalignment")]["parameters"] == ["a_yz"]
     assert held[("accelerometer", "misalignment")]["std_if_fitted"]["a_yz"] > 0.01
-    assert rec["accelerometer"]["model"] == "scale_bias"
+    assert rec["accelerometer"]["model"] == "partial"
+    assert rec["accelerometer"]["misalignment"][0] == 0.0
+    assert all(s > 0 for s in rec["accelerometer"]["std"]["misalignment"][1:])
     codes = [f["code"] for f in rec["quality"]["flags"]]
     assert "accel_model_reduced" in codes
 

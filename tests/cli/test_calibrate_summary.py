@@ -82,3 +82,29 @@ def test_flags_are_listed_errors_first_and_held_groups_said():
     assert text.count("held (not determined by the poses)") == 3
     assert "bias = −offset" in text and "imu_tk's B is the offset" in text
     assert "|calibrated acceleration| − g over every still sample" in text
+
+
+def test_only_the_held_parameters_are_said_held():
+    record = {
+        "samples": 10,
+        "rate_hz": 100.0,
+        "static_intervals": 12,
+        "accelerometer": _sensor(3, 1.0),
+        "model_used": {
+            "held": [
+                {
+                    "sensor": "accelerometer",
+                    "group": "misalignment",
+                    "parameters": ["a_zx"],
+                    "value": 0.0,
+                    "why": "no pose tilts y and z together",
+                }
+            ]
+        },
+        "quality": {"flags": []},
+    }
+    text = format_summary(record)
+    assert text.count("held (not determined by the poses)") == 1
+    held_line = next(ln for ln in text.splitlines() if "held (not determined" in ln)
+    assert "a_zx" in held_line
+    assert "Held: accelerometer misalignment a_zx at 0 (no pose tilts y and z together)" in text
