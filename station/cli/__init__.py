@@ -37,7 +37,10 @@ _ERROR_CLASSES = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``station`` parser; ``only``: register that subcommand alone (main() when
+    the command is named: importing the others' modules costs a whole process's
+    start-up some tens of ms, and their parsers are never used)."""
     parser = argparse.ArgumentParser(
         prog="station",
         description="IMU calibration station: fit Tedaldi's multi-position model, "
@@ -47,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"station {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in SUBCOMMANDS:
+    for name in SUBCOMMANDS if only is None else (only,):
         try:
             module = importlib.import_module(f"station.cli.{name}")
         except ModuleNotFoundError as exc:
@@ -71,7 +74,8 @@ def _is_reported(exc: BaseException) -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv[0] if argv and argv[0] in SUBCOMMANDS else None)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -48,3 +48,15 @@ def test_typed_errors_still_end_in_one_line(tmp_path, capsys) -> None:
     assert main(["calibrate", str(tmp_path / "missing.csv")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("station calibrate: error:") and err.count("\n") == 1
+
+
+def test_a_named_command_registers_only_its_own_parser() -> None:
+    # station calibrate imports no other command's module (start-up of the whole process)
+    code = (
+        "import sys\n"
+        "from station.cli import main\n"
+        "try:\n    main(['calibrate', '--help'])\nexcept SystemExit:\n    pass\n"
+        "print(sorted(m for m in sys.modules if m.startswith('station.cli.')))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "['station.cli.calibrate']", out.stdout
