@@ -86,10 +86,7 @@ from station.calibration.gyro_common import (
 from station.calibration.gyro_interpolated import _fit_gyro_interpolated
 from station.calibration.gyro_motions import Motions, Preintegration, build_motions, preintegrate
 from station.calibration.lsq import inverse_lower, levenberg_marquardt
-from station.calibration.rotations import (
-    skew,
-    so3_exp,
-)
+from station.calibration.rotations import skew, so3_exp
 from station.numeric import median, quantile
 
 #: the module's public names (the fit is split by job over gyro_motions, gyro_common,

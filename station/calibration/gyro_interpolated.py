@@ -19,10 +19,7 @@ from station.calibration.gyro_common import (
 )
 from station.calibration.gyro_motions import Motions, Preintegration, preintegrate
 from station.calibration.lsq import cholesky_solve, inverse_lower, levenberg_marquardt
-from station.calibration.rotations import (
-    skew,
-    so3_exp,
-)
+from station.calibration.rotations import skew, so3_exp
 
 
 def _surrogate_step(
