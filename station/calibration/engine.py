@@ -8,6 +8,10 @@ still period → gyro fit on the motions between static intervals (noise counted
 by its effective samples, :mod:`effective_samples`; accelerometer uncertainty
 carried over; the bias pooled over the still poses, or interpolated between
 them, ``FitOptions.gyro_bias``) → noise (Allan) of the still period → quality flags.
+
+By job: :mod:`options` (what to fit), :mod:`result` (what was found, the record),
+:mod:`inputs` (the arrays checked), :mod:`observability` (the largest model the
+poses determine), :mod:`fit_flags` (the quality flags); this module runs them.
 """
 
 from __future__ import annotations
@@ -15,7 +19,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -27,278 +30,36 @@ from station.calibration import (
     noise,
     quality,
     saturation,
-    timebase,
     units,
 )
-from station.calibration.errors import FitFailedError, InvalidInputError, TooFewPosesError
-from station.calibration.model import accel_dr_dtheta, accel_matrix, gyro_matrix
-from station.calibration.static_detection import (
-    DetectorConfig,
-    StaticIntervals,
-    detect_static,
-    sample_rate,
+from station.calibration.errors import FitFailedError, TooFewPosesError
+from station.calibration.fit_flags import (
+    DRIFT_CHI2_FLAG,
+    _gyro_drift,
+    _quality_flags,
+    _saturated_intervals,
+    _saturation_flags,
 )
+from station.calibration.inputs import _validate
+from station.calibration.model import accel_dr_dtheta, accel_matrix, gyro_matrix
+from station.calibration.observability import _fit_accel_observable, _fit_gyro_observable
+from station.calibration.options import GYRO_BIAS_OPTIONS, MIN_INTERVALS, FitOptions
+from station.calibration.result import CalibrationResult
+from station.calibration.static_detection import detect_static, sample_rate
+
+#: public names, as before the split by job (options, result, inputs, fit_flags,
+#: observability): the names other modules import from here are re-exported
+__all__ = [
+    "DRIFT_CHI2_FLAG",
+    "GYRO_BIAS_OPTIONS",
+    "MIN_INTERVALS",
+    "CalibrationResult",
+    "FitOptions",
+    "Progress",
+    "calibrate",
+]
 
 Progress = Callable[[str, float], None]
-
-#: FitOptions.gyro_bias values (see FitOptions)
-GYRO_BIAS_OPTIONS = ("pooled", "interpolated", "auto")
-#: the gyro_bias_drift flag fires above this reduced χ² of the still poses' rates
-DRIFT_CHI2_FLAG = 9.0
-#: fewest static intervals (the initial still period included) the engine fits: 9 give
-#: the 9 accelerometer parameters and 8 motions for the 12 gyro ones; below
-#: quality.RECOMMENDED_POSES the fit says so (few_poses) and its std is honest
-MIN_INTERVALS = 9
-
-
-def _default_detector() -> DetectorConfig:
-    return DetectorConfig(min_intervals=MIN_INTERVALS)
-
-
-@dataclass(frozen=True)
-class FitOptions:
-    """What to fit.
-
-    accel_model: ``full`` | ``scale_bias`` (misalignment fixed at 0).
-    gyro_model: ``full`` | ``scale_bias`` | ``bias`` (T = I, K = nominal scale of
-    the detected unit; only the bias from the still period).
-    refine_gyro_bias: fit the gyro bias jointly, with the still-period estimate as a prior.
-    robust: drop (and report) poses and motions whose residual is an outlier.
-    gyro_bias: how the gyro bias behaves over the session.
-      ``pooled`` (default): one constant bias, measured by every still pose together.
-      ``interpolated``: the bias may drift; during each motion it is linear in
-      time between the biases at the still poses before and after it (each
-      pose's bias measured by its mean gyro, its noise known from the pose's
-      length, and tied to its neighbours by a random walk whose size the poses
-      show), so the drift does not leak into misalignment and scale. The
-      record's gyroscope ``bias`` (and ``offset``, ``std.bias``) is then the
-      bias of the initial still period (the first static interval); every
-      pose's is in ``gyroscope.bias_series``. See gyro_fit's module docstring.
-      ``auto``: ``pooled``, refitted as ``interpolated`` when the pooled fit
-      raises the ``gyro_bias_drift`` flag (identical to ``pooled`` otherwise).
-    """
-
-    accel_model: str = "full"
-    gyro_model: str = "full"
-    refine_gyro_bias: bool = True
-    robust: bool = True
-    outlier_sigma: float = 5.0
-    detector: DetectorConfig = field(default_factory=_default_detector)
-    gyro_bias: str = "pooled"
-
-    def __post_init__(self) -> None:
-        if self.accel_model not in ("full", "scale_bias"):
-            raise InvalidInputError(
-                f"accel_model must be 'full' or 'scale_bias', not {self.accel_model!r}"
-            )
-        if self.gyro_model not in ("full", "scale_bias", "bias"):
-            raise InvalidInputError(
-                f"gyro_model must be 'full', 'scale_bias' or 'bias', not {self.gyro_model!r}"
-            )
-        if self.gyro_bias not in GYRO_BIAS_OPTIONS:
-            raise InvalidInputError(
-                f"gyro_bias must be 'pooled', 'interpolated' or 'auto', not {self.gyro_bias!r}"
-            )
-
-
-@dataclass
-class CalibrationResult:
-    """Everything the fit found. Arrays in DESIGN section 2 order; matrices (3, 3)
-    with ``a_body = accel_matrix @ (a_raw − accel_offset)`` (likewise gyro)."""
-
-    accel_theta: np.ndarray
-    accel_std: np.ndarray
-    accel_cov: np.ndarray
-    gyro_theta: np.ndarray
-    gyro_std: np.ndarray
-    gyro_cov: np.ndarray
-    accel_residual_rms: float
-    gyro_residual_rms: float
-    gravity: float
-    samples: int
-    rate_hz: float
-    intervals: StaticIntervals
-    options: FitOptions
-    poses: list[dict]
-    motions: list[dict]
-    flags: list[dict]
-    noise: dict
-    units: dict
-    timings: dict
-    details: dict = field(default_factory=dict)
-    #: the gyro bias model the fit used (``pooled`` | ``interpolated``) and, with
-    #: ``interpolated``, the per-pose series (:class:`gyro_fit.GyroFit` ``biases``,
-    #: plus ``pose``: the index in ``poses`` of each used interval)
-    gyro_bias_model: str = "pooled"
-    gyro_bias_series: dict | None = None
-    #: the models the fit used: the requested ones, or smaller ones when the poses
-    #: cannot determine a parameter group (``held`` says which and why)
-    accel_model_used: str = ""
-    gyro_model_used: str = ""
-    held: list[dict] = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        self.accel_model_used = self.accel_model_used or self.options.accel_model
-        self.gyro_model_used = self.gyro_model_used or self.options.gyro_model
-
-    @property
-    def accel_matrix(self) -> np.ndarray:
-        return accel_matrix(self.accel_theta)
-
-    @property
-    def accel_offset(self) -> np.ndarray:
-        return -self.accel_theta[6:9].copy()
-
-    @property
-    def gyro_matrix(self) -> np.ndarray:
-        return gyro_matrix(self.gyro_theta)
-
-    @property
-    def gyro_offset(self) -> np.ndarray:
-        return -self.gyro_theta[9:12].copy()
-
-    @property
-    def static_intervals(self) -> int:
-        return len(self.intervals)
-
-    def apply(self, accel: np.ndarray, gyro: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Calibrate raw (n, 3) samples to body-frame m/s² and rad/s."""
-        return (accel - self.accel_offset) @ self.accel_matrix.T, (
-            gyro - self.gyro_offset
-        ) @ self.gyro_matrix.T
-
-    def _gyro_bias_extras(self) -> dict[str, Any]:
-        """With the interpolated bias: the per-pose series and its drift range."""
-        ser = self.gyro_bias_series
-        if ser is None:
-            return {}
-        b = np.asarray(ser["bias"])
-        return {
-            "bias_series": {
-                "pose": [int(p) for p in ser["pose"]],
-                "t": np.asarray(ser["t"]).tolist(),
-                "bias": b.tolist(),
-                "std": np.asarray(ser["std"]).tolist(),
-                "measured": np.asarray(ser["measured"]).tolist(),
-                "used": [bool(x) for x in ser["used"]],
-            },
-            "bias_drift_range": (b.max(axis=0) - b.min(axis=0)).tolist(),
-            "bias_walk": np.asarray(ser["walk"]).tolist(),
-        }
-
-    def to_record(self) -> dict[str, Any]:
-        """DESIGN section 3 record plus extras (docs/contracts.md section 1); JSON-serialisable."""
-        a, g = self.accel_theta, self.gyro_theta
-        sa, sg = self.accel_std, self.gyro_std
-        return {
-            "schema": "station.calibration/1",
-            "model": "tedaldi",
-            "gravity": float(self.gravity),
-            "samples": int(self.samples),
-            "rate_hz": float(self.rate_hz),
-            "static_intervals": len(self.intervals),
-            "accelerometer": {
-                "misalignment": a[0:3].tolist(),
-                "scale": a[3:6].tolist(),
-                "bias": a[6:9].tolist(),
-                "matrix": self.accel_matrix.tolist(),
-                "offset": self.accel_offset.tolist(),
-                "std": {
-                    "misalignment": sa[0:3].tolist(),
-                    "scale": sa[3:6].tolist(),
-                    "bias": sa[6:9].tolist(),
-                },
-                "residual_rms": float(self.accel_residual_rms),
-                "model": self.accel_model_used,
-                "model_requested": self.options.accel_model,
-            },
-            "gyroscope": {
-                "misalignment": g[0:6].tolist(),
-                "scale": g[6:9].tolist(),
-                "bias": g[9:12].tolist(),
-                "matrix": self.gyro_matrix.tolist(),
-                "offset": self.gyro_offset.tolist(),
-                "std": {
-                    "misalignment": sg[0:6].tolist(),
-                    "scale": sg[6:9].tolist(),
-                    "bias": sg[9:12].tolist(),
-                },
-                "residual_rms": float(self.gyro_residual_rms),
-                "model": self.gyro_model_used,
-                "model_requested": self.options.gyro_model,
-                "bias_model": self.gyro_bias_model,
-                "bias_model_requested": self.options.gyro_bias,
-                **self._gyro_bias_extras(),
-            },
-            "model_used": {
-                "accelerometer": self.accel_model_used,
-                "gyroscope": self.gyro_model_used,
-                "requested": {
-                    "accelerometer": self.options.accel_model,
-                    "gyroscope": self.options.gyro_model,
-                },
-                "held": self.held,
-            },
-            "timings_s": {k: float(v) for k, v in self.timings.items()},
-            "quality": {"flags": self.flags, **self.details.get("quality", {})},
-            "detector": self.details.get("detector", {}),
-            "poses": self.poses,
-            "motions": self.motions,
-            "noise": self.noise,
-            "units": self.units,
-        }
-
-
-# ------------------------------------------------------------------- validation
-def _validate(
-    t: Any, accel: Any, gyro: Any, gravity: float, init_s: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict | None]:
-    """Arrays as float64, checked; the clock regularised (:func:`timebase.regularise`,
-    whose report is the fourth value, None when the stamps were used as they are)."""
-    try:
-        t = np.asarray(t, dtype=float)
-        accel = np.asarray(accel, dtype=float)
-        gyro = np.asarray(gyro, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InvalidInputError(f"the recording is not numeric: {exc}") from exc
-    if t.ndim != 1:
-        raise InvalidInputError(f"t must have shape (n,), not {t.shape}")
-    for name, x in (("accel", accel), ("gyro", gyro)):
-        if x.ndim != 2 or x.shape[1] != 3 or x.shape[0] != t.shape[0]:
-            raise InvalidInputError(
-                f"{name} must have shape ({t.shape[0]}, 3) like t, not {x.shape}",
-                hint="accelerometer and gyroscope must have one row per timestamp",
-            )
-    for name, x in (("t", t), ("accel", accel), ("gyro", gyro)):
-        bad = ~np.isfinite(x)
-        if bad.any():
-            rows = np.flatnonzero(bad.reshape(len(t), -1).any(axis=1))
-            raise InvalidInputError(
-                f"{name} has {len(rows)} rows with NaN or inf (first at row {rows[0]})",
-                hint="remove or repair those rows",
-            )
-    if t.shape[0] < 10:
-        raise InvalidInputError(f"the recording has only {t.shape[0]} samples")
-    t, timing = timebase.regularise(t)
-    dt = np.diff(t)
-    if np.any(dt <= 0):
-        i = int(np.flatnonzero(dt <= 0)[0])
-        raise InvalidInputError(
-            f"timestamps do not increase at row {i + 1} ({t[i]:.6f} → {t[i + 1]:.6f} s)",
-            hint="time must be monotonic seconds; re-time a quantised clock from the sample index",
-        )
-    med = float(np.median(dt))
-    if np.any(dt > 10 * med):
-        i = int(np.flatnonzero(dt > 10 * med)[0])
-        raise InvalidInputError(
-            f"a gap of {dt[i]:.3f} s at row {i + 1} (the sample period is {med:.4f} s)",
-            hint="the recording lost data there; record again or split it",
-        )
-    if not (gravity > 0 and math.isfinite(gravity)):
-        raise InvalidInputError(f"gravity must be a positive number of m/s², not {gravity}")
-    if not (init_s > 0 and math.isfinite(init_s)):
-        raise InvalidInputError(f"init_s must be a positive number of seconds, not {init_s}")
-    return t, accel, gyro, timing
 
 
 # -------------------------------------------------------------------- helpers
@@ -408,7 +169,7 @@ def calibrate(
     # rail there (its gyro and noise are still good): the accel fit leaves it out
     accel_exclude = _saturated_intervals(acc_sat, si) if acc_sat.any() else None
 
-    def fit_accel_stage(model: str) -> accel_fit.AccelFit:
+    def fit_accel_stage(model: str, held: list[int] | None = None) -> accel_fit.AccelFit:
         return accel_fit.fit_accel(
             st,
             gravity,
@@ -418,6 +179,7 @@ def calibrate(
             outlier_sigma=opts.outlier_sigma,
             inflation=si.accel_inflation,
             exclude=accel_exclude,
+            held=None if not held else np.asarray(held, int),
         )
 
     held: list[dict] = []
@@ -476,10 +238,25 @@ def calibrate(
     dt = 1.0 / rate
 
     def fit_gyro_stage(
-        bias_model: str, g_model: str = opts.gyro_model, nominal: float | None = None
+        bias_model: str,
+        g_model: str = opts.gyro_model,
+        nominal: float | None = None,
+        held: list[int] | None = None,
     ) -> tuple[gyro_fit.GyroFit, str, float | None]:
         """The gyro fit of one model; ``nominal``: the scale the ``bias`` model holds
-        (default: the unit's, told from a ``scale_bias`` fit first)."""
+        (default: the unit's, told from a ``scale_bias`` fit first), and the held
+        scales' value with ``held`` (indices < 9 kept at 0 / ``nominal``)."""
+        if held:
+            th0 = th_g0.copy()
+            th0[[i for i in held if i < 6]] = 0.0
+            th0[[i for i in held if 6 <= i < 9]] = nominal
+            gf = gyro_fit.fit_gyro(
+                mo, u, sigma_u, th0, bias_std, raw_std, model=g_model,
+                refine_bias=opts.refine_gyro_bias, robust=opts.robust,
+                outlier_sigma=opts.outlier_sigma, du_dtheta_a=du, accel_cov=af.cov,
+                bias_model=bias_model, exclude=g_exclude, held=np.asarray(held, int),
+            )  # fmt: skip
+            return (gf, *units.gyro_units(gf.theta[6:9]))
         if g_model != "bias" or nominal is None:
             fit_model = "scale_bias" if g_model == "bias" else g_model
             gf = gyro_fit.fit_gyro(
@@ -656,432 +433,3 @@ def calibrate(
             },
         },
     )
-
-
-def _saturated_intervals(mask: np.ndarray, si: StaticIntervals) -> np.ndarray:
-    """(K,) bool: the static intervals holding a masked (saturated) sample."""
-    c = np.concatenate([[0], np.cumsum(mask)])
-    return c[si.ends] > c[si.starts]
-
-
-def _saturation_flags(acc_sat: np.ndarray, quirks: dict) -> list[dict]:
-    """Warnings for the saturated samples the fit left out (quirks from calibrate)."""
-    out = []
-    if acc_sat.any():
-        out.append(
-            quality.flag(
-                "accel_saturated_excluded",
-                "warning",
-                f"{int(acc_sat.sum())} accelerometer samples were at the end of the sensor's range: "
-                "no still pose holds them (a pose with a clipped axis has the wrong norm)",
-            )
-        )
-    n_mot = quirks.get("gyro_saturated_motions", 0)
-    if n_mot:
-        out.append(
-            quality.flag(
-                "gyro_saturated_excluded",
-                "warning",
-                f"the gyroscope saturated during {n_mot} motion(s) between poses: they were left "
-                "out of the gyro fit; turn more slowly or select a larger gyro range",
-            )
-        )
-    return out
-
-
-# -------------------------------------------------------------- observability
-def _gravity_dirs(af: accel_fit.AccelFit, st: accel_fit.IntervalStats) -> np.ndarray:
-    """Unit gravity direction (K, 3) of the poses the accel fit used, body frame."""
-    r = (st.mean[~af.outlier] + af.theta[6:9]) @ accel_matrix(af.theta).T
-    return r / np.linalg.norm(r, axis=1, keepdims=True)
-
-
-def _fit_accel_observable(
-    fit: Callable[[str], accel_fit.AccelFit],
-    model: str,
-    st: accel_fit.IntervalStats,
-    gravity: float,
-    held: list[dict],
-    flags: list[dict],
-    min_hold_s: float = 1.5,
-) -> tuple[accel_fit.AccelFit, str]:
-    """Fit the largest accelerometer model the poses determine (quality module,
-    "observability"): the requested one; with misalignment held at 0 when the
-    poses do not determine it (a warning flag and a ``held`` entry say so); a
-    :class:`quality.PoseCoverageError` when not even the per-axis scales and biases
-    are determined, naming the axis directions no pose had near vertical."""
-    af = fit(model)
-    nat = quality.accel_natural_std(af.theta, af.std, gravity)
-    weak = quality.undetermined(nat, af.free, 3, quality.SPREAD_ACCEL_BIAS_G)
-    if weak and model == "full":
-        u = _gravity_dirs(af, st)
-        mis = weak.get("misalignment", [])
-        reduced = fit("scale_bias")
-        weak2 = quality.undetermined(
-            quality.accel_natural_std(reduced.theta, reduced.std, gravity),
-            reduced.free, 3, quality.SPREAD_ACCEL_BIAS_G,
-        )  # fmt: skip
-        if not weak2:
-            names = [quality.ACCEL_MISALIGNMENT_NAMES[i] for i in (mis or [0, 1, 2])]
-            stds = ", ".join(
-                f"{n} {quality.fmt_std(nat[i], 'misalignment')}"
-                for n, i in zip(names, mis or [0, 1, 2], strict=True)
-            )
-            if quality.near_faces(u):
-                why = "every pose is near one of the six faces (an axis vertical), which cannot show misalignment"
-            else:
-                pairs = sorted({quality.ACCEL_MISALIGNMENT_AXES[n] for n in names})
-                why = f"no pose tilts {' or '.join(pairs)} together"
-            need = "; ".join(
-                f"{n}: a pose with {quality.ACCEL_MISALIGNMENT_AXES[n]} both ~45° from vertical"
-                for n in names
-            )
-            held.append(
-                {
-                    "sensor": "accelerometer",
-                    "group": "misalignment",
-                    "parameters": list(quality.ACCEL_MISALIGNMENT_NAMES),
-                    "value": 0.0,
-                    "std_if_fitted": {
-                        n: float(nat[i]) for n, i in zip(names, mis or [0, 1, 2], strict=True)
-                    },
-                    # what the requested model's fit gave (rad): for comparison only
-                    "fitted": dict(
-                        zip(quality.ACCEL_MISALIGNMENT_NAMES, af.theta[0:3].tolist(), strict=True)
-                    ),
-                    "limit": quality.SPREAD_MISALIGNMENT,
-                    "why": why,
-                }
-            )
-            flags.append(
-                quality.flag(
-                    "accel_model_reduced",
-                    "warning",
-                    f"the poses do not determine the accelerometer misalignment (1σ {stds}; "
-                    f"a sensor's is typically within ±{math.degrees(quality.SPREAD_MISALIGNMENT):.2g}°): "
-                    f"{why}. Fitted scale and bias "
-                    "only, misalignment held at 0 (model scale_bias). To determine it, add "
-                    f"poses tilted between the axes ({need})",
-                )
-            )
-            return reduced, "scale_bias"
-        if not (weak.get("scale") or weak.get("bias")):
-            # only the smaller model shows them: report its numbers (the directions
-            # stay the requested model's: a degenerate smaller fit can distort them)
-            weak = weak2
-            nat = quality.accel_natural_std(reduced.theta, reduced.std, gravity)
-    if weak.get("scale") or weak.get("bias"):
-        u = _gravity_dirs(af, st)  # the requested model's fit
-        idx = weak.get("scale", []) + weak.get("bias", [])
-        axes = sorted({i % 3 for i in idx})
-        missing = quality.missing_axes(u, axes)
-        cover = quality.pose_axis_coverage(u)
-        params = ", ".join(
-            f"{quality.ACCEL_NAMES[i]} ({quality.fmt_std(nat[i], 'scale' if i < 6 else 'bias')})"
-            for i in idx
-        )
-        if missing:
-            # u is the still accelerometer's reading: it points up, so +x along u is "x up"
-            where = "; ".join(
-                f"no still pose had {m[1]} pointing {'up' if m[0] == '+' else 'down'} "
-                f"(the closest was {cover['xyz'.index(m[1]), '+-'.index(m[0])]:.0f}° from it)"
-                for m in missing
-            )
-            hint = (
-                "hold the device still with "
-                + " and with ".join(
-                    f"its {m[1]} axis pointing {'up' if m[0] == '+' else 'down'}" for m in missing
-                )
-                + " (a few seconds each) besides the poses recorded, and calibrate again; "
-                f"if the recording has such poses, they were not found still: hold each at "
-                f"least {min_hold_s:g} s without touching the device"
-            )
-        else:
-            where = "the poses do not spread over enough directions"
-            hint = (
-                "add poses spread over the sphere (each axis pointing up and down) and "
-                "calibrate again"
-            )
-        raise quality.PoseCoverageError(
-            f"the poses cannot determine the accelerometer's {params}: {where}",
-            hint=hint,
-            missing=missing,
-            parameters=[quality.ACCEL_NAMES[i] for i in idx],
-        )
-    return af, model
-
-
-def _fit_gyro_observable(
-    fit: Callable[..., tuple[gyro_fit.GyroFit, str, float | None]],
-    gf: gyro_fit.GyroFit,
-    g_unit: str,
-    g_nominal: float | None,
-    model: str,
-    held: list[dict],
-    flags: list[dict],
-    full_failed: bool = False,
-) -> tuple[gyro_fit.GyroFit, str, float | None, str, bool]:
-    """The largest gyroscope model the motions determine: the requested one, then
-    misalignment held at 0 (``scale_bias``), then scale held at the unit's nominal
-    (``bias``, only when the unit is known); an error flag when even that is not
-    possible. Returns (fit, unit, nominal, model used, refitted?)."""
-    names6 = list(quality.GYRO_MISALIGNMENT_NAMES)
-    used, refit = model, False
-    theta_first = gf.theta.copy()  # the requested model's fit, for the held entries
-
-    def weak_of(g: gyro_fit.GyroFit) -> tuple[dict[str, list[int]], np.ndarray]:
-        nat = quality.gyro_natural_std(g.theta, g.std)
-        free = g.free[g.free < 9] if len(g.free) else g.free
-        return quality.undetermined(nat, free, 6, None), nat
-
-    weak, nat = weak_of(gf)
-    if full_failed:
-        # the full fit did not converge: already the smaller model (gf is scale_bias)
-        refit = True
-        held.append(
-            {
-                "sensor": "gyroscope",
-                "group": "misalignment",
-                "parameters": names6,
-                "value": 0.0,
-                "std_if_fitted": {},
-                "limit": quality.SPREAD_MISALIGNMENT,
-                "why": "the full gyroscope fit did not converge on these motions",
-            }
-        )
-        flags.append(
-            quality.flag(
-                "gyro_model_reduced",
-                "warning",
-                "the full gyroscope model did not converge on these motions: fitted scale and "
-                "bias only, misalignment held at 0 (model scale_bias). To determine it, turn "
-                "the device about each of its three axes between poses, by 90° or more",
-            )
-        )
-    smaller: tuple | None = None
-    if weak.get("misalignment") and used == "full":
-        mis = weak["misalignment"]
-        stds = ", ".join(f"{names6[i]} {quality.fmt_std(nat[i], 'misalignment')}" for i in mis)
-        try:
-            smaller = fit(gf.bias_model, "scale_bias")
-        except FitFailedError:
-            smaller = None  # the smaller model diverges too: try holding the scale below
-        if smaller is None:
-            weak.setdefault("scale", [i for i in range(6, 9) if nat[i] > quality.SPREAD_SCALE])
-            if not weak["scale"]:
-                weak["scale"] = [6 + int(np.argmax(nat[6:9]))]
-        else:
-            gf, g_unit, g_nominal = smaller
-    if weak.get("misalignment") and used == "full" and smaller is not None:
-        used, refit = "scale_bias", True
-        held.append(
-            {
-                "sensor": "gyroscope",
-                "group": "misalignment",
-                "parameters": names6,
-                "value": 0.0,
-                "std_if_fitted": {names6[i]: float(nat[i]) for i in mis},
-                "fitted": dict(zip(names6, theta_first[0:6].tolist(), strict=True)),
-                "limit": quality.SPREAD_MISALIGNMENT,
-                "why": "the motions between the poses do not turn the device enough about each axis",
-            }
-        )
-        flags.append(
-            quality.flag(
-                "gyro_model_reduced",
-                "warning",
-                f"the motions do not determine the gyroscope misalignment (1σ {stds}; a "
-                f"sensor's is typically within ±{math.degrees(quality.SPREAD_MISALIGNMENT):.2g}°): "
-                "fitted scale and bias only, misalignment held at 0 (model "
-                "scale_bias). To determine it, turn the device about each of its three axes "
-                "between poses, by 90° or more, and add poses",
-            )
-        )
-        weak, nat = weak_of(gf)
-    if weak.get("scale") and used != "bias":
-        sc = weak["scale"]
-        stds = ", ".join(f"s_{'xyz'[i - 6]} {quality.fmt_std(nat[i], 'scale')}" for i in sc)
-        about = ", ".join("xyz"[i - 6] for i in sc)
-        seen = [i for i in range(6, 9) if i not in sc]
-        if seen:  # the unit from the scales the motions did determine
-            g_unit, g_nominal = units.gyro_units(gf.theta[seen])
-        if g_nominal is not None:
-            gf, g_unit, g_nominal = fit(gf.bias_model, "bias", g_nominal)
-            if used == "full":  # the bias model holds the misalignment too
-                held.append(
-                    {
-                        "sensor": "gyroscope",
-                        "group": "misalignment",
-                        "parameters": names6,
-                        "value": 0.0,
-                        "std_if_fitted": {names6[i]: float(nat[i]) for i in range(6)},
-                        "limit": quality.SPREAD_MISALIGNMENT,
-                        "why": "held with the scale (model bias)",
-                    }
-                )
-            used, refit = "bias", True
-            held.append(
-                {
-                    "sensor": "gyroscope",
-                    "group": "scale",
-                    "parameters": ["s_x", "s_y", "s_z"],
-                    "value": float(g_nominal),
-                    "std_if_fitted": {f"s_{'xyz'[i - 6]}": float(nat[i]) for i in sc},
-                    "limit": quality.SPREAD_SCALE,
-                    "why": f"the motions do not turn the device enough about {about}",
-                }
-            )
-            flags.append(
-                quality.flag(
-                    "gyro_model_reduced",
-                    "warning",
-                    f"the motions do not determine the gyroscope scale (1σ {stds}): the gyro is "
-                    f"left at its nominal scale for {g_unit} without misalignment, bias fitted "
-                    f"(model bias). To calibrate its scale, turn the device about {about} between poses",
-                )
-            )
-        else:
-            flags.append(
-                quality.flag(
-                    "gyro_unobservable",
-                    "error",
-                    f"the motions cannot determine the gyroscope scale ({stds}; 1σ) and the raw "
-                    f"unit ({g_unit}) has no nominal scale to hold it at: turn the device about "
-                    f"{about} (by 90° or more) between poses and record again",
-                )
-            )
-    return gf, g_unit, g_nominal, used, refit
-
-
-def _gyro_drift(
-    gyro: np.ndarray, si: StaticIntervals, th_g: np.ndarray, gyro_noise: dict, rate: float
-) -> tuple[float, float]:
-    """Largest still-pose rate (rad/s) and the reduced χ² of all of them (the
-    ``gyro_bias_drift`` flag's statistic, :func:`quality.bias_drift`) at gyro parameters th_g."""
-    rates, lens = quality.gyro_still_rates(gyro, si.starts, si.ends, th_g)
-    allan = gyro_noise["allan"]
-    return quality.bias_drift(
-        rates[1:], lens[1:] / rate, np.asarray(allan["tau_s"]), np.asarray(allan["adev"])
-    )  # the initial still period itself is the reference
-
-
-def _quality_flags(
-    af: accel_fit.AccelFit,
-    gf: gyro_fit.GyroFit,
-    si: StaticIntervals,
-    st: accel_fit.IntervalStats,
-    th_a: np.ndarray,
-    th_g: np.ndarray,
-    a_unit: str,
-    a_nominal: float | None,
-    g_unit: str,
-    g_nominal: float | None,
-    gravity: float,
-    accel: np.ndarray,
-    gyro: np.ndarray,
-    opts: FitOptions,
-    details: dict,
-    noise_block: dict,
-    rate: float,
-) -> list[dict]:
-    out: list[dict] = []
-    drift, drift_chi2 = _gyro_drift(gyro, si, th_g, noise_block["gyroscope"], rate)
-    details["gyro_still_rate_max"] = drift
-    details["gyro_bias_drift_chi2"] = drift_chi2
-    if drift_chi2 > DRIFT_CHI2_FLAG:
-        if gf.bias_model == "interpolated":
-            effect = (
-                "the bias was interpolated between the poses, so the drift does not leak into "
-                "misalignment and scale; the bias reported is the initial still period's"
-            )
-        else:
-            effect = (
-                "the gyroscope fit is less accurate (the interpolated gyro bias model avoids this)"
-            )
-        out.append(
-            quality.flag(
-                "gyro_bias_drift",
-                "warning",
-                f"the gyro bias changed during the recording (still poses read up to "
-                f"{np.degrees(drift):.3f} °/s, {math.sqrt(drift_chi2):.0f}× the noise): {effect}; "
-                "let the device warm up before calibrating",
-            )
-        )
-    k_used = int((~af.outlier).sum())
-    if k_used < quality.RECOMMENDED_POSES:
-        out.append(
-            quality.flag(
-                "few_poses",
-                "warning",
-                f"only {k_used} still poses were usable (the initial still period included): the "
-                "fit is less certain and its std says by how much; "
-                f"{quality.RECOMMENDED_POSES} or more spread over the sphere give a reliable "
-                f"calibration — add {quality.RECOMMENDED_POSES - k_used} more",
-            )
-        )
-    for name, x in (("accelerometer", accel), ("gyroscope", gyro)):
-        for ax, end, count in quality.saturated_axes(x):
-            out.append(
-                quality.flag(
-                    f"{name[:5]}_saturated",
-                    "warning",
-                    f"the {name} {'xyz'[ax]} axis is stuck at its {end}imum ({count} samples): the sensor "
-                    "saturated; move more gently or select a larger range",
-                )
-            )
-    if af.outlier.any():
-        out.append(
-            quality.flag(
-                "accel_outlier_poses",
-                "warning",
-                f"{int(af.outlier.sum())} still pose(s) did not fit the others (bumped or drifting) and were "
-                "left out: " + ", ".join(str(i) for i in np.flatnonzero(af.outlier)),
-            )
-        )
-    if gf.outlier.any():
-        out.append(
-            quality.flag(
-                "gyro_outlier_motions",
-                "warning",
-                f"{int(gf.outlier.sum())} motion(s) between poses did not fit the others and were left out: "
-                + ", ".join(
-                    f"{gf.motions.src[j]}→{gf.motions.dst[j]}" for j in np.flatnonzero(gf.outlier)
-                ),
-            )
-        )
-    if not 9.7 < gravity < 9.9:
-        out.append(
-            quality.flag(
-                "unusual_gravity",
-                "warning",
-                f"gravity {gravity:g} m/s² is not an Earth surface value (9.78–9.83): scales come out in "
-                "the wrong unit; give the local g in m/s²",
-            )
-        )
-    s_mean = float(np.mean(th_a[3:6]))
-    if a_nominal is not None and abs(s_mean / a_nominal - 1) > 0.05:
-        out.append(
-            quality.flag(
-                "accel_units",
-                "warning",
-                f"the data look like {a_unit} but the fit needs a scale {s_mean / a_nominal:.3f}× the "
-                f"nominal: the gravity value ({gravity:g}) or the unit may be wrong",
-            )
-        )
-    out.append(
-        quality.flag(
-            "units",
-            "info",
-            f"raw units detected: accelerometer {a_unit}, gyroscope {g_unit}",
-        )
-    )
-    if g_nominal is not None and abs(float(np.mean(th_g[6:9])) / g_nominal - 1) > 0.05:
-        out.append(
-            quality.flag(
-                "gyro_units",
-                "warning",
-                f"the gyro data look like {g_unit} but the fit needs a scale "
-                f"{float(np.mean(th_g[6:9])) / g_nominal:.3f}× the nominal",
-            )
-        )
-    return out
