@@ -49,6 +49,13 @@ instance. Which message carries which instance (from the firmwares' source):
 * Temperatures: RAW_IMU/SCALED_IMU* temperature (c°C; 0 = not sent, MAVLink 2
   extension) goes into ``SampleBatch.temp`` (NaN where 0); HIGHRES_IMU's is
   the barometer's on both firmwares and is not used.
+* Thermal compensation (ArduPilot INS_TCALn_ENABLE=1, PX4 TC_A_ENABLE/TC_G_ENABLE=1):
+  the streamed samples are thermally corrected; the driver adds the thermal offset
+  back at the streamed temperature (drivers/mavlink/thermal.py, which cites the
+  firmware), so ``SampleBatch.accel``/``gyro`` stay uncorrected. ArduPilot IMUs with
+  it on stream SCALED_IMU* instead of HIGHRES_IMU (whose temperature is not the IMU's;
+  ``msg=highres`` then streams thermally corrected samples). A thermal parameter
+  written through the driver takes effect for the samples after its echo.
 
 IDs: ArduPilot instance n has INS_ACC{,2,3}_ID / INS_GYR{,2,3}_ID (an IMU exists
 where its id is non-zero; the params read after boot hold the *detected*
@@ -107,6 +114,7 @@ from drivers.errors import (
     WriteRefused,
 )
 from drivers.mavlink import params as P
+from drivers.mavlink import thermal as TH
 from drivers.mavlink.convention import ArdupilotConvention, Px4Convention, find_px4_slot
 from drivers.mavlink.link import Link
 from drivers.mavlink.stream import (
@@ -285,6 +293,8 @@ class MavlinkDriver(Driver):
 
         self._convs: dict[int, CalibrationConvention] = {}
         self._corrections: dict[int, Correction] = {}
+        #: per streamed IMU: the thermal compensation the vehicle applies (none: absent)
+        self._thermal: dict[int, TH.ThermalUncorrection] = {}
         self._imus: list[ImuInfo] = []
         self._rotation: np.ndarray | None = None  # stored → vehicle
         self._rotation_inv: np.ndarray | None = None
@@ -517,12 +527,14 @@ class MavlinkDriver(Driver):
         self._imus = imus
         self.imu = imus[0].instance if imus else 0
         self._convs = {i.instance: convs[i.instance] for i in imus}
+        self._load_correction()
         self._candidates = {i.instance: self._candidate_types(i.instance) for i in imus}
         for info in imus:
             info.source = " or ".join(self._candidates[info.instance]) + (
                 f"; {info.source}" if info.source else ""
             )
-        self._load_correction()
+            if info.instance in self._thermal:
+                info.source += "; thermal compensation un-applied"
 
     def _ardupilot_imus(self) -> tuple[list[ImuInfo], dict[int, CalibrationConvention]]:
         names = []
@@ -622,6 +634,10 @@ class MavlinkDriver(Driver):
         if self.msg_pref == "raw":
             return [RAW]
         if self.profile == "ardupilot":
+            if instance in self._thermal:
+                # HIGHRES_IMU carries the barometer's temperature, not the one the thermal
+                # correction used (drivers/mavlink/thermal.py): un-apply from SCALED_IMU
+                return [scaled, RAW] if instance == 0 else [scaled]
             return [HIGHRES, scaled, RAW] if instance == 0 else [scaled]
         return [scaled]
 
@@ -640,6 +656,7 @@ class MavlinkDriver(Driver):
         for conv in self._convs.values():
             names += conv.read_names()  # type: ignore[attr-defined]
         names += self._rotation_names()
+        names += self._thermal_flag_names()
         values = self._read_many(names)
         extra = [n for n in self._rotation_names(values) if n not in values]
         if extra:
@@ -679,6 +696,49 @@ class MavlinkDriver(Driver):
                 acc_id = values.get(conv.acc_id)
                 conv.acc_id_value = None if acc_id is None else float(acc_id)
         self._corrections = corrections
+        self._load_thermal(values)
+
+    def _thermal_flag_names(self) -> list[str]:
+        if self.profile == "ardupilot":
+            return [TH.ardupilot_enable_name(i) for i in self._convs]
+        return ["TC_A_ENABLE", "TC_G_ENABLE"]
+
+    def _load_thermal(self, flags: dict[str, float | None], cached: bool = False) -> None:
+        """The thermal compensation each streamed IMU gets now (drivers/mavlink/thermal.py):
+        its coefficients are read only where it is on. ``cached``: take the values the
+        driver already holds (after a write) and read only the others."""
+
+        def read(names: list[str]) -> dict[str, float | None]:
+            if not cached:
+                return self._read_many(names)
+            with self._param_lock:
+                have = {n: self._params[n].value for n in names if n in self._params}
+            rest = [n for n in names if n not in have]
+            return {**have, **(self._read_many(rest) if rest else {})}
+
+        found: dict[int, TH.ThermalUncorrection | None] = {}
+        if self.profile == "ardupilot":
+            on = [i for i in self._convs if int(flags.get(TH.ardupilot_enable_name(i)) or 0) == 1]
+            values = read([n for i in on for n in TH.ardupilot_read_names(i)])
+            found = {i: TH.ardupilot_uncorrection(i, values) for i in on}
+        elif any(int(flags.get(n) or 0) == 1 for n in ("TC_A_ENABLE", "TC_G_ENABLE")):
+            values = {**flags, **read(TH.px4_id_names())}
+            for i, conv in self._convs.items():
+                acc_id, gyr_id = getattr(conv, "accel_id", None), getattr(conv, "gyro_id", None)
+                names = []
+                for kind, dev in (("A", acc_id), ("G", gyr_id)):
+                    slot = TH.px4_slot_of(values, kind, dev)
+                    if slot is not None:
+                        names += TH.px4_slot_names(kind, slot)
+                values.update(read(names))
+                found[i] = TH.px4_uncorrection(acc_id, gyr_id, values)
+        # a new object per load: PX4's held temperature restarts, as the firmware's does
+        # after a parameter change (TemperatureCompensation.cpp reset_temperature)
+        self._thermal = {i: u for i, u in found.items() if u is not None and u.active}
+
+    @staticmethod
+    def _is_thermal_param(name: str) -> bool:
+        return name.startswith(("INS_TCAL", "TC_A", "TC_G")) or name.endswith("_CALTEMP")
 
     @staticmethod
     def _applied_correction(
@@ -990,6 +1050,14 @@ class MavlinkDriver(Driver):
             accel, gyro = correction.unapply(accel, gyro)
         # HIGHRES_IMU's temperature is the barometer's (module docstring): not the IMU's
         temp = None if source == HIGHRES else arrays.temp
+        thermal = self._thermal.get(inst)
+        if thermal is not None and not self._corrected_output:
+            # the firmware subtracted the thermal offset right before the CAL offset:
+            # add it back at the streamed temperature (drivers/mavlink/thermal.py)
+            unit, _ = tick_units(source)
+            offsets = thermal.offsets(arrays.ticks * unit, temp)
+            if offsets is not None:
+                accel, gyro = accel + offsets[0], gyro + offsets[1]
         cuts = [0, *(i for i in events.epoch_starts if i > 0), len(t)]
         for a, b in itertools.pairwise(cuts):
             if b > a:
@@ -1302,6 +1370,12 @@ class MavlinkDriver(Driver):
             self._refresh_correction_from_cache()
         elif name in ROTATION_PARAMS or name.startswith("CUST_ROT"):
             self._load_correction()  # the board rotation the vehicle applies changed
+        elif self._is_thermal_param(name):
+            # the vehicle applies its new thermal compensation from now on
+            names = self._thermal_flag_names()
+            with self._param_lock:
+                flags = {n: (self._params[n].value if n in self._params else None) for n in names}
+            self._load_thermal(flags, cached=True)
         if P.same_value(got, expected, ptype):
             return got
         if P.same_value(got, old, ptype):

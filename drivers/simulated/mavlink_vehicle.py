@@ -22,7 +22,11 @@ behaviour on top:
   gyro ``w = w_raw − offset``, then rotated by the board rotation (ArduPilot
   AHRS_ORIENTATION incl. custom CUST_ROTn_* / old AHRS_CUSTOM_*, PX4
   SENS_BOARD_ROT with SENS_BOARD_X/Y/Z_OFF; tables in drivers/board_rotation.py);
-  optionally low-pass filtered (``lowpass_hz``).
+  optionally low-pass filtered (``lowpass_hz``). Before all of it, with the thermal
+  compensation on (ArduPilot INS_TCALn_*, PX4 TC_A*/TC_G*), the firmware's thermal
+  offsets at the IMU's temperature (drivers/simulated/vehicle_thermal.py); the
+  temperature follows ``thermal`` (a ramp or self-heating, drivers/simulated/thermal.py,
+  with the sensor's own thermal drift) or stays constant.
 * A parameter table: PARAM_REQUEST_READ / _LIST / PARAM_SET with echo;
   ArduPilot encodes ints as C-cast floats, PX4 bytewise. **No range check** on
   PARAM_SET (neither firmware checks one); every set value is also saved.
@@ -79,8 +83,10 @@ from pymavlink.dialects.v20 import all as mav
 from scipy.signal import lfilter, lfilter_zi
 
 from drivers.board_rotation import ardupilot_rotation_from_params, px4_rotation_from_params
+from drivers.simulated import vehicle_thermal as VT
 from drivers.simulated.device import OperatorConfig, SimulatedDevice
 from drivers.simulated.physics import ImuIntrinsics, NoiseModel, SimulatedImu
+from drivers.simulated.thermal import ThermalModel
 
 REAL32, INT8, INT16, INT32 = (
     mav.MAV_PARAM_TYPE_REAL32,
@@ -127,6 +133,9 @@ class VehicleConfig:
     px4_ekf_accel_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)  # subtracted in HIGHRES_IMU
     record_raw: bool = False  # keep every raw sample sent (tests compare against it)
     lowpass_hz: float | None = None  # ArduPilot-like low-pass of the streamed output (off)
+    #: the IMUs' temperature: ``sim:`` thermal options (``{"thermal": "ramp", "thermal_from":
+    #: "20", ...}``, drivers/simulated/thermal.py; each IMU its own truth); None: constant
+    thermal: dict[str, str] | None = None
     sysid: int = 1
     compid: int = 1
     noise: NoiseModel | None = None
@@ -214,6 +223,14 @@ class MavlinkVehicle:
                     seed=int(self.rng.integers(2**31)),
                 )
             )
+        #: per IMU: temperature profile and thermal truth of the raw sensor (cfg.thermal)
+        self.thermal_models: list[ThermalModel] = []
+        if cfg.thermal:
+            for i in range(cfg.imus):
+                model = ThermalModel.from_options(cfg.thermal, cfg.seed * 8 + i)
+                assert model is not None
+                self.thermal_models.append(model)
+        self._px4_hold = [VT.Px4Hold() for _ in range(cfg.imus)]
         self.params: dict[str, list[Any]] = {}  # name → [value, type] (RAM)
         #: the sensors' device ids as detected at boot (a replaced sensor gets a new one)
         self.detected_acc: list[int] = []
@@ -247,7 +264,7 @@ class MavlinkVehicle:
         self._server: socket.socket | None = None
         self._client: socket.socket | None = None
         self._unplug_now = threading.Event()
-        self.raw_log: list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = [
+        self.raw_log: list[list[tuple[np.ndarray, ...]]] = [  # usec, accel, gyro, temp
             [] for _ in range(cfg.imus)
         ]
         self.clients = 0
@@ -355,6 +372,8 @@ class MavlinkVehicle:
                 "COM_ARM_IMU_ACC": (0.7, REAL32),
             }
         self.slot_of = slot_of
+        # thermal compensation (off; drivers/simulated/vehicle_thermal.py)
+        extras.update(VT.thermal_param_table(cfg.flavour, INT8, INT32, REAL32))
         for name, (value, ptype) in extras.items():
             p[name] = [_f32(value) if ptype == REAL32 else float(value), ptype]
         # a realistic table is long: fillers so PARAM_REQUEST_LIST has work to do
@@ -413,18 +432,55 @@ class MavlinkVehicle:
             return ardupilot_rotation_from_params(values)
         return px4_rotation_from_params(values)
 
-    def correct(self, i: int, acc: np.ndarray, gyro: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def correct(
+        self,
+        i: int,
+        acc: np.ndarray,
+        gyro: np.ndarray,
+        temp: np.ndarray | None = None,
+        ms: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The firmware's correction of raw (n, 3) samples of IMU ``i`` (before the board
-        rotation: the calibration is stored in the sensor frame)."""
+        rotation: the calibration is stored in the sensor frame). With ``temp`` (n,) °C its
+        thermal compensation comes first (PX4: held as the firmware holds it when the
+        boot-clock ``ms`` (n,) of the streamed samples is given)."""
+        if temp is not None:
+            acc, gyro = self._thermal_correct(i, acc, gyro, np.asarray(temp, float), ms)
         off, scale, goff = self.current_calibration(i)
         if self.config.flavour == "ardupilot":
             return scale * (acc - off), gyro - goff  # a = S ⊙ (a_raw − INS_ACCOFFS)
         return (acc - off) * scale, gyro - goff  # a = (a_raw − CAL_ACCn_OFF) ⊙ SCALE
 
-    def output(self, i: int, acc: np.ndarray, gyro: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """What the firmware streams for raw samples of IMU ``i``: corrected, then rotated
-        into the vehicle frame (v = R @ corrected)."""
-        a, g = self.correct(i, acc, gyro)
+    def _thermal_correct(
+        self, i: int, acc: np.ndarray, gyro: np.ndarray, temp: np.ndarray, ms: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        p = self.params
+        if self.config.flavour == "ardupilot":
+            on = p[f"INS_TCAL{i + 1}_ENABLE"][0] == 1
+        else:
+            on = p["TC_A_ENABLE"][0] == 1 or p["TC_G_ENABLE"][0] == 1
+        if not on:  # the common case, every tick: no copy of the table
+            return acc, gyro
+        with self._lock:
+            params = {k: v[0] for k, v in p.items() if k.startswith(("INS_", "TC_"))}
+        if self.config.flavour == "ardupilot":
+            oa, og = VT.ardupilot_offsets(params, i, temp)
+        else:
+            held = temp if ms is None else self._px4_hold[i].temperatures(ms, temp)
+            oa, og = VT.px4_offsets(params, self.detected_acc[i], self.detected_gyro[i], held)
+        return acc - oa, gyro - og
+
+    def output(
+        self,
+        i: int,
+        acc: np.ndarray,
+        gyro: np.ndarray,
+        temp: np.ndarray | None = None,
+        ms: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """What the firmware streams for raw samples of IMU ``i``: corrected (thermally
+        too, given ``temp``), then rotated into the vehicle frame (v = R @ corrected)."""
+        a, g = self.correct(i, acc, gyro, temp, ms)
         r = self.board_rotation()
         if np.array_equal(r, np.eye(3)):
             return a, g
@@ -464,6 +520,8 @@ class MavlinkVehicle:
             self._boot_t = self.device.imu.index / cfg.rate_hz
             self._last_k.clear()
             self._lp_state.clear()
+            for hold in self._px4_hold:
+                hold.reset()  # PX4 publishes its thermal offsets at the first poll after boot
             for i in sorted(self._replaced):
                 self.detected_acc[i] += REPLACED_ID_STEP
                 self.detected_gyro[i] += REPLACED_ID_STEP
@@ -618,6 +676,12 @@ class MavlinkVehicle:
         self._down_until = None
         self._boot()
         return False
+
+    def raw_temperatures(self, i: int = 0) -> np.ndarray:
+        """The temperature (°C) of each raw sample of :meth:`raw_samples` (needs ``record_raw``)."""
+        with self._lock:
+            log = list(self.raw_log[i])
+        return np.concatenate([x[3] for x in log]) if log else np.empty(0)
 
     def raw_samples(self, i: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Raw samples of IMU ``i`` sent so far (needs ``record_raw``): time_usec (n,)
@@ -845,17 +909,30 @@ class MavlinkVehicle:
         if n == 0:
             return []
         samples = [s0] + [imu.sample(n) for imu in self._extra_imus]
+        for i, model in enumerate(self.thermal_models):
+            s = samples[i]  # the sensor's reading drifts with its temperature (cfg.thermal)
+            s["accel"], s["gyro"], s["temp"] = model.apply(
+                s0["t"], s["accel"], s["gyro"], -self.intrinsics[i].acc_bias
+            )
         with self._lock:
             t_dev = s0["t"] - self._boot_t
             usec = np.rint(t_dev * 1e6).astype(np.int64)
             if self.config.record_raw:
                 for i, s in enumerate(samples):
-                    self.raw_log[i].append((usec, s["accel"], s["gyro"]))
+                    self.raw_log[i].append((usec, s["accel"], s["gyro"], s["temp"]))
+        ms = np.floor(t_dev * 1e3 + 1e-6).astype(np.int64) & 0xFFFFFFFF
+        px4_tc = self.config.flavour == "px4" and (
+            self.params["TC_A_ENABLE"][0] == 1 or self.params["TC_G_ENABLE"][0] == 1
+        )
+        if not client and not px4_tc:
+            return []
+        # the firmware corrects every sample, streamed or not (PX4's hold runs regardless)
+        streamed = [
+            self.output(i, s["accel"], s["gyro"], s["temp"], ms) for i, s in enumerate(samples)
+        ]
         if not client:
             return []
         out: list[bytes] = []
-        ms = np.floor(t_dev * 1e3 + 1e-6).astype(np.int64) & 0xFFFFFFFF
-        streamed = [self.output(i, s["accel"], s["gyro"]) for i, s in enumerate(samples)]
         if self.config.lowpass_hz:
             streamed = [self._lowpass(i, a, g) for i, (a, g) in enumerate(streamed)]
         temps = [s["temp"] for s in samples]
@@ -1007,6 +1084,9 @@ class MavlinkVehicle:
         with self._lock:
             self.params[name][0] = new
             self.saved[name] = new  # both firmwares store a parameter when it is set
+        if name.startswith("TC_"):
+            for hold in self._px4_hold:
+                hold.reset()  # TemperatureCompensation.cpp: parameters_update → reset_temperature
         return [self._param_value(name)]
 
     def _command(self, msg: Any) -> list[bytes]:
