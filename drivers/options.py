@@ -101,6 +101,16 @@ _SIM_DEVICE = {  # the in-process simulated devices' own knobs (sim:, can:...&si
     "speed": _f("device clock / wall clock", 0.0, 10_000.0),
 }
 
+_THERMAL = {  # temperature of the simulated devices (drivers/simulated/thermal.py)
+    "thermal": _c("temperature profile", "ramp", "selfheat"),
+    "thermal_from": _f("ramp start, °C", -100.0, 200.0, gt=False),
+    "thermal_to": _f("ramp end, °C", -100.0, 200.0, gt=False),
+    "thermal_rate": _f("ramp rate, °C/min", 0.0, 100.0),
+    "thermal_tau": _f("self-heating time constant, s", 0.0, 1e6),
+    "thermal_soak": _f("soak before the ramp, s", 0.0, 1e6, gt=False),
+    "thermal_drift": _f("drift multiplier", 0.0, 1000.0, gt=False),
+}
+
 #: scheme → option name → Opt
 OPTIONS: dict[str, dict[str, Opt]] = {
     "sim": {
@@ -133,13 +143,7 @@ OPTIONS: dict[str, dict[str, Opt]] = {
         "follow": _c("fixture follows", "prompt", "command"),
         "fixture_seed": _i("fixture motion seed", 0, ex="0"),
         # temperature (drivers/simulated/thermal.py)
-        "thermal": _c("temperature profile", "ramp", "selfheat"),
-        "thermal_from": _f("ramp start, °C", -100.0, 200.0, gt=False),
-        "thermal_to": _f("ramp end, °C", -100.0, 200.0, gt=False),
-        "thermal_rate": _f("ramp rate, °C/min", 0.0, 100.0),
-        "thermal_tau": _f("self-heating time constant, s", 0.0, 1e6),
-        "thermal_soak": _f("soak before the ramp, s", 0.0, 1e6, gt=False),
-        "thermal_drift": _f("drift multiplier", 0.0, 1000.0, gt=False),
+        **_THERMAL,
         # a label the session tests give their test doubles (ignored by the sim driver)
         "fake": Opt("str", "test double label"),
     },
@@ -173,6 +177,9 @@ OPTIONS: dict[str, dict[str, Opt]] = {
         "dbc": Opt("str", "DBC file"),
         "map": Opt("str", "signal mapping TOML"),
         "status_hz": _f("simulated node's NodeStatus rate, Hz", 0.0, 1000.0),
+        # the simulated node's temperature (simulate=1; drivers/simulated/can_node.py)
+        **_THERMAL,
+        "temp_hz": _f("simulated DroneCAN node's Temperature rate, Hz", 0.0, 1000.0, gt=False),
     },
     "serial": {
         "baud": _i("baud rate", 1, 100_000_000, ex="921600"),

@@ -15,7 +15,9 @@ Options common to both protocols (device-string query):
 ``retries`` (default 3), ``offline`` (s without traffic from the device before
 it counts as unplugged, default 3), ``simulate=1`` (an in-process simulated
 node on a ``virtual`` bus, for trying the station without hardware: started on
-first open with ``seed``, ``rate``, ``speed``, and kept running for the
+first open with ``seed``, ``rate``, ``speed`` — and ``thermal=ramp|selfheat`` with
+the ``thermal_*`` options of ``sim:`` for a temperature that follows a profile,
+``temp_hz`` for the DroneCAN node's Temperature rate — and kept running for the
 process's life so its parameters survive a close and re-open).
 """
 

@@ -7,6 +7,12 @@
 * Samples: RawIMU (1003), decoded by the lean path of :mod:`drivers.can.wire`
   (integral / interval, µs timestamp; gaps from timestamp jumps and 5-bit
   transfer-id jumps).
+* Temperature: RawIMU has none. A node that broadcasts
+  ``uavcan.equipment.device.Temperature`` (1110, kelvin as float16) has its value
+  held for the RawIMU samples that arrive after it (in arrival order), in °C, as
+  ``SampleBatch.temp`` (NaN before the first one; None while the node sent none).
+  The first ``device_id`` heard is the one followed (a node may report several
+  devices); ``info.details["temperature"]`` says which.
 * Parameters: param.GetSet (11) — a get first (for the value's type and the
   old value), then the set, whose response holds the stored value:
   kept old value → WriteRefused, another value (clamped) → WriteMismatch,
@@ -24,6 +30,7 @@ NodeStatus, default 3).
 from __future__ import annotations
 
 import queue
+import struct
 import threading
 import time
 from collections.abc import Iterator
@@ -31,6 +38,7 @@ from typing import Any
 
 import can
 import dronecan
+import numpy as np
 from dronecan import uavcan
 
 from drivers.base import DeviceInfo, SampleBatch
@@ -90,6 +98,8 @@ class DroneCanDriver(CanDriver):
         self._types: dict[str, str] = {}  # param name -> union field of its value
         self._uptime = 0
         self._restarted = False
+        self._temp_device: int | None = None  # the Temperature device_id followed
+        self._held_temp: float | None = None  # °C, for the samples until the next one
 
     # ---------------------------------------------------------------- router
     def _on_frame(self, msg: can.Message) -> None:
@@ -106,6 +116,9 @@ class DroneCanDriver(CanDriver):
             if self._streaming:
                 self._imu.feed(msg.data)
             return
+        if src == self.node_id and dtid == wire.TEMPERATURE_ID:
+            self._on_temperature(bytes(msg.data))
+            return
         if dtid == wire.NODE_STATUS_ID and src:
             data = msg.data
             if len(data) == 8 and data[-1] & 0xC0 == 0xC0:
@@ -121,10 +134,52 @@ class DroneCanDriver(CanDriver):
             else:
                 self._count(malformed=1)
 
+    def _on_temperature(self, data: bytes) -> None:
+        """A Temperature of the IMU node (single frame): held for the samples after it."""
+        if len(data) < 2 or data[-1] & 0xC0 != 0xC0:
+            self._count(malformed=1)
+            return
+        decoded = wire.decode_temperature(data[:-1])
+        if decoded is None:
+            self._count(malformed=1)
+            return
+        device_id, temp_c, _flags = decoded
+        if self._temp_device is None:
+            self._temp_device = device_id
+        if device_id != self._temp_device:
+            return
+        if self.info is not None and "temperature" not in self.info.details:
+            self.info.details["temperature"] = (
+                f"uavcan.equipment.device.Temperature device_id {device_id}"
+            )
+        if self._streaming:
+            self._imu.mark(struct.pack("<d", temp_c))
+        else:  # the reader is not running: it starts from this one
+            self._held_temp = temp_c
+
+    def _temperatures(self, items: list[tuple[int, bytes]]) -> np.ndarray | None:
+        """(len(items),) °C in force at each item (the last Temperature before it, held
+        across batches; NaN before the first); None while none ever came."""
+        tids = np.fromiter((tid for tid, _ in items), np.int64, len(items))
+        is_mark = tids == wire.MARK
+        if not is_mark.any() and self._held_temp is None:
+            return None
+        values = np.full(len(items), np.nan)
+        at = np.flatnonzero(is_mark)
+        values[at] = [struct.unpack("<d", items[i][1])[0] for i in at.tolist()]  # few: 10 Hz
+        idx = np.where(is_mark, np.arange(len(items)), -1)
+        np.maximum.accumulate(idx, out=idx)
+        before = np.nan if self._held_temp is None else self._held_temp
+        temps = np.where(idx >= 0, values[np.maximum(idx, 0)], before)
+        if at.size:
+            self._held_temp = float(values[at[-1]])
+        return temps
+
     # --------------------------------------------------------------- lifecycle
     def open(self) -> DeviceInfo:
         self._nodes.clear()  # what was heard before a reconnect no longer counts
         self._uptime, self._restarted = 0, False
+        self._temp_device, self._held_temp = None, None
         self._open_bus()
         try:
             self._discover()
@@ -343,6 +398,7 @@ class DroneCanDriver(CanDriver):
                 bad = self._imu.malformed - malformed_seen
                 malformed_seen += bad
                 if items:
+                    temps = self._temperatures(items)
                     arrays, rejected = wire.decode_raw_imu(items)
                     bad += rejected
                     yield from self._batches_from(
@@ -351,7 +407,7 @@ class DroneCanDriver(CanDriver):
                         arrays.transfer_id,
                         arrays.accel,
                         arrays.gyro,
-                        None,
+                        None if temps is None else temps[arrays.index],
                     )
                 if bad:
                     self._count(malformed=bad)

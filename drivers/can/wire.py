@@ -21,6 +21,9 @@ check this module against ``dronecan.transport`` both ways):
   timestamp µs, float32 integration_interval s, float16[3] rate_gyro_latest
   rad/s, float32[3] rate_gyro_integral rad, float16[3] accelerometer_latest
   m/s², float32[3] accelerometer_integral m/s.
+* ``uavcan.equipment.device.Temperature`` (id 1110), 5 bytes, a single-frame transfer
+  (no CRC): uint16 device_id, float16 temperature in kelvin (0.25 K steps near 300 K),
+  uint8 error_flags (1 overheating, 2 overcooling).
 """
 
 from __future__ import annotations
@@ -32,6 +35,9 @@ from dataclasses import dataclass
 import numpy as np
 
 RAW_IMU_ID = 1003
+TEMPERATURE_ID = 1110
+KELVIN = 273.15  # °C = K - KELVIN
+TEMPERATURE_SIZE = 5
 NODE_STATUS_ID = 341
 GET_NODE_INFO_ID = 1
 PARAM_EXECUTE_OPCODE_ID = 10
@@ -126,6 +132,23 @@ def encode_raw_imu(
     return [raw[i * RAW_IMU_SIZE : (i + 1) * RAW_IMU_SIZE] for i in range(n)]
 
 
+def encode_temperature(device_id: int, temp_c: float, error_flags: int = 0) -> bytes:
+    """uavcan.equipment.device.Temperature payload (5 bytes) for a temperature in °C."""
+    kelvin = np.asarray(temp_c + KELVIN, dtype="<f2").tobytes()
+    return int(device_id).to_bytes(2, "little") + kelvin + bytes([error_flags & 0xFF])
+
+
+def decode_temperature(payload: bytes) -> tuple[int, float, int] | None:
+    """(device_id, °C, error_flags) of a Temperature payload; None when it is too short
+    or the value is not finite."""
+    if len(payload) < TEMPERATURE_SIZE:
+        return None
+    kelvin = float(np.frombuffer(payload[2:4], dtype="<f2")[0])
+    if not np.isfinite(kelvin):
+        return None
+    return int.from_bytes(payload[:2], "little"), kelvin - KELVIN, payload[4]
+
+
 def encode_node_status(uptime_s: int, health: int = 0, mode: int = 0, vendor: int = 0) -> bytes:
     """NodeStatus payload (7 bytes): uint32 uptime, health:2 mode:3 sub_mode:3, uint16 vendor.
 
@@ -151,6 +174,9 @@ def decode_node_status(payload: bytes) -> NodeStatus | None:
 
 
 # --------------------------------------------------------------- reassembly
+MARK = -1  # transfer id of an item put in by TransferAssembler.mark
+
+
 class TransferAssembler:
     """Reassembles the transfers of one CAN ID (one type from one node), frame by frame.
 
@@ -216,6 +242,12 @@ class TransferAssembler:
             with self._lock:
                 self.done.append((self._tid, payload))
 
+    def mark(self, payload: bytes) -> None:
+        """Put another message between the transfers, in arrival order (``transfer_id``
+        :data:`MARK`), e.g. a temperature that holds for the samples after it."""
+        with self._lock:
+            self.done.append((MARK, payload))
+
     def take(self) -> list[tuple[int, bytes]]:
         """Hand over the completed ``(transfer_id, payload)`` pairs and start a new list."""
         with self._lock:
@@ -238,6 +270,7 @@ class RawImuArrays:
     transfer_id: np.ndarray  # int64, 0..31
     accel: np.ndarray  # m/s²
     gyro: np.ndarray  # rad/s
+    index: np.ndarray | None = None  # position of each decoded message in the items given
 
 
 def decode_raw_imu(items: list[tuple[int, bytes]]) -> tuple[RawImuArrays, int]:
@@ -248,8 +281,9 @@ def decode_raw_imu(items: list[tuple[int, bytes]]) -> tuple[RawImuArrays, int]:
     mean over the interval, DESIGN section 5), else the float16 latest values.
     Payloads that are too short, or whose values are not finite, are rejected.
     """
-    keep = [(tid, p) for tid, p in items if len(p) >= RAW_IMU_SIZE]
-    rejected = len(items) - len(keep)
+    pos = [i for i, (tid, p) in enumerate(items) if tid != MARK and len(p) >= RAW_IMU_SIZE]
+    keep = [items[i] for i in pos]
+    rejected = sum(1 for tid, _ in items if tid != MARK) - len(keep)
     raw = b"".join(p[:RAW_IMU_SIZE] for _, p in keep)
     rec = np.frombuffer(raw, dtype=RAW_IMU_DTYPE)
     tids = np.fromiter((tid for tid, _ in keep), dtype=np.int64, count=len(keep))
@@ -274,5 +308,6 @@ def decode_raw_imu(items: list[tuple[int, bytes]]) -> tuple[RawImuArrays, int]:
         tids[good],
         accel[good].astype(np.float64),
         gyro[good].astype(np.float64),
+        np.asarray(pos, dtype=np.int64)[good],
     )
     return arrays, rejected

@@ -16,7 +16,11 @@ Two protocols:
   (ok / unknown / refused / clamped / save_failed).
 
 Streamed values are corrected with the node's current calibration params
-(:mod:`drivers.can.convention`), like a real node's output. :meth:`unplug`
+(:mod:`drivers.can.convention`), like a real node's output. Temperature: the
+DBC IMU sends it in its TEMP signal; the DroneCAN node (RawIMU has none) broadcasts
+``uavcan.equipment.device.Temperature`` (id 1110, kelvin, ``device_id`` = its node id)
+at ``temp_hz`` (10 Hz). It is constant (25 °C) or, with ``thermal=ramp|selfheat``,
+follows :mod:`drivers.simulated.thermal` (the offsets too), as ``sim:?thermal=``. :meth:`unplug`
 stops answering and shuts the node's bus; :attr:`ignore` names params whose
 requests get no answer (a timeout), :attr:`refuse` params that are locked.
 The virtual interface connects buses of one process only.
@@ -42,6 +46,7 @@ from drivers.can.convention import CanImuConvention
 from drivers.can.dronecan_adapter import PythonCanAdapter
 from drivers.device_string import DeviceSpec
 from drivers.simulated.device import SimulatedDevice
+from drivers.simulated.thermal import ThermalModel
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_MAP = REPO / "configs" / "can" / "imu.toml"
@@ -113,6 +118,8 @@ class SimulatedCanNode:
         name: str = "org.station.sim_imu",
         seed: int = 0,
         fail_save: bool = False,
+        thermal: dict[str, str] | None = None,
+        temp_hz: float = 10.0,
     ) -> None:
         if protocol not in ("dronecan", "dbc"):
             raise ValueError(f"protocol must be dronecan or dbc, not {protocol!r}")
@@ -149,6 +156,12 @@ class SimulatedCanNode:
         self._node: Any = None
         self.skip = 0  # publish nothing for this many samples (a gap: ids and clock still advance)
         self.error: BaseException | None = None
+        #: temperature profile and the offsets that follow it (None: constant board temp)
+        self.thermal = ThermalModel.from_options(thermal or {}, seed)
+        self.temp_hz = float(temp_hz)
+        self._temp_tid = 0
+        self._next_temp_t = 0.0  # device time of the next Temperature broadcast
+        self.temps_sent = 0
         if protocol == "dbc":
             from drivers.can.dbc import DbcMapping
 
@@ -261,6 +274,7 @@ class SimulatedCanNode:
             rate_hz=spec.opt_float("rate", 200.0),
             speed=spec.opt_float("speed", 1.0),
         )
+        thermal = {k: v for k, v in spec.options.items() if k.startswith("thermal")}
         mapping = None
         if protocol == "dbc":
             from drivers.can.dbc import DbcMapping
@@ -275,6 +289,8 @@ class SimulatedCanNode:
             status_hz=spec.opt_float("status_hz", 1.0),
             mapping=mapping,
             seed=spec.opt_int("seed", 0),
+            thermal=thermal or None,
+            temp_hz=spec.opt_float("temp_hz", 10.0),
         )
 
     def start(self) -> None:
@@ -319,6 +335,10 @@ class SimulatedCanNode:
         # bounded per loop so that requests are answered in time even when the
         # device clock runs faster than the bus can carry (the clock then lags)
         s = self.device.due_samples(self.MAX_BATCH)
+        if self.thermal is not None and len(s["t"]):  # the raw sensor drifts with temperature
+            s["accel"], s["gyro"], s["temp"] = self.thermal.apply(
+                s["t"], s["accel"], s["gyro"], -self.device.intrinsics.acc_bias
+            )
         if self._leftover is not None:
             s = {
                 k: np.concatenate([self._leftover[k], s[k]]) for k in ("t", "accel", "gyro", "temp")
@@ -382,6 +402,8 @@ class SimulatedCanNode:
             if due is None:
                 continue
             ts = np.rint(due["t"] * 1e6).astype(np.int64) - self._ts_offset_us
+            # the temperature first: it holds for the samples after it (as the driver takes it)
+            self._send_temperature(float(due["t"][0]), float(due["temp"][0]))
             payloads = wire.encode_raw_imu(ts, due["interval"], due["gyro"], due["accel"])
             for i, payload in enumerate(payloads):
                 if self.skip > 0:
@@ -393,6 +415,18 @@ class SimulatedCanNode:
                 self._tid = (self._tid + 1) & 0x1F
                 self.sent_samples += 1
                 self.last_timestamp_us = int(ts[i])
+
+    def _send_temperature(self, t: float, temp_c: float) -> None:
+        """uavcan.equipment.device.Temperature of the sensor at ``temp_hz`` (device time)."""
+        if self.temp_hz <= 0 or t < self._next_temp_t:
+            return
+        self._next_temp_t = t + 1.0 / self.temp_hz
+        payload = wire.encode_temperature(self.node_id, temp_c)
+        data = payload + bytes([0xC0 | self._temp_tid])
+        self._temp_tid = (self._temp_tid + 1) & 0x1F
+        msg_id = wire.message_id(wire.TEMPERATURE_ID, self.node_id)
+        self._bus.send(can.Message(arbitration_id=msg_id, data=data, is_extended_id=True))
+        self.temps_sent += 1
 
     def _mute_node_info_when_muted(self, node: Any) -> None:
         """Mute GetNodeInfo too when :attr:`mute` is set (the node's built-in handler)."""

@@ -15,6 +15,8 @@ import argparse
 import sys
 import time
 
+from station.cli.thermal_args import add_thermal_args, thermal_options
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -38,6 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--monitor", action="store_true", help="read the node with the station's driver and print"
     )
+    add_thermal_args(p)
     p.set_defaults(func=run)
 
 
@@ -65,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
         refuse=args.refuse,
         mapping=mapping,
         seed=args.seed,
+        thermal=thermal_options(args),
     )
     try:
         node.start()
