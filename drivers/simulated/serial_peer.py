@@ -6,7 +6,9 @@ line protocol (docs/serial-protocol.md) on the same line. Its output is
 corrected with its current parameters like a real firmware's. Faults by
 option: refused writes, silent (unanswered) writes, wrong stored values,
 corrupted lines, and an unplug (the master side is closed, so the slave
-port vanishes).
+port vanishes). Every format carries the sensor temperature (°C): constant
+(25 °C, the board's) or, with ``thermal=``, a chamber ramp or self-heating whose
+offsets follow the curves of :mod:`drivers.simulated.thermal` (as ``sim:?thermal=``).
 
 Open the printed slave path with ``serial:PATH?format=...``; the peer keeps a
 slave descriptor in raw mode so that nothing is echoed before the station
@@ -22,7 +24,7 @@ import select
 import threading
 import time
 import tty
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 
 import numpy as np
 
@@ -32,6 +34,7 @@ from drivers.serial import station_protocol as sp
 from drivers.sim import FIRMWARE, StationFirmware
 from drivers.simulated.device import OperatorConfig, SimulatedDevice
 from drivers.simulated.physics import NoiseModel
+from drivers.simulated.thermal import ThermalModel
 
 FORMATS = ("csv", "vectornav", "witmotion")
 
@@ -52,6 +55,8 @@ class SerialPeer:
             and its values (as for ``$PLIST``) before the next sample.
         max_fifo: bytes the peer buffers when the reader is slow; beyond, it drops
             (as a UART would), counted in ``dropped_bytes``.
+        thermal: ``sim:`` thermal options (``{"thermal": "ramp", "thermal_from": "5",
+            ...}``, :meth:`ThermalModel.from_options`); the truth is ``self.thermal.truth``.
     """
 
     def __init__(
@@ -75,6 +80,7 @@ class SerialPeer:
         noise: float = 1.0,
         max_fifo: int = 1 << 20,
         device: SimulatedDevice | None = None,
+        thermal: Mapping[str, str] | None = None,
     ) -> None:
         if fmt not in FORMATS:
             raise DriverError(f"unknown serial format {fmt!r}", hint=f"one of {', '.join(FORMATS)}")
@@ -99,6 +105,8 @@ class SerialPeer:
             operator=OperatorConfig(warmup_s=warmup_s, scripted=scripted),
         )
         self.firmware = StationFirmware(refuse, mismatch, silent)
+        #: temperature profile and the offsets that follow it (None: constant board temp)
+        self.thermal = ThermalModel.from_options(thermal or {}, seed)
         self.unique_id = f"SERSIM-{seed}"
         self.rng = np.random.default_rng(seed + 1)
         self.lines_sent = 0
@@ -229,6 +237,8 @@ class SerialPeer:
         if t.size == 0:
             return
         acc, gyr = s["accel"], s["gyro"]
+        if self.thermal is not None:  # the raw sensor drifts with its temperature
+            acc, gyr, s["temp"] = self.thermal.apply(t, acc, gyr, -self.device.intrinsics.acc_bias)
         if self.fmt != "witmotion":  # our firmware streams corrected output
             acc, gyr = self.firmware.output(acc, gyr)
         t_dev = t + self.clock_offset_s

@@ -12,6 +12,8 @@ import signal
 import sys
 import time
 
+from station.cli.thermal_args import add_thermal_args, thermal_options
+
 
 def _names(text: str) -> list[str]:
     return [x.strip() for x in (text or "").split(",") if x.strip()]
@@ -63,6 +65,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="PATH",
         help="also make PATH a symlink to the port (stable name for a profile)",
     )
+    add_thermal_args(p)
     p.set_defaults(func=run)
 
 
@@ -86,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
         unplug_after=args.unplug_after,
         reboot_after=args.reboot_after,
         warmup_s=args.warmup,
+        thermal=thermal_options(args),
     )
     path = peer.start()
     if args.link:

@@ -29,7 +29,7 @@ def data(n: int, seed: int):
         np.arange(n) * 0.005 + 1.0,
         rng.uniform(-20, 20, (n, 3)),
         rng.uniform(-4, 4, (n, 3)),
-        rng.uniform(0, 40, n),
+        rng.uniform(-40, 85, n),  # °C: below zero too (signed fields)
     )
 
 
@@ -53,7 +53,10 @@ def spoil(lines: list[bytes], fates: list[int], rng: np.random.Generator) -> lis
 
 def feed(parser, blob: bytes, cuts: list[int]) -> Parsed:
     cuts = sorted({c % (len(blob) + 1) for c in cuts} | {0, len(blob)})
-    return Parsed.concat([parser.feed(blob[a:b]) for a, b in pairwise(cuts)])
+    out = Parsed.concat([parser.feed(blob[a:b]) for a, b in pairwise(cuts)])
+    if out.temp is None and parser.has_temp:  # nothing fed at all: no part to take it from
+        out.temp = np.empty(0)
+    return out
 
 
 @FUZZ
@@ -74,6 +77,7 @@ def test_vectornav_every_sample_sent_is_counted(fates, cuts, seed) -> None:
     intact = np.flatnonzero(np.isin(fates, [0, 4]))
     assert np.array_equal(p.k, intact)  # each good sample at its true index
     assert np.allclose(p.accel, a[intact], atol=1e-5) and np.allclose(p.gyro, g[intact], atol=1e-6)
+    assert np.allclose(p.temp, temp[intact], atol=0.051)  # the Temp field, 0.1 °C text
     lost = int(np.count_nonzero(np.isin(fates, [1, 2, 3])))
     assert p.malformed >= lost
 
@@ -99,9 +103,11 @@ def test_vectornav_reconnect_mid_line(fates, cut, cuts, seed) -> None:
     again.resync = True
     second = feed(again, blob[cut:], cuts)
     got = np.concatenate([first.accel, second.accel])
+    got_temp = np.concatenate([first.temp, second.temp])
     # every decoded sample is one the device sent intact, in order, none twice
     idx = [int(np.argmin(np.abs(a - row).sum(1))) for row in got]
     assert all(np.allclose(a[i], row, atol=1e-5) for i, row in zip(idx, got, strict=True))
+    assert np.allclose(got_temp, temp[idx], atol=0.051)
     assert idx == sorted(set(idx)) and all(fates[i] in (0, 4) for i in idx)
     # at most the line torn by the cut and the one after it (a cut right at a line start
     # looks like a torn line to the new connection, which drops it) are missing
@@ -127,11 +133,46 @@ def test_csv_torn_rows_and_reconnect(bad, cut, cuts, seed) -> None:
     again.resync = True  # as the driver's reader makes it: the connection starts mid-row
     parts.append(feed(again, blob[cut:], cuts))
     got_t = np.concatenate([p.t for p in parts])
+    got_temp = np.concatenate([p.temp for p in parts])
     # only rows the device sent whole, each with its own values
-    for tt, row in zip(got_t, np.concatenate([p.accel for p in parts]), strict=True):
+    for tt, row, tc in zip(got_t, np.concatenate([p.accel for p in parts]), got_temp, strict=True):
         i = int(np.argmin(np.abs(t - tt)))
         assert abs(t[i] - tt) < 1e-9 and np.allclose(a[i], row, atol=1e-5)
+        # a row torn inside its temp field may keep the first digits: still a number the
+        # device sent only if whole, so a torn row must not parse at all (checked here)
+        assert abs(tc - temp[i]) < 0.0051 or np.isnan(tc)
     assert np.all(np.diff(got_t) > 0)
+
+
+@FUZZ
+@given(
+    bad=st.lists(st.integers(0, 39), max_size=10),
+    cuts=st.lists(st.integers(0, 10**6), max_size=10),
+    seed=st.integers(0, 99),
+    where=st.integers(0, 7),
+)
+def test_csv_temperature_column_anywhere_with_torn_rows(bad, cuts, seed, where) -> None:
+    """``temp`` named at any position: its values come out as °C whatever the position;
+    a torn row is never a sample (temp in the middle is required on every row)."""
+    t, a, g, temp = data(40, seed)
+    cols = ["t", "ax", "ay", "az", "gx", "gy", "gz"]
+    cols.insert(where, "temp")
+    values = {"t": t, "temp": temp, **{c: a[:, i] for i, c in enumerate(("ax", "ay", "az"))}}
+    values.update({c: g[:, i] for i, c in enumerate(("gx", "gy", "gz"))})
+    table = np.column_stack([values[c] for c in cols])
+    rows = [",".join(f"{v:.6f}" for v in r).encode() for r in table]
+    torn = set(bad)
+    for i in torn:
+        rows[i] = rows[i][: max(1, len(rows[i]) // 2)]
+    blob = b"\n".join([",".join(cols).encode(), *rows]) + b"\n"
+    p = feed(csv_format.CsvParser(cols), blob, cuts)
+    assert p.temp is not None
+    for tt, tc, row in zip(p.t, p.temp, p.accel, strict=True):
+        i = int(np.argmin(np.abs(t - tt)))
+        assert abs(t[i] - tt) < 1e-9 and np.allclose(a[i], row, atol=1e-5)
+        assert abs(tc - temp[i]) < 1e-6
+    if cols[-1] != "temp":  # a row cut anywhere has too few fields: never a sample
+        assert len(p) == 40 - len(torn)
 
 
 @FUZZ
@@ -152,9 +193,12 @@ def test_witmotion_flipped_bytes_and_reconnect(flips, cut, cuts, seed) -> None:
     parts = [feed(witmotion.WitMotionParser(), bytes(blob[:cut]), cuts)]
     parts.append(feed(witmotion.WitMotionParser(), bytes(blob[cut:]), cuts))
     got = np.concatenate([p.accel for p in parts])
+    got_temp = np.concatenate([p.temp for p in parts])
     ref = a / 3
-    for row in got:  # never a value the device did not send
-        assert np.abs(ref - row).sum(1).min() < 0.05 * 3
+    for row, tc in zip(got, got_temp, strict=True):  # never a value the device did not send
+        i = int(np.argmin(np.abs(ref - row).sum(1)))
+        assert np.abs(ref[i] - row).sum() < 0.05 * 3
+        assert abs(tc - temp[i]) < 0.0051  # TL/TH of the 0x51 frame, signed, 0.01 °C
     assert len(got) <= 40
 
 
