@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from station.recordings.temperature import temperature_summary
 from station.sessions.failures import Failure
 from station.sessions.phases import warmup
 from station.sessions.review_checks import (
@@ -128,6 +129,7 @@ def _fit_stream(s: Session, stream: SensorStream, i: int, n: int) -> None:
         "warnings": list(rec.warnings),
         "breaks": closed,
         "clock": (getattr(s.info, "details", None) or {}).get("clock"),
+        "temperature": temperature_summary(rec.temp),  # °C stats of the samples fitted
     }
     record["session"] = {
         "id": s.id,
