@@ -2,7 +2,10 @@
 
 ``$VNIMU,magX,magY,magZ,accX,accY,accZ,gyrX,gyrY,gyrZ,temp,pres*CS``: mag in
 gauss, accel in m/s², gyro in rad/s, temperature in °C, pressure in kPa;
-CS = XOR of the bytes between ``$`` and ``*`` (two hex digits).
+CS = XOR of the bytes between ``$`` and ``*`` (two hex digits). The field list is
+VectorNav's register 54 "IMU Measurements" (VN-100 User Manual UM001, section 6.1.1,
+async header ``IMU``): MagX..Z, AccelX..Z, GyroX..Z, Temp (°C, the IMU's
+temperature), Pressure — the temperature is ``Parsed.temp``.
 
 Every sample the device sent counts, good or not (the sample counter ``k``
 stamps streams without time): a line with a bad checksum is one sample; a

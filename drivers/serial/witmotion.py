@@ -4,9 +4,12 @@ SUM is the low byte of the sum of the 10 bytes before it. Types used:
 
 * ``0x50`` time: YY MM DD hh mm ss ms(int16 LE) — time of day, ms resolution;
 * ``0x51`` acceleration: ax ay az (int16 LE, ±16 g over 32768) and
-  temperature (int16, 1/100 °C);
+  temperature TL TH (signed int16, ``T = ((TH << 8) | TL) / 100`` °C: WitMotion WT901
+  datasheet v20-0702, 5.1.2 "Acceleration Output") — ``Parsed.temp``;
 * ``0x52`` angular rate: wx wy wz (int16 LE, ±2000 °/s over 32768) and a
-  voltage word (ignored).
+  fourth word (ignored: temperature again in the WT901 datasheet, 5.1.3, a voltage in
+  other models' manuals). Models built on an MPU-6050 (JY-61, BWT61CL datasheet 6.1.1)
+  scale the 0x51 temperature as ``/340 + 36.53`` instead: not this format.
 
 One sample = an ``0x51`` frame and the ``0x52`` frame after it (before the
 next ``0x51``); it is stamped by the ``0x50`` frame sent just before it, else
