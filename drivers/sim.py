@@ -18,7 +18,8 @@ Device string options (all optional)::
 * ``thermal`` (off): ``ramp`` (chamber: ``thermal_from`` °C, ``thermal_soak`` s, then
   ``thermal_rate`` °C/min to ``thermal_to``) or ``selfheat`` (exponential approach,
   ``thermal_tau`` s): the temperature channel follows it and the offsets (and accel
-  scale) follow known curves plus drift; truth in ``driver.thermal.truth``.
+  scale) follow known curves plus drift; truth in ``driver.thermal.truth`` (IMUs 1.. of
+  ``imus=``: the same profile, their own truth in ``driver.extra_thermal[i - 1].truth``).
 * ``operator=human``: a person following the prompts instead (drivers/simulated/operator.py:
   ``react`` 1 s, ``turn_rate`` 90 °/s peak, ``miss`` 0°, ``tremor`` 0.02°, ``start=level``);
   starts level and holds until prompted (no scripted poses, no fixed warm-up).
@@ -209,6 +210,8 @@ class SimDriver(Driver):
         self.firmwares = [StationFirmware(*faults, instance=i) for i in range(self.n_imus)]
         self.firmware = self.firmwares[0]
         self.extra_imus: list = []  # SimulatedImu of instances 1.. (same motion, own errors)
+        #: per extra IMU with thermal=: its own thermal truth on the same profile (else None)
+        self.extra_thermal: list = []
         self.param_timeout = o.opt_float("param_timeout", 0.05)
         self._corrected = False
         self._lock = threading.RLock()  # params vs. the stream
@@ -300,9 +303,17 @@ class SimDriver(Driver):
     def _build_extra_imus(self, rate_hz: float, noise_model) -> None:
         """IMUs 1.. of a board: the same motion as IMU 0, their own errors and noise."""
         from drivers.simulated.physics import ImuIntrinsics, SimulatedImu
+        from drivers.simulated.thermal import ThermalModel
 
         dev = self._device
         self.extra_imus = []
+        # same temperature profile as IMU 0, each sensor its own thermal truth
+        self.extra_thermal = [
+            ThermalModel.from_options(self.spec.options, self.seed * 16 + i)
+            if self.thermal is not None
+            else None
+            for i in range(1, self.n_imus)
+        ]
         for i in range(1, self.n_imus):
             rng = np.random.default_rng([self.seed, i])
             self.extra_imus.append(
@@ -412,6 +423,11 @@ class SimDriver(Driver):
                 extra = []
                 for i, imu in enumerate(self.extra_imus, start=1):
                     e = imu.sample(len(t))  # same instants as IMU 0 (same rate and schedule)
+                    th = self.extra_thermal[i - 1] if i - 1 < len(self.extra_thermal) else None
+                    if th is not None:
+                        e["accel"], e["gyro"], e["temp"] = th.apply(
+                            e["t"], e["accel"], e["gyro"], -imu.intrinsics.acc_bias
+                        )
                     fw = self.firmwares[i]
                     ea, eg = fw.output(e["accel"][cut], e["gyro"][cut])
                     if not self._corrected:

@@ -43,3 +43,4 @@ def test_record_has_the_temperature_of_each_imu(make_manager) -> None:
         eps = 1e-4  # the record rounds to 0.1 m°C
         assert rows[:, 7].min() - eps <= t["min_c"] <= t["mean_c"] <= t["max_c"]
         assert t["max_c"] <= rows[:, 7].max() + eps
+        assert t["span_c"] > 2.0  # every IMU of the board warms up (its own thermal truth)
