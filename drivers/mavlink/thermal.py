@@ -120,29 +120,32 @@ class ThermalUncorrection:
         temp = self._filled(temp, n)
         if temp is None:
             return None
+        if self.firmware == "px4":
+            temp = self._px4_held(np.asarray(boot_s, float), temp)
+        # a batch holds few distinct temperatures (c°C steps, PX4's hold): evaluate those
+        uniq, inv = np.unique(temp, return_inverse=True)
+        zeros = np.zeros((uniq.size, 3))
         if self.firmware == "ardupilot":
             acc = thermal_offset(
-                "ardupilot", self.params, self.index, "accelerometer", temp,
+                "ardupilot", self.params, self.index, "accelerometer", uniq,
                 cal_temp=self.cal_temp_accel,
             )  # fmt: skip
             gyr = thermal_offset(
-                "ardupilot", self.params, self.index, "gyroscope", temp,
+                "ardupilot", self.params, self.index, "gyroscope", uniq,
                 cal_temp=self.cal_temp_gyro,
             )  # fmt: skip
-            return acc, gyr
-        used = self._px4_held(np.asarray(boot_s, float), temp)
-        zeros = np.zeros((n, 3))
-        acc = (
-            zeros
-            if self.index is None
-            else thermal_offset("px4", self.params, self.index, "accelerometer", used)
-        )
-        gyr = (
-            zeros
-            if self.gyro_index is None
-            else thermal_offset("px4", self.params, self.gyro_index, "gyroscope", used)
-        )
-        return acc, gyr
+        else:
+            acc = (
+                zeros
+                if self.index is None
+                else thermal_offset("px4", self.params, self.index, "accelerometer", uniq)
+            )
+            gyr = (
+                zeros
+                if self.gyro_index is None
+                else thermal_offset("px4", self.params, self.gyro_index, "gyroscope", uniq)
+            )
+        return acc[inv.reshape(-1)], gyr[inv.reshape(-1)]
 
     def _filled(self, temp: np.ndarray | None, n: int) -> np.ndarray | None:
         """Temperatures with NaN (field 0, not sent) replaced by the last one before."""
