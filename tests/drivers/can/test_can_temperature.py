@@ -105,7 +105,8 @@ def test_dbc_temperature_follows_the_profile(make_node, open_can, channel):
 
 
 def test_dbc_mapping_without_temperature_streams_none(make_node, open_can, tmp_path: Path):
-    text = DEFAULT_MAP.read_text().replace('temperature = "TEMP"\n', "")
+    lines = DEFAULT_MAP.read_text().splitlines(keepends=True)
+    text = "".join(ln for ln in lines if not ln.startswith('temperature = "TEMP"'))
     text = text.replace('dbc = "imu.dbc"', f'dbc = "{DEFAULT_MAP.parent / "imu.dbc"}"')
     mapping = tmp_path / "imu-notemp.toml"
     mapping.write_text(text)
