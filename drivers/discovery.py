@@ -59,11 +59,15 @@ def discover(include_simulated: bool = True) -> list[DiscoveredDevice]:
 def port_identity(port: str) -> str:
     """A stable identity for the device on ``port``: USB vid:pid:serial when the
     adapter has a serial number, else the port path."""
+    import os
+
+    # a stable name (/dev/serial/by-id/..., a symlink) names the node the adapter has now
+    real = os.path.realpath(port)
     try:
         from serial.tools import list_ports
 
         for p in list_ports.comports():
-            if p.device == port and p.serial_number:
+            if p.device in (port, real) and p.serial_number:
                 return f"usb-{p.vid or 0:04x}:{p.pid or 0:04x}:{p.serial_number}"
     except Exception:  # enumeration is best effort: fall back to the path
         pass

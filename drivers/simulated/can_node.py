@@ -17,7 +17,9 @@ Two protocols:
 
 Streamed values are corrected with the node's current calibration params
 (:mod:`drivers.can.convention`), like a real node's output. :meth:`unplug`
-stops answering and shuts the node's bus; :attr:`ignore` names params whose
+stops answering and shuts the node's bus (the node goes silent: the station
+sees its NodeStatus stop), :meth:`replug` puts it back (power-cycled or not,
+or as another node with another unique id); :attr:`ignore` names params whose
 requests get no answer (a timeout), :attr:`refuse` params that are locked.
 The virtual interface connects buses of one process only.
 """
@@ -149,6 +151,10 @@ class SimulatedCanNode:
         self._node: Any = None
         self.skip = 0  # publish nothing for this many samples (a gap: ids and clock still advance)
         self.error: BaseException | None = None
+        #: pulled by :meth:`unplug` and not yet put back (a shared node stays this node)
+        self.unplugged = False
+        self.replugs = 0
+        self._continue_clock = False  # the next start keeps the device clock running
         if protocol == "dbc":
             from drivers.can.dbc import DbcMapping
 
@@ -236,7 +242,8 @@ class SimulatedCanNode:
         )
         with _SHARED_LOCK:
             node = _SHARED.get(key)
-            if node is None or not node.running:
+            # an unplugged node is waited for, not replaced (it comes back by replug())
+            if node is None or not (node.running or node.unplugged):
                 node = cls.from_spec(spec)
                 node.start()
                 _SHARED[key] = node
@@ -296,8 +303,8 @@ class SimulatedCanNode:
             if not self._stop.is_set():
                 self.error = exc
 
-    def unplug(self) -> None:
-        """Stop answering and streaming, and shut the node's bus (a pulled connector)."""
+    def stop(self) -> None:
+        """Stop answering and streaming, and shut the node's bus."""
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=2.0)
@@ -307,11 +314,43 @@ class SimulatedCanNode:
                 self._bus.shutdown()
             self._bus = None
 
-    stop = unplug
+    def unplug(self) -> None:
+        """A pulled connector: the node falls silent (no NodeStatus, no samples, no answers)
+        until :meth:`replug`."""
+        self.stop()
+        self.unplugged = True
+
+    def replug(self, *, power_cycle: bool = True, unique_seed: int | None = None) -> None:
+        """Put the node back on the bus after :meth:`unplug`. ``power_cycle``: it was
+        powered by the connector, so it restarts (saved params back, its clock and uptime
+        from 0); else its clock ran on meanwhile (the samples of the gap are never sent).
+        ``unique_seed``: another node of the same id is plugged in (another unique id)."""
+        if not self.unplugged:
+            self.unplug()
+        if unique_seed is not None:
+            self.unique_id = hashlib.sha256(f"sim-can-{unique_seed}".encode()).digest()[:16]
+        if power_cycle:
+            self.reboot()
+            self._continue_clock = False
+        else:
+            self._continue_clock = True
+        self._leftover = None  # a sample being averaged when the connector went is lost
+        self.replugs += 1
+        self.unplugged = False
+        self.start()
 
     @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
+
+    def _pace_device(self) -> None:
+        """At a stream start: pace the device from now, or (plugged back without a power
+        cycle) let its clock have run on: what it sampled while unplugged is lost."""
+        if self._continue_clock:
+            self._continue_clock = False
+            self.device.due_samples()
+        else:
+            self.device.reset_clock()
 
     # ------------------------------------------------------------- sampling
     def _due(self) -> dict[str, np.ndarray] | None:
@@ -369,7 +408,7 @@ class SimulatedCanNode:
         node.add_handler(uavcan.protocol.param.ExecuteOpcode, self._on_opcode)
         self._mute_node_info_when_muted(node)
         node._send_node_status()  # announce at once, then every 1/status_hz
-        self.device.reset_clock()
+        self._pace_device()
         raw_id = wire.message_id(wire.RAW_IMU_ID, self.node_id)
         while not self._stop.is_set():
             try:
@@ -463,7 +502,7 @@ class SimulatedCanNode:
         m = self.mapping
         pf = m.params
         req_id = pf.request.frame_id if pf is not None else -1
-        self.device.reset_clock()
+        self._pace_device()
         while not self._stop.is_set():
             msg = bus.recv(timeout=0.002)
             while msg is not None:

@@ -6,11 +6,15 @@ line protocol (docs/serial-protocol.md) on the same line. Its output is
 corrected with its current parameters like a real firmware's. Faults by
 option: refused writes, silent (unanswered) writes, wrong stored values,
 corrupted lines, and an unplug (the master side is closed, so the slave
-port vanishes).
+port vanishes) and a replug (a new pseudo-terminal).
 
 Open the printed slave path with ``serial:PATH?format=...``; the peer keeps a
 slave descriptor in raw mode so that nothing is echoed before the station
-opens the port.
+opens the port. A real USB serial device comes back at another ``/dev/pts``-like
+node but at the same stable name (``/dev/serial/by-id/...``, made by udev):
+with ``link=PATH`` the peer keeps such a name, a symlink to its current pty,
+removed while it is unplugged, so a station opened on the link sees the port
+go away (EIO, then ENOENT) and come back at the same path.
 """
 
 from __future__ import annotations
@@ -52,6 +56,8 @@ class SerialPeer:
             and its values (as for ``$PLIST``) before the next sample.
         max_fifo: bytes the peer buffers when the reader is slow; beyond, it drops
             (as a UART would), counted in ``dropped_bytes``.
+        link: a stable path (symlink) the peer points at its current pty, as udev's
+            ``/dev/serial/by-id`` names; ``start()`` then returns it.
     """
 
     def __init__(
@@ -75,6 +81,7 @@ class SerialPeer:
         noise: float = 1.0,
         max_fifo: int = 1 << 20,
         device: SimulatedDevice | None = None,
+        link: str | None = None,
     ) -> None:
         if fmt not in FORMATS:
             raise DriverError(f"unknown serial format {fmt!r}", hint=f"one of {', '.join(FORMATS)}")
@@ -106,6 +113,12 @@ class SerialPeer:
         self.dropped_bytes = 0
         self.commands = 0
         self.path = ""
+        self.link = link
+        self.pty_path = ""
+        self.replugs = 0
+        #: device seconds of the last sample sent before each unplug
+        self.unplug_times: list[float] = []
+        self._continue_clock = False  # the next stream start keeps the device clock running
         self._master = -1
         self._slave = -1
         self._out = bytearray()
@@ -116,28 +129,72 @@ class SerialPeer:
 
     # ----------------------------------------------------------------- lifecycle
     def start(self) -> str:
-        """Open the pseudo-terminal, start streaming, return the slave path."""
+        """Open the pseudo-terminal, start streaming, return the path to open (the link
+        when there is one, else the slave path)."""
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)  # no echo, no CR/LF translation before the station opens it
         os.set_blocking(self._master, False)
-        self.path = os.ttyname(self._slave)
+        self.pty_path = os.ttyname(self._slave)
+        if self.link is not None:
+            self._point_link(self.pty_path)
+        self.path = self.link or self.pty_path
+        self._stop.clear()
+        self.unplugged.clear()
         self._thread = threading.Thread(target=self._run, name="serial-peer", daemon=True)
         self._thread.start()
         return self.path
+
+    def _point_link(self, target: str) -> None:
+        """Make ``link`` name ``target`` atomically (a reader never sees a half-made link)."""
+        assert self.link is not None
+        tmp = f"{self.link}.{os.getpid()}.tmp"
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        os.symlink(target, tmp)
+        os.replace(tmp, self.link)
+
+    def _drop_link(self) -> None:
+        if self.link is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.link)
+
+    def replug(self, *, unique_id: str | None = None, power_cycle: bool = True) -> str:
+        """Plug the device back in after :meth:`unplug` (or ``unplug_after``): a new pty,
+        the same stable ``link``. ``power_cycle``: the device was powered by the cable, so
+        it restarts (its clock from 0, unsaved parameters lost); else its clock ran on
+        while the cable was out (the samples of the gap are never sent). ``unique_id``:
+        another device is plugged in at that path (it answers ``$PINFO`` with that id)."""
+        if not self.unplugged.is_set():
+            self.unplug()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        self.unplug_after = None  # the fault happened once
+        if unique_id is not None:
+            self.unique_id = unique_id
+        if power_cycle:
+            # its clock starts again at 0 from the next sample on (the physics goes on)
+            self.clock_offset_s = -self.device.imu.index / self.rate_hz
+            self.firmware.reboot()
+            self.reboots += 1
+            self._continue_clock = False
+        else:
+            self._continue_clock = True
+        self.replugs += 1
+        return self.start()
 
     def stop(self) -> None:
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5)
         self._close_fds()
+        self._drop_link()
 
     def unplug(self) -> None:
         """Close the master side: the station's reads fail and the port vanishes."""
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5)
-        self._close_fds()
-        self.unplugged.set()
+        self.unplug_thread()
 
     def _close_fds(self) -> None:
         for fd in (self._master, self._slave):
@@ -156,7 +213,12 @@ class SerialPeer:
     # ---------------------------------------------------------------------- loop
     def _run(self) -> None:
         dev = self.device
-        dev.reset_clock()
+        if self._continue_clock:
+            # the device ran on while unplugged: what it sampled meanwhile is lost
+            self._continue_clock = False
+            dev.due_samples()
+        else:
+            dev.reset_clock()
         step = max(self.batch_s / self.speed, 0.001)
         next_batch = time.monotonic()
         try:
@@ -183,7 +245,9 @@ class SerialPeer:
                 raise
 
     def unplug_thread(self) -> None:
+        self._drop_link()  # as udev removes the by-id name when the adapter goes
         self._close_fds()
+        self.unplug_times.append((self.device.imu.index - 1) / self.rate_hz + self.clock_offset_s)
         self.unplugged.set()
 
     def _flush(self) -> None:

@@ -97,7 +97,12 @@ def run(s: Session, exc: DriverError) -> None:
         stream.still = False
         if stream.warm is not None and not stream.warm.done:
             stream.warm.attempt = None  # a warm-up must be still without a break
-    if s.link is not None:
+        # a device powered by its cable (USB serial, a CAN node on the adapter's supply)
+        # restarts when plugged back in: the link's first samples tell, a restarted clock
+        # is shifted to continue after the recording, and the seam is a break between
+        # poses either way (DeviceLink._continue_clock)
+        stream.resume_t = stream.t_device
+    if s.link is not None and not any(st.t_device is not None for st in s.streams):
         s.link.breaks.append((t_lost or 0.0, float("nan")))
     with s.lock:
         s.reconnect_info["resumed"] = True  # type: ignore[index]

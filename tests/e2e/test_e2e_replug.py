@@ -1,0 +1,160 @@
+"""A serial IMU unplugged and plugged back in while collecting (issue 10): the pty of the
+simulated device closes (the station's reads fail, the port vanishes) and a new one comes
+up at the same stable path, as a USB serial device comes back at its
+``/dev/serial/by-id`` name. The session waits in ``reconnecting``, refuses another device
+at that path, and continues with the same device: poses kept, one recording with one
+monotonic clock, nothing lost outside the gap."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from e2e_helpers import wait_for_state
+
+from drivers.simulated.serial_peer import SerialPeer
+from station.recordings.imurec import read_imurec
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
+
+
+def lost_outside_gaps(t: np.ndarray, gap_s: float = 0.5) -> int:
+    """Samples missing between consecutive samples, gaps of ``gap_s`` or more not counted."""
+    dt = np.diff(t)
+    step = float(np.median(dt))
+    small = dt < gap_s
+    return int(np.clip(np.rint(dt[small] / step).astype(int) - 1, 0, None).sum())
+
+
+def snap_of(api, sid: str) -> dict:
+    return api.get(f"/api/sessions/{sid}").json()
+
+
+def wait_until(api, sid: str, cond, timeout: float, what: str) -> dict:
+    end = time.monotonic() + timeout
+    while True:
+        snap = snap_of(api, sid)
+        if cond(snap):
+            return snap
+        assert snap["state"] not in ("failed", "cancelled"), snap["error"]
+        assert time.monotonic() < end, f"{what}: {snap['state']} {snap.get('reconnect')}"
+        time.sleep(0.1)
+
+
+@pytest.fixture
+def peer(request, tmp_path: Path):
+    fmt, power_cycle = request.param
+    # the stable name udev would make for the adapter (the pty behind it changes)
+    link = tmp_path / f"usb-Station_SIM_IMU_SERSIM-31-{fmt}-if00-port0"
+    p = SerialPeer(fmt, rate_hz=50.0, speed=20.0, seed=31, warmup_s=60.0, link=str(link))
+    p.start()
+    p.power_cycle = power_cycle
+    yield p
+    p.stop()
+
+
+@pytest.mark.parametrize(
+    "peer",
+    [("csv", True), ("vectornav", False)],
+    ids=["csv-power-cycled", "vectornav-clock-runs-on"],
+    indirect=True,
+)
+def test_serial_replug_at_the_same_path_resumes_and_refuses_another_device(api, peer):
+    first_pty = peer.pty_path
+    device = f"serial:{peer.path}?baud=921600&format={peer.fmt}&rate=50"
+    sid = api.post(
+        "/api/sessions", json={"device": device, "poses": 14, "warmup_s": 20, "reconnect_s": 90}
+    ).json()["id"]
+    snap = wait_until(api, sid, lambda s: s["progress"]["poses_done"] >= 4, 120, "4 poses")
+    peer.unplug()
+    snap = wait_for_state(api, sid, {"reconnecting"}, 30)
+    before = snap["progress"]["poses_done"]
+    assert before >= 4
+    assert snap["prompt"]["kind"] == "reconnect" and "Plug it back in" in snap["prompt"]["text"]
+    assert "disconnected" in snap["reconnect"]["reason"]
+    time.sleep(1.0)  # the station keeps trying a path that is not there
+    assert snap_of(api, sid)["state"] == "reconnecting"
+
+    # another device at the same path: refused, the session keeps waiting
+    peer.replug(unique_id="SERSIM-999", power_cycle=True)
+    snap = wait_until(
+        api, sid, lambda s: "SERSIM-999" in str(s["reconnect"].get("last_error")), 60, "refusal"
+    )
+    assert snap["state"] == "reconnecting"
+    text = snap["reconnect"]["last_error"]
+    assert "different device" in text and "SERSIM-31" in text
+    assert "SERSIM-999" in snap["prompt"]["text"]
+
+    # the right device comes back at the same path (another pty behind it)
+    peer.unplug()
+    peer.replug(unique_id="SERSIM-31", power_cycle=peer.power_cycle)
+    assert peer.pty_path != first_pty or peer.replugs == 2
+    t_back = time.monotonic()
+    snap = wait_until(api, sid, lambda s: (s.get("reconnect") or {}).get("resumed"), 60, "resume")
+    resume_s = time.monotonic() - t_back
+    assert resume_s < 60
+    snap = wait_for_state(api, sid, {"review"}, 150)
+    assert snap["error"] is None and snap["review"] is not None
+    assert snap["progress"]["poses_done"] >= max(before, 14)
+    rows = read_imurec(snap["recording"]["path"]).rows
+    assert rows.shape[0] == snap["recording"]["samples"]  # one file across the gap
+    t = rows[:, 0]
+    assert (t[1:] > t[:-1]).all(), "one monotonic device clock across the gap"
+    assert lost_outside_gaps(t) == 0
+    result = api.get(f"/api/sessions/{sid}/result").json()
+    assert result["recording"]["breaks"], "the reconnect seam is a break between poses"
+
+
+@pytest.fixture
+def can_channel():
+    from drivers.simulated.can_node import SimulatedCanNode
+
+    yield f"replug-{time.monotonic_ns()}"  # virtual buses are shared per process
+    SimulatedCanNode.stop_shared()
+
+
+@pytest.mark.parametrize("power_cycle", [True, False], ids=["power-cycled", "clock-runs-on"])
+def test_can_node_pulled_resumes_with_the_same_unique_id_only(api, can_channel, power_cycle):
+    from drivers.simulated.can_node import _SHARED
+
+    device = (
+        f"can:virtual:{can_channel}?protocol=dronecan&node=42&simulate=1&speed=50&seed=3&rate=50"
+    )
+    sid = api.post(
+        "/api/sessions", json={"device": device, "poses": 14, "warmup_s": 20, "reconnect_s": 90}
+    ).json()["id"]
+    snap = wait_until(api, sid, lambda s: s["progress"]["poses_done"] >= 4, 120, "4 poses")
+    node = next(n for key, n in _SHARED.items() if key[0] == f"virtual:{can_channel}")
+    uid = node.unique_id.hex()
+    node.unplug()  # silent: no NodeStatus, no RawIMU, no answers
+    snap = wait_for_state(api, sid, {"reconnecting"}, 30)
+    before = snap["progress"]["poses_done"]
+    assert "went silent" in snap["reconnect"]["reason"]
+    time.sleep(1.0)
+    assert snap_of(api, sid)["state"] == "reconnecting"
+
+    # node 42 again, but another unit (another unique id): refused
+    node.replug(unique_seed=99, power_cycle=True)
+    other = node.unique_id.hex()
+    snap = wait_until(
+        api, sid, lambda s: other in str(s["reconnect"].get("last_error")), 60, "refusal"
+    )
+    assert snap["state"] == "reconnecting" and uid in snap["reconnect"]["last_error"]
+
+    node.unplug()
+    node.unique_id = bytes.fromhex(uid)  # the session's own node is plugged back in
+    node.replug(power_cycle=power_cycle)
+    snap = wait_until(api, sid, lambda s: (s.get("reconnect") or {}).get("resumed"), 60, "resume")
+    snap = wait_for_state(api, sid, {"review"}, 150)
+    assert snap["error"] is None and snap["review"] is not None
+    assert snap["progress"]["poses_done"] >= max(before, 14)
+    rows = read_imurec(snap["recording"]["path"]).rows
+    assert rows.shape[0] == snap["recording"]["samples"]
+    t = rows[:, 0]
+    assert (t[1:] > t[:-1]).all(), "one monotonic device clock across the gap"
+    assert lost_outside_gaps(t) == 0
+    if not power_cycle:  # the gap the clock ran on through is closed for the fit
+        closed = api.get(f"/api/sessions/{sid}/result").json()["recording"]["breaks"]
+        assert closed and closed[0]["gap_s"] > 1.0
