@@ -1,9 +1,11 @@
 """Nothing lost (issue 10 figures): unplug/replug while collecting, per transport (the
-embedded sim, MAVLink over TCP, MAVLink over UDP): time to resume, poses kept, samples lost
+embedded sim, MAVLink over TCP, MAVLink over UDP, serial — the simulated CSV and VectorNav
+devices on a pty, unplugged and back at the same stable path — and DroneCAN on a python-can
+virtual bus, the node falling silent and put back): time to resume, poses kept, samples lost
 outside the gap; and a hard kill of `station serve` while collecting: time until the session
 collects again, poses kept.
 
-    .venv/bin/python benchmarks/bench_reconnect.py
+    .venv/bin/python benchmarks/bench_reconnect.py [--cases sim,mavlink,serial,can,kill]
 
 Prints one line per case, then a JSON line.
 """
@@ -24,8 +26,10 @@ import httpx
 import numpy as np
 from fastapi.testclient import TestClient
 
+from drivers.simulated.can_node import _SHARED, SimulatedCanNode
 from drivers.simulated.device import OperatorConfig
 from drivers.simulated.mavlink_vehicle import MavlinkVehicle
+from drivers.simulated.serial_peer import SerialPeer
 from station.api.app import create_app
 from station.recordings.imurec import read_imurec
 from station.settings import Settings
@@ -67,8 +71,10 @@ def reconnect_case(name: str, device: str, pull, put_back, client) -> dict:
     pull()
     _wait(client, sid, lambda s: s["state"] == "reconnecting", 30)
     put_back()
+    t_back = time.monotonic()
     snap = _wait(client, sid, lambda s: (s.get("reconnect") or {}).get("resumed"), 60)
     resume_s = time.monotonic() - t0
+    after_back_s = time.monotonic() - t_back
     snap = _wait(client, sid, lambda s: s["state"] == "review", 180)
     lost, gaps = _lost_outside_gaps(snap["recording"]["path"])
     return {
@@ -78,6 +84,7 @@ def reconnect_case(name: str, device: str, pull, put_back, client) -> dict:
         "poses_at_review": snap["progress"]["poses_done"],
         "poses_kept": snap["progress"]["poses_done"] >= before,
         "time_to_resume_wall_s": round(resume_s, 2),
+        "resume_after_put_back_wall_s": round(after_back_s, 2),
         "samples_lost_outside_gap": lost,
         "gaps": gaps,
     }
@@ -100,6 +107,44 @@ def mavlink_case(udp: bool, client) -> dict:
         )
     finally:
         v.stop()
+
+
+def serial_case(fmt: str, power_cycle: bool, client) -> dict:
+    """The simulated serial device (station firmware) at 50 Hz × 20; the stable path is a
+    symlink the peer points at its current pty (as udev's /dev/serial/by-id)."""
+    link = Path(tempfile.mkdtemp()) / f"usb-Station_SIM_IMU_{fmt}-if00-port0"
+    peer = SerialPeer(fmt, rate_hz=50.0, speed=20.0, seed=31, warmup_s=60.0, link=str(link))
+    peer.start()
+    try:
+        return reconnect_case(
+            f"serial-{fmt}" + ("-power-cycled" if power_cycle else ""),
+            f"serial:{peer.path}?baud=921600&format={fmt}&rate=50",
+            peer.unplug,
+            lambda: (time.sleep(1.0), peer.replug(power_cycle=power_cycle)),
+            client,
+        )
+    finally:
+        peer.stop()
+
+
+def can_case(power_cycle: bool, client) -> dict:
+    """The in-process simulated DroneCAN node (simulate=1) on a virtual bus, 50 Hz × 50:
+    pulled = it falls silent (its NodeStatus stops; offline after 3 s)."""
+    channel = f"bench-{time.monotonic_ns()}"
+
+    def node() -> SimulatedCanNode:
+        return next(n for key, n in _SHARED.items() if key[0] == f"virtual:{channel}")
+
+    try:
+        return reconnect_case(
+            "dronecan" + ("-power-cycled" if power_cycle else ""),
+            f"can:virtual:{channel}?protocol=dronecan&node=42&simulate=1&speed=50&seed=3&rate=50",
+            lambda: node().unplug(),
+            lambda: (time.sleep(1.0), node().replug(power_cycle=power_cycle)),
+            client,
+        )
+    finally:
+        SimulatedCanNode.stop_shared()
 
 
 def kill_case() -> dict:
@@ -152,22 +197,41 @@ def kill_case() -> dict:
         proc.wait(20)
 
 
-def main() -> None:
+CASES = ("sim", "mavlink", "serial", "can", "kill")
+
+
+def main(argv: list[str] | None = None) -> None:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument(
+        "--cases", default=",".join(CASES), help=f"comma-separated subset of {', '.join(CASES)}"
+    )
+    want = set(ap.parse_args(argv).cases.split(","))
     out = []
     settings = Settings(data_dir=Path(tempfile.mkdtemp()) / "data", station_id="bench")
     with TestClient(create_app(settings), base_url="http://127.0.0.1") as client:
-        out.append(
-            reconnect_case(
-                "sim",
-                "sim:?speed=50&seed=4&unplug_after=60&replug_s=2",
-                lambda: None,
-                lambda: None,
-                client,
+        if "sim" in want:
+            out.append(
+                reconnect_case(
+                    "sim",
+                    "sim:?speed=50&seed=4&unplug_after=60&replug_s=2",
+                    lambda: None,
+                    lambda: None,
+                    client,
+                )
             )
-        )
-        out.append(mavlink_case(False, client))
-        out.append(mavlink_case(True, client))
-    out.append(kill_case())
+        if "mavlink" in want:
+            out.append(mavlink_case(False, client))
+            out.append(mavlink_case(True, client))
+        if "serial" in want:
+            out.append(serial_case("csv", True, client))
+            out.append(serial_case("vectornav", False, client))
+        if "can" in want:
+            out.append(can_case(True, client))
+            out.append(can_case(False, client))
+    if "kill" in want:
+        out.append(kill_case())
     for row in out:
         print(", ".join(f"{k}={v}" for k, v in row.items()))
     print(json.dumps({"bench": "reconnect", "cases": out}))
