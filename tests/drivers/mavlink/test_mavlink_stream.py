@@ -152,3 +152,40 @@ def test_scaled_temperature_zero_means_not_sent() -> None:
     assert temp is not None and temp[0] == 25.12 and np.isnan(temp[1]) and temp[2] == -1.5
     none = [mav.MAVLink_scaled_imu2_message(k, 0, 0, 1000, 0, 0, 0, 0, 0, 0, 0) for k in range(3)]
     assert decode_imu("SCALED_IMU2", none).temp is None  # a firmware that sends no temperature
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=list(HealthCheck))
+@given(
+    before=st.integers(1, 30),
+    torn_at=st.integers(1, 10_000),
+    away=st.integers(1, 40),
+    head_cut=st.integers(0, 10_000),
+    same_parser=st.booleans(),
+    cuts=st.lists(st.integers(0, 10_000), max_size=8),
+)
+def test_torn_frame_across_a_reconnect(before, torn_at, away, head_cut, same_parser, cuts) -> None:
+    """The link goes in the middle of a frame and the rest of it never comes; the vehicle
+    goes on, and the next connection starts at any byte of a later frame. With a new parser
+    (what the driver makes on a reconnect) or the same one (bytes of both connections in
+    one buffer): the torn frame is never decoded, every whole frame is, once, in order —
+    the first whole frame after the replug included."""
+    frames = [highres_frame(k) for k in range(before + away + 25)]
+    torn = frames[before][: 1 + torn_at % (len(frames[before]) - 1)]
+    first = b"".join(frames[:before]) + torn
+    after0 = before + away  # the frame the new connection starts inside
+    head = frames[after0]
+    cut = head_cut % len(head)
+    second = head[cut:] + b"".join(frames[after0 + 1 :])
+    parser = FrameParser()
+    got = times(feed_in_chunks(parser, first, cuts))
+    assert got == [1_000_000 + 5000 * k for k in range(before)]
+    again = parser if same_parser else FrameParser()
+    got2 = times(feed_in_chunks(again, second, cuts))
+    whole = [1_000_000 + 5000 * k for k in range(after0 + 1, len(frames))]
+    head_t = 1_000_000 + 5000 * after0
+    assert [t for t in got2 if t != head_t] == whole  # the next good frame on: all of them
+    assert 1_000_000 + 5000 * before not in got2  # the torn frame: never
+    # a frame whose start was lost: never (unless, in one buffer, the torn bytes are the
+    # very bytes it lost — the same header — so that the bytes make it whole again)
+    if cut and not (same_parser and torn == head[:cut]):
+        assert head_t not in got2
