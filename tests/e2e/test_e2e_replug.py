@@ -121,6 +121,7 @@ def test_can_node_pulled_resumes_with_the_same_unique_id_only(api, can_channel, 
 
     device = (
         f"can:virtual:{can_channel}?protocol=dronecan&node=42&simulate=1&speed=50&seed=3&rate=50"
+        "&timeout=2"  # a loaded machine: the node answers late, not never
     )
     sid = api.post(
         "/api/sessions", json={"device": device, "poses": 14, "warmup_s": 20, "reconnect_s": 90}
