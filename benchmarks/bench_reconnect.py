@@ -62,10 +62,18 @@ def _lost_outside_gaps(path: str, gap_s: float = 0.2) -> tuple[int, int]:
 
 
 def reconnect_case(name: str, device: str, pull, put_back, client) -> dict:
+    row = _reconnect_case(name, device, pull, put_back, client)
+    print(", ".join(f"{k}={v}" for k, v in row.items()), flush=True)
+    return row
+
+
+def _reconnect_case(name: str, device: str, pull, put_back, client) -> dict:
     sid = client.post(
         "/api/sessions", json={"device": device, "poses": 14, "warmup_s": 20, "reconnect_s": 60}
     ).json()["id"]
     snap = _wait(client, sid, lambda s: s["progress"]["poses_done"] >= 4, 120)
+    if snap["state"] in ("failed", "cancelled"):
+        return {"case": name, "state": snap["state"], "error": snap["error"]}
     before = snap["progress"]["poses_done"]
     t0 = time.monotonic()
     pull()
@@ -76,6 +84,8 @@ def reconnect_case(name: str, device: str, pull, put_back, client) -> dict:
     resume_s = time.monotonic() - t0
     after_back_s = time.monotonic() - t_back
     snap = _wait(client, sid, lambda s: s["state"] == "review", 180)
+    if snap["state"] != "review":  # a row that says what went wrong, not a traceback
+        return {"case": name, "state": snap["state"], "error": snap["error"]}
     lost, gaps = _lost_outside_gaps(snap["recording"]["path"])
     return {
         "case": name,
@@ -118,7 +128,7 @@ def serial_case(fmt: str, power_cycle: bool, client) -> dict:
     try:
         return reconnect_case(
             f"serial-{fmt}" + ("-power-cycled" if power_cycle else ""),
-            f"serial:{peer.path}?baud=921600&format={fmt}&rate=50",
+            f"serial:{peer.path}?baud=921600&format={fmt}&rate=50&param_timeout=1",
             peer.unplug,
             lambda: (time.sleep(1.0), peer.replug(power_cycle=power_cycle)),
             client,
@@ -138,7 +148,8 @@ def can_case(power_cycle: bool, client) -> dict:
     try:
         return reconnect_case(
             "dronecan" + ("-power-cycled" if power_cycle else ""),
-            f"can:virtual:{channel}?protocol=dronecan&node=42&simulate=1&speed=50&seed=3&rate=50",
+            f"can:virtual:{channel}?protocol=dronecan&node=42&simulate=1&speed=50&seed=3&rate=50"
+            "&timeout=2",  # a loaded machine: the node answers late, not never
             lambda: node().unplug(),
             lambda: (time.sleep(1.0), node().replug(power_cycle=power_cycle)),
             client,
@@ -232,8 +243,7 @@ def main(argv: list[str] | None = None) -> None:
             out.append(can_case(False, client))
     if "kill" in want:
         out.append(kill_case())
-    for row in out:
-        print(", ".join(f"{k}={v}" for k, v in row.items()))
+        print(", ".join(f"{k}={v}" for k, v in out[-1].items()), flush=True)
     print(json.dumps({"bench": "reconnect", "cases": out}))
 
 

@@ -3,7 +3,7 @@ not the session."""
 
 from __future__ import annotations
 
-from session_helpers import wait_state
+from session_helpers import poll, wait_state
 
 from station.recordings.imurec import read_imurec
 from station.sessions import CreateSession
@@ -23,11 +23,17 @@ def test_unplug_and_replug_while_collecting_keeps_every_pose(make_manager):
             reconnect_s=30,
         )
     )
-    assert wait_state(s, "reconnecting", timeout=60) == "reconnecting"
-    poses_before = s.snapshot()["progress"]["poses_done"]
+    # the wait may be short (1.5 s): on a loaded machine the state can be gone before this
+    # thread looks, so the events tell that it happened and what the prompt said
+    poll(lambda: "reconnecting" in _states(s) or s.state in ("failed", "review"), timeout=90)
+    assert "reconnecting" in _states(s), s.snapshot()["error"]
+    lost = next(e for e in s.events.history("state") if e["to"] == "reconnecting")
+    poses_before = sum(
+        1 for e in s.events.history() if e["type"] == "pose_accepted" and e["seq"] < lost["seq"]
+    )
     assert poses_before >= 1
-    snap = s.snapshot()
-    assert snap["prompt"]["kind"] == "reconnect" and "Plug it back in" in snap["prompt"]["text"]
+    prompts = [e for e in s.events.history() if e["type"] == "prompt" and e["seq"] > lost["seq"]]
+    assert prompts and "Plug it back in" in prompts[0]["text"]
     assert wait_state(s, "review", timeout=120) == "review"
     snap = s.snapshot()
     assert snap["reconnect"]["resumed"] is True and snap["reconnect"]["attempts"] >= 2
