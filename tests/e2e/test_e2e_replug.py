@@ -159,3 +159,29 @@ def test_can_node_pulled_resumes_with_the_same_unique_id_only(api, can_channel, 
     if not power_cycle:  # the gap the clock ran on through is closed for the fit
         closed = api.get(f"/api/sessions/{sid}/result").json()["recording"]["breaks"]
         assert closed and closed[0]["gap_s"] > 1.0
+
+
+def test_can_adapter_pulled_resumes_on_a_reopened_bus(api, can_channel):
+    """The USB-CAN adapter goes, not the node: the station's own bus fails under it (a
+    receive error, at once), is shut down and opened again until the node answers."""
+    from e2e_helpers import manager_of
+
+    device = (
+        f"can:virtual:{can_channel}?protocol=dronecan&node=42&simulate=1&speed=50&seed=4&rate=50"
+        "&timeout=2"
+    )
+    sid = api.post(
+        "/api/sessions", json={"device": device, "poses": 14, "warmup_s": 20, "reconnect_s": 90}
+    ).json()["id"]
+    snap = wait_until(api, sid, lambda s: s["progress"]["poses_done"] >= 4, 120, "4 poses")
+    before = snap["progress"]["poses_done"]
+    driver = manager_of(api).get(sid).driver
+    old_bus = driver.bus
+    old_bus.shutdown()  # what python-can does when the adapter vanishes: recv fails
+    snap = wait_until(api, sid, lambda s: (s.get("reconnect") or {}).get("resumed"), 60, "resume")
+    assert "CAN bus" in snap["reconnect"]["reason"] and "failed" in snap["reconnect"]["reason"]
+    assert driver.bus is not None and driver.bus is not old_bus  # opened again
+    snap = wait_for_state(api, sid, {"review"}, 150)
+    assert snap["error"] is None and snap["progress"]["poses_done"] >= max(before, 14)
+    t = read_imurec(snap["recording"]["path"]).rows[:, 0]
+    assert (t[1:] > t[:-1]).all() and lost_outside_gaps(t) == 0

@@ -21,6 +21,7 @@ from urllib.parse import urlsplit
 
 import pytest
 
+from station.recordings.imurec import read_imurec
 from station.sessions import CreateSession, SessionManager
 from station.settings import Settings
 from station.storage import Store
@@ -93,7 +94,9 @@ def test_postgresql_restart_under_a_running_session_loses_no_record(pg_url, tmp_
         snap = s.snapshot()
         assert snap["error"] is None
         assert any("written when the database is back" in w for w in snap["warnings"])
-        assert snap["recording"]["samples"] > 0  # the samples stayed with the session
+        rows = read_imurec(snap["recording"]["path"]).rows
+        assert rows.shape[0] == snap["recording"]["samples"] > 0  # every sample on disk
+        assert (rows[1:, 0] > rows[:-1, 0]).all()
         manager.write(s.id, confirm=True, force=True)
         assert s.wait_for(("done",), 90), (s.snapshot()["error"], s.snapshot()["warnings"])
 
