@@ -27,6 +27,8 @@ class _Pending:
     lines: list[sp.Message] = field(default_factory=list)
     answer: sp.Message | None = None
     done: threading.Event = field(default_factory=threading.Event)
+    #: a list end whose count the lines collected do not reach, with those lines
+    short: tuple[sp.Message, list[sp.Message]] | None = None
 
 
 def answers_name(name: str) -> Matcher:
@@ -89,6 +91,7 @@ class ParamClient:
         DeviceTimeout after ``tries`` sends, or the link's error.
         """
         line = sp.encode(*fields)
+        short = None
         with self._busy:
             for _ in range(tries or self.tries):
                 pending = _Pending(match, collect)
@@ -107,6 +110,9 @@ class ParamClient:
                         raise self._error
                 if answered and pending.answer is not None:
                     return pending.answer, pending.lines
+                short = pending.short or short
+            if short is not None:  # lists came, each short: the caller says what is missing
+                return short
             raise DeviceTimeout(
                 f"no answer to {fields[0]} {' '.join(fields[1:2])} after {tries or self.tries} tries",
                 hint="check that the device runs the station firmware and the port settings",
@@ -134,6 +140,12 @@ class ParamClient:
                 self.unsolicited += 1
                 return
             if p.match(msg):
+                if p.collect and _short(msg, p.lines):
+                    # the end of an earlier try's list (it came late, its lines went to
+                    # that try): this try's own list follows, lines and all
+                    p.short = (msg, list(p.lines))
+                    p.lines.clear()
+                    return
                 p.answer = msg
                 p.done.set()
             elif p.collect and msg.kind == "PVAL":
@@ -150,3 +162,9 @@ class ParamClient:
         with self._guard:
             self._error = None
             self._pending = None
+
+
+def _short(msg: sp.Message, lines: list[sp.Message]) -> bool:
+    """A list's final message (``PACK LIST N``) with fewer than N lines collected."""
+    count = msg.field(1) if msg.kind == "PACK" else ""
+    return count.isdigit() and int(count) > len(lines)
