@@ -194,7 +194,8 @@ class SerialPeer:
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5)
-        self.unplug_thread()
+        if not self.unplugged.is_set():  # ``unplug_after`` may have pulled it already
+            self.unplug_thread()
 
     def _close_fds(self) -> None:
         for fd in (self._master, self._slave):

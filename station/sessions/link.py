@@ -122,7 +122,9 @@ class DeviceLink:
         if stream.resume_t is not None:
             last = stream.resume_t
             stream.resume_t = None
-            if batch.t[0] <= last:
+            # compared as recorded (with the offset of an earlier restart): a clock that
+            # went on keeps its gap, one that restarted continues one step after
+            if float(batch.t[0]) + stream.t_offset <= last:
                 stream.t_offset = last + 1.0 / max(stream.rate, 1e-9) - float(batch.t[0])
             self.breaks.append((last, float("nan")))
         if stream.clock_may_restart:
