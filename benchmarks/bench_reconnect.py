@@ -77,7 +77,8 @@ def _reconnect_case(name: str, device: str, pull, put_back, client) -> dict:
     before = snap["progress"]["poses_done"]
     t0 = time.monotonic()
     pull()
-    _wait(client, sid, lambda s: s["state"] == "reconnecting", 30)
+    # (the sim pulls itself: on a loaded machine it may be back before this looks)
+    _wait(client, sid, lambda s: s["state"] == "reconnecting" or s.get("reconnect"), 60)
     put_back()
     t_back = time.monotonic()
     snap = _wait(client, sid, lambda s: (s.get("reconnect") or {}).get("resumed"), 60)
