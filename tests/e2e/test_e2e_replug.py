@@ -137,7 +137,7 @@ def test_can_node_pulled_resumes_with_the_same_unique_id_only(api, can_channel, 
     assert snap_of(api, sid)["state"] == "reconnecting"
 
     # node 42 again, but another unit (another unique id): refused
-    node.replug(unique_seed=99, power_cycle=True)
+    node.replug(unique_seed=99, power_cycle=False)  # its clock: not the session's concern
     other = node.unique_id.hex()
     snap = wait_until(
         api, sid, lambda s: other in str(s["reconnect"].get("last_error")), 60, "refusal"
