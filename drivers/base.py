@@ -321,6 +321,12 @@ class Driver(ABC):
         """How this device stores the calibration of IMU ``imu`` (None: it stores none)."""
         return None
 
+    def thermal_firmware(self, imu: int = 0) -> str | None:
+        """Whose thermal-compensation parameters IMU ``imu`` holds: ``"ardupilot"``
+        (INS_TCALn_*) or ``"px4"`` (TC_A*/TC_G*), as drivers/thermal_convention.py maps
+        them; None: the device holds none (a thermal fit can only be exported)."""
+        return None
+
     def board_rotation(self) -> np.ndarray | None:
         """(3, 3) rotation from the frame the calibration is stored in to the vehicle frame
         (``v_vehicle = R @ v_stored``; ArduPilot AHRS_ORIENTATION, PX4 SENS_BOARD_ROT with

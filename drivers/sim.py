@@ -18,7 +18,12 @@ Device string options (all optional)::
 * ``thermal`` (off): ``ramp`` (chamber: ``thermal_from`` °C, ``thermal_soak`` s, then
   ``thermal_rate`` °C/min to ``thermal_to``) or ``selfheat`` (exponential approach,
   ``thermal_tau`` s): the temperature channel follows it and the offsets (and accel
-  scale) follow known curves plus drift; truth in ``driver.thermal.truth``.
+  scale) follow known curves plus drift; truth in ``driver.thermal.truth`` (IMU 0) and
+  ``driver.thermals[i].truth`` (every IMU: the same temperature profile, its own curves).
+  With ``thermal`` the firmware also holds a thermal compensation in ArduPilot's layout
+  (``INS_TCAL{n}_*``, n = IMU instance + 1; drivers/thermal_convention.py) and applies it
+  the way ArduPilot does, on the raw reading before the matrix and offset;
+  :meth:`SimDriver.set_temperature` drives the chamber from a test.
 * ``operator=human``: a person following the prompts instead (drivers/simulated/operator.py:
   ``react`` 1 s, ``turn_rate`` 90 °/s peak, ``miss`` 0°, ``tremor`` 0.02°, ``start=level``);
   starts level and holds until prompted (no scripted poses, no fixed warm-up).
@@ -57,6 +62,7 @@ from drivers.errors import (
     DeviceNotFound,
     DeviceTimeout,
     UnknownParameter,
+    UnsupportedOperation,
     WriteMismatch,
     WriteRefused,
 )
@@ -117,10 +123,21 @@ class StationFirmware:
         mismatch: Iterable[str] = (),
         silent: Iterable[str] = (),
         instance: int = 0,
+        thermal: bool = False,
     ) -> None:
         self.convention = StationConvention(instance)
+        self.instance = int(instance)
         self._limits = self.convention.limits()
-        self.saved = {k: float(np.float32(v)) for k, v in self.convention.defaults().items()}
+        defaults = dict(self.convention.defaults())
+        if thermal:  # the thermal compensation, ArduPilot's INS_TCAL{n}_* (disabled)
+            from drivers.thermal_convention import ardupilot_names, thermal_param_ranges
+
+            names = ardupilot_names(self.instance + 1)
+            defaults.update({n: 0.0 for n in names})
+            self._limits.update(thermal_param_ranges("ardupilot", names))
+        #: names of the thermal parameters (empty: no thermal compensation)
+        self.thermal_names = [n for n in defaults if n.startswith("INS_TCAL")]
+        self.saved = {k: float(np.float32(v)) for k, v in defaults.items()}
         self.params = dict(self.saved)
         self.refuse = set(refuse)
         self.mismatch = set(mismatch)
@@ -166,9 +183,39 @@ class StationFirmware:
     def correction(self) -> Correction:
         return self._correction
 
-    def output(self, accel: np.ndarray, gyro: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """What the firmware streams: raw (n, 3) SI samples corrected with its params."""
+    def thermal_params(self) -> dict[str, float]:
+        """The thermal compensation parameters now (empty without ``thermal``)."""
+        return {n: self.params[n] for n in self.thermal_names}
+
+    def output(
+        self, accel: np.ndarray, gyro: np.ndarray, temp: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """What the firmware streams: raw (n, 3) SI samples corrected with its params
+        (the thermal compensation first, on the raw reading, as ArduPilot's
+        AP_InertialSensor_Backend.cpp _rotate_and_correct_accel: correct_accel, then offsets)."""
+        if temp is not None and self.thermal_names:
+            accel, gyro = thermal_shift(self.thermal_params(), self.instance, accel, gyro, temp, -1)
         return self._correction.apply(accel, gyro)
+
+
+def thermal_shift(
+    params: dict[str, float],
+    instance: int,
+    accel: np.ndarray,
+    gyro: np.ndarray,
+    temp: np.ndarray,
+    sign: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Add ``sign`` × the thermal correction of IMU ``instance`` (ArduPilot layout; no
+    CALTEMP term: the sim holds none) to raw (n, 3) samples at ``temp`` (n,) °C."""
+    from drivers.thermal_convention import thermal_offset
+
+    if not params or int(params.get(f"INS_TCAL{instance + 1}_ENABLE", 0)) != 1:
+        return accel, gyro
+    n = instance + 1
+    da = thermal_offset("ardupilot", params, n, "accelerometer", temp)
+    dg = thermal_offset("ardupilot", params, n, "gyroscope", temp)
+    return accel + sign * da, gyro + sign * dg
 
 
 def name_list(text: str | None) -> list[str]:
@@ -206,7 +253,10 @@ class SimDriver(Driver):
             name_list(o.opt("silent")),
         )
         #: one firmware parameter set per IMU (instance n ≥ 1: ACC{n+1}_*, GYR{n+1}_*)
-        self.firmwares = [StationFirmware(*faults, instance=i) for i in range(self.n_imus)]
+        thermal = bool(o.opt("thermal"))
+        self.firmwares = [
+            StationFirmware(*faults, instance=i, thermal=thermal) for i in range(self.n_imus)
+        ]
         self.firmware = self.firmwares[0]
         self.extra_imus: list = []  # SimulatedImu of instances 1.. (same motion, own errors)
         self.param_timeout = o.opt_float("param_timeout", 0.05)
@@ -217,7 +267,9 @@ class SimDriver(Driver):
         self._unplugged = False
         self._known_correction = self.firmware.correction
         self._known = [fw.correction for fw in self.firmwares]
-        self.thermal = None  # ThermalModel with thermal=ramp|selfheat (set at build)
+        self._known_thermal = [fw.thermal_params() for fw in self.firmwares]
+        self.thermal = None  # ThermalModel of IMU 0 with thermal=ramp|selfheat (set at build)
+        self.thermals: list = []  # one ThermalModel per IMU (same profile, own truth)
         self._operator = None  # drivers.simulated.operator.HumanOperator with operator=human
 
     # ---------------------------------------------------------------- lifecycle
@@ -259,6 +311,12 @@ class SimDriver(Driver):
         from drivers.simulated.thermal import ThermalModel
 
         self.thermal = ThermalModel.from_options(o.options, self.seed)
+        self.thermals = []
+        if self.thermal is not None:  # IMUs 1..: their own curves, the same chamber
+            self.thermals = [self.thermal] + [
+                ThermalModel.from_options(o.options, self.seed * 1000 + 101 * i)
+                for i in range(1, self.n_imus)
+            ]
         self._build_extra_imus(rate_hz, NoiseModel(acc_std=0.01 * noise, gyro_std=0.002 * noise))
 
     def _build_mounted(self, rate_hz: float) -> None:
@@ -325,6 +383,7 @@ class SimDriver(Driver):
                     fw.reboot()  # re-plugged: unsaved params are gone
                 self._known_correction = self.firmware.correction
                 self._known = [fw.correction for fw in self.firmwares]
+                self._known_thermal = [fw.thermal_params() for fw in self.firmwares]
             if self._unplugged:
                 away = time.monotonic() - self._unplugged_wall
                 if away < self.replug_s:
@@ -406,17 +465,25 @@ class SimDriver(Driver):
                 if not cut.all():
                     self._unplugged = True
                     self._unplugged_wall = time.monotonic()
-                acc, gyr = self.firmware.output(s["accel"][cut], s["gyro"][cut])
+                temp0 = s["temp"][cut]
+                acc, gyr = self.firmware.output(s["accel"][cut], s["gyro"][cut], temp0)
                 if not self._corrected:
                     acc, gyr = self._known_correction.unapply(acc, gyr)
+                    acc, gyr = thermal_shift(self._known_thermal[0], 0, acc, gyr, temp0, 1)
                 extra = []
                 for i, imu in enumerate(self.extra_imus, start=1):
                     e = imu.sample(len(t))  # same instants as IMU 0 (same rate and schedule)
+                    if self.thermals:
+                        e["accel"], e["gyro"], e["temp"] = self.thermals[i].apply(
+                            e["t"], e["accel"], e["gyro"], -imu.intrinsics.acc_bias
+                        )
                     fw = self.firmwares[i]
-                    ea, eg = fw.output(e["accel"][cut], e["gyro"][cut])
+                    et = e["temp"][cut]
+                    ea, eg = fw.output(e["accel"][cut], e["gyro"][cut], et)
                     if not self._corrected:
                         ea, eg = self._known[i].unapply(ea, eg)
-                    extra.append(SampleBatch(e["t"][cut], ea, eg, e["temp"][cut], i))
+                        ea, eg = thermal_shift(self._known_thermal[i], i, ea, eg, et, 1)
+                    extra.append(SampleBatch(e["t"][cut], ea, eg, et, i))
             if cut.any():
                 yield SampleBatch(t[cut], acc, gyr, s["temp"][cut])
                 for batch in extra:
@@ -456,6 +523,7 @@ class SimDriver(Driver):
             stored = fw.set(name, value)
             self._known_correction = self.firmware.correction
             self._known = [f.correction for f in self.firmwares]
+            self._known_thermal = [f.thermal_params() for f in self.firmwares]
         if not same_float32(stored, value):
             raise WriteMismatch(name, value, stored)
         return stored
@@ -479,6 +547,31 @@ class SimDriver(Driver):
 
     def convention(self, imu: int = 0) -> StationConvention:
         return self.firmwares[imu].convention
+
+    def thermal_firmware(self, imu: int = 0) -> str | None:
+        """With ``thermal``: the sim holds ArduPilot's INS_TCAL{n}_* (module docstring)."""
+        return "ardupilot" if self.firmwares[imu].thermal_names else None
+
+    def set_temperature(self, target_c: float, rate_c_per_min: float | None = None) -> None:
+        """Drive the simulated chamber: from the temperature now, ramp at
+        ``rate_c_per_min`` (default: the profile's rate) to ``target_c`` and hold there."""
+        from dataclasses import replace
+
+        with self._lock:
+            if not self.thermals:
+                raise UnsupportedOperation("the sim device has no temperature (thermal=ramp)")
+            t_now = self.device.imu.time
+            for model in self.thermals:
+                p = model.profile
+                now = float(p.true_temperature(np.array([t_now]))[0])
+                model.profile = replace(
+                    p,
+                    kind="ramp",
+                    start=now,
+                    end=float(target_c),
+                    rate=float(rate_c_per_min or p.rate),
+                    soak_s=t_now,
+                )
 
     def follow_prompt(self, target_gravity: np.ndarray | None) -> None:
         if self._operator is not None:

@@ -165,6 +165,9 @@ class Plan:
     #: adaptive holds / warm-up (with ``target_std``): never shorter than these
     hold_min_s: float = 2.0
     warmup_min_s: float = 5.0
+    #: a temperature calibration (the plan's ``[thermal]`` table, DESIGN section 13): a
+    #: station.calibration.thermal.ThermalPlan; None: a multi-position plan
+    thermal: Any = field(default=None, compare=False)
 
     @property
     def guided(self) -> bool:
@@ -205,7 +208,32 @@ class Plan:
             "target_std": self.target_std,
             "min_poses": self.min_poses,
             "target_tolerance_deg": self.target_tolerance_deg,
+            "thermal": None if self.thermal is None else _thermal_dict(self.thermal),
         }
+
+
+def _thermal_dict(plan: Any) -> dict[str, Any]:
+    from dataclasses import asdict
+
+    out = asdict(plan)
+    out["pose_temps_c"] = list(out["pose_temps_c"])
+    return out
+
+
+def _parse_thermal(data: dict[str, Any], path: Path) -> Any:
+    """The ``[thermal]`` table as a ThermalPlan (None when absent); BadPlan names the file."""
+    table = data.get("thermal")
+    if table is None:
+        return None
+    from station.calibration.errors import InvalidInputError
+    from station.calibration.thermal import ThermalPlan
+
+    if not isinstance(table, dict):
+        raise BadPlan(f"{path.name}: [thermal] must be a table")
+    try:
+        return ThermalPlan.from_dict(table)
+    except (InvalidInputError, TypeError) as exc:
+        raise BadPlan(f"{path.name}: {getattr(exc, 'message', exc)}") from None
 
 
 def _positive(
@@ -359,6 +387,7 @@ def parse_plan(data: dict[str, Any], path: Path) -> Plan:
         turn_rate_deg_s=turn_rate,
         hold_min_s=_positive(data, "hold_min_s", 2.0, path),
         warmup_min_s=_positive(data, "warmup_min_s", 5.0, path),
+        thermal=_parse_thermal(data, path),
     )
 
 

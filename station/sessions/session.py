@@ -515,11 +515,18 @@ class Session:
                 phases.resume.run(self)
             else:
                 phases.warmup.run(self)
-            phases.collect.run(self)
-            phases.fit.run(self)
-            phases.review.run(self)
-            phases.write.run(self)
-            phases.verify.run(self)
+            if self.plan.thermal is not None:  # a temperature calibration (DESIGN section 13)
+                phases.thermal_collect.run(self)
+                phases.thermal_fit.run(self)
+                phases.review.run(self)
+                phases.thermal_write.run(self)
+                phases.thermal_verify.run(self)
+            else:
+                phases.collect.run(self)
+                phases.fit.run(self)
+                phases.review.run(self)
+                phases.write.run(self)
+                phases.verify.run(self)
             final = ("done", "verified" if (self.verify or {}).get("ok") else "written")
         except Cancelled:
             final = ("cancelled", self.cancel_reason)

@@ -109,6 +109,10 @@ class SensorStream:
         self.calibration_id: int | None = None
         self.accel_model = "full"
         self.gyro_model = "full"
+        # thermal sessions (station.sessions.phases.thermal_*): still runs [t0, t1] (device
+        # clock) recorded during the ramp, and the ThermalFit of this IMU
+        self.thermal_runs: list[list[float]] = []
+        self.thermal_fit: Any = None
 
     # ------------------------------------------------------------- naming
     @property

@@ -20,10 +20,16 @@ from station.sessions.failures import Failure
 from station.targets import read_back_matches
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from station.sessions.session import Session
 
 
-def run(s: Session) -> None:
+def run(
+    s: Session, order: Callable[[list[tuple[Any, Any]]], list[tuple[Any, Any]]] | None = None
+) -> None:
+    """``order``: rearranges the (stream, change) list before writing (the thermal write
+    puts every ENABLE last); None: stream by stream, in each plan's order."""
     driver = s.driver
     assert driver is not None
     plans = [(st, st.write_plan) for st in s.streams]
@@ -38,6 +44,8 @@ def run(s: Session) -> None:
             "nothing was written; check the sensor and the fixture, then calibrate again",
         )
     changes = [(st, c) for st, p in plans for c in p.changes]
+    if order is not None:
+        changes = order(changes)
     writes: list[dict[str, Any]] = []
     with s.lock:
         s.write_result = {
