@@ -9,8 +9,9 @@
   ArduPilot's Tools/scripts/tempcal_IMU.py plots), the fitted curve and its 1-sigma
   band, as a self-contained SVG (no plotting library needed).
 
-The lead wires the API route (e.g. ``GET /api/calibrations/{id}/export?format=
-thermal-ardupilot|thermal-px4|thermal-svg``); these functions take the thermal record
+The API route is ``GET /api/calibrations/{id}/export?format=thermal-ardupilot|
+thermal-ardupilot-mavproxy|thermal-px4|thermal-svg`` (:func:`export_thermal_calibration`
+on the stored row); the render functions take the thermal record
 (``ThermalFit.to_record()``) and the parameters of
 :func:`drivers.thermal_convention.thermal_params`.
 """
@@ -22,10 +23,18 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from drivers.thermal_convention import order_statement
-from station.exports import Export, ExportError
+from drivers.thermal_convention import ThermalParamError, order_statement, thermal_params
+from station.exports import Export, ExportError, outcome_lines, safe_filename
 
 AXIS_COLOURS = ("#d62728", "#2ca02c", "#1f77b4")
+#: the export route's thermal formats (``format=`` of GET /api/calibrations/{id}/export)
+THERMAL_FORMATS = ("thermal-ardupilot", "thermal-ardupilot-mavproxy", "thermal-px4", "thermal-svg")
+
+
+class NotThermal(ExportError):
+    """A thermal format was asked of a calibration that holds no thermal fit."""
+
+    code = "not_thermal"
 
 
 def _num(value: float) -> str:
@@ -193,3 +202,66 @@ def render_thermal_svg(
     out.append(f'<text x="{width - pad_r - 50}" y="{yb}">{tmax:.1f} °C</text>')
     out.append("</svg>")
     return "\n".join(out) + "\n"
+
+
+# ----------------------------------------------------------------- the route
+def export_thermal_calibration(
+    stored: Mapping[str, Any], fmt: str, *, sensor: str = "gyroscope", imu: int | None = None
+) -> Export:
+    """A stored calibration row (``Store.get_calibration`` with ``record``) in a thermal
+    format. The parameters are the record's own when they carry that firmware's names
+    (what the session wrote), else derived from its thermal fit for IMU ``imu`` (1-based;
+    default the record's own instance; PX4 needs the record's sensor ids). Raises
+    :class:`NotThermal` (``not_thermal``) for a record without a thermal fit and
+    :class:`ExportError` for what cannot be made."""
+    if fmt not in THERMAL_FORMATS:
+        raise ExportError(
+            f"unknown thermal format {fmt!r}", hint=f"one of {', '.join(THERMAL_FORMATS)}"
+        )
+    record = stored.get("record")
+    thermal = record.get("thermal") if isinstance(record, Mapping) else None
+    if not isinstance(thermal, Mapping) or thermal.get("schema") != "station.thermal/1":
+        raise NotThermal(
+            f"calibration {stored.get('id')} holds no thermal fit (schema station.thermal/1)",
+            hint="thermal formats are for records of a thermal session (plan thermal-chamber or "
+            "thermal-selfheat); use format=json|ardupilot|px4|imutk for this one",
+        )
+    base = safe_filename(f"{stored.get('serial') or 'calibration'}-{stored.get('id', '')}")
+    outcome = stored.get("outcome")
+    notes = outcome_lines(
+        {k: stored.get(k) for k in ("id", "serial", "created_at", "session", "product", "outcome", "pass")}
+    ) if outcome is not None else []  # fmt: skip
+    if fmt == "thermal-svg":
+        return Export(
+            render_thermal_svg(thermal, sensor), "image/svg+xml", f"{base}-{sensor}-thermal.svg", outcome
+        )  # fmt: skip
+    firmware = "px4" if fmt == "thermal-px4" else "ardupilot"
+    params = _params_for(record, thermal, firmware, imu)
+    if firmware == "px4":
+        body = render_thermal_params(params, record=thermal, notes=notes)
+        return Export(body, "text/plain; charset=utf-8", f"{base}-tc.params", outcome)
+    body = render_thermal_parm(
+        params, record=thermal, mavproxy=fmt.endswith("mavproxy"), notes=notes
+    )
+    return Export(body, "text/plain; charset=utf-8", f"{base}-tcal.parm", outcome)
+
+
+def _params_for(
+    record: Mapping[str, Any], thermal: Mapping[str, Any], firmware: str, imu: int | None
+) -> dict[str, float]:
+    sensor = record.get("sensor") or {}
+    instance = int(sensor.get("instance") or 0) if imu is None else imu - 1
+    own = record.get("params") or {}
+    prefix = "INS_TCAL" if firmware == "ardupilot" else "TC_"
+    mine = {k: float(v) for k, v in own.items() if str(k).startswith(prefix)}
+    if mine and imu is None:
+        return mine
+    ids = None
+    if firmware == "px4":
+        ids = {"accel": sensor.get("accel_id") or 0, "gyro": sensor.get("gyro_id") or 0}
+    try:
+        return thermal_params(thermal, firmware, instance, ids)
+    except ThermalParamError as exc:
+        raise ExportError(
+            f"no {firmware} thermal parameters: {exc.message}", hint=exc.hint
+        ) from None

@@ -35,6 +35,7 @@ STATUS_BY_CODE: dict[str, int] = {
     "no_result": 409,
     "review_failed": 409,
     "unsupported": 409,
+    "not_thermal": 409,
     "confirm_required": 422,
     "bad_request": 422,
     "bad_input": 422,

@@ -16,6 +16,7 @@ from station.api.services import Services, get_services
 from station.exports import export_calibration, safe_filename
 from station.reports import certificate_data, render_html, render_pdf
 from station.storage import TERMINAL_STATES
+from station.thermal_exports import export_thermal_calibration
 
 router = APIRouter()
 Svc = Annotated[Services, Depends(get_services)]
@@ -77,7 +78,8 @@ def get_calibration(calibration_id: CalId, svc: Svc) -> dict[str, Any]:
 @router.get(
     "/api/calibrations/{calibration_id}/export",
     response_class=PlainTextResponse,
-    responses={200: {"content": {"text/plain": {}, "application/json": {}}}} | responses(404, 422),
+    responses={200: {"content": {"text/plain": {}, "application/json": {}, "image/svg+xml": {}}}}
+    | responses(404, 409, 422),
     tags=["calibrations"],
     summary="the calibration as a file for another tool",
 )
@@ -85,14 +87,34 @@ def export(
     calibration_id: CalId,
     svc: Svc,
     format: Annotated[
-        Literal["json", "ardupilot", "ardupilot-mavproxy", "px4", "imutk"], Query()
+        Literal[
+            "json",
+            "ardupilot",
+            "ardupilot-mavproxy",
+            "px4",
+            "imutk",
+            "thermal-ardupilot",
+            "thermal-ardupilot-mavproxy",
+            "thermal-px4",
+            "thermal-svg",
+        ],
+        Query(),
     ] = "json",
-    sensor: Annotated[Literal["accelerometer", "gyroscope"], Query()] = "accelerometer",
-    imu: Annotated[int, Query(ge=1, le=3, description="ArduPilot IMU 1..3 / PX4 slot + 1")] = 1,
+    sensor: Annotated[Literal["accelerometer", "gyroscope"] | None, Query()] = None,
+    imu: Annotated[
+        int | None, Query(ge=1, le=3, description="ArduPilot IMU 1..3 / PX4 slot + 1")
+    ] = None,
 ) -> Response:
     """``ardupilot``: Mission Planner ``NAME,VALUE``; ``ardupilot-mavproxy``: ``NAME VALUE``;
-    ``px4``: QGroundControl ``.params``; ``imutk``: ``.calib`` of one ``sensor``."""
-    out = export_calibration(_calibration(svc, calibration_id), format, sensor=sensor, imu=imu)
+    ``px4``: QGroundControl ``.params``; ``imutk``: ``.calib`` of one ``sensor``.
+    ``thermal-*`` (records of a thermal session; 409 ``not_thermal`` for others): the
+    INS_TCALn_* ``.parm`` (Mission Planner / MAVProxy), the TC_* ``.params``, the SVG plot
+    of one ``sensor``'s offset over temperature (default gyroscope)."""
+    row = _calibration(svc, calibration_id)
+    if format.startswith("thermal-"):
+        out = export_thermal_calibration(row, format, sensor=sensor or "gyroscope", imu=imu)
+    else:
+        out = export_calibration(row, format, sensor=sensor or "accelerometer", imu=imu or 1)
     headers = {"Content-Disposition": f'attachment; filename="{out.filename}"'}
     if out.outcome:
         headers["X-Calibration-Outcome"] = out.outcome
