@@ -1349,6 +1349,14 @@ class MavlinkDriver(Driver):
         None for an IMU this connection does not stream."""
         return self._convs.get(self.imu if imu is None else imu)
 
+    def thermal_firmware(self, imu: int | None = None) -> str | None:
+        """ArduPilot INS_TCALn_* / PX4 TC_A*/TC_G* (drivers/thermal_convention.py) for a
+        streamed IMU. The samples stay as the vehicle corrects them thermally: the driver
+        un-applies the offsets and scales it knows, not an enabled thermal correction."""
+        if self.profile not in ("ardupilot", "px4") or self.convention(imu) is None:
+            return None
+        return self.profile
+
     @property
     def correction(self) -> Correction | None:
         """The correction the vehicle applies now to the first IMU (from its params)."""

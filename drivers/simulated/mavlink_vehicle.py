@@ -131,6 +131,11 @@ class VehicleConfig:
     compid: int = 1
     noise: NoiseModel | None = None
     operator: OperatorConfig | None = None
+    #: a temperature channel per IMU (drivers/simulated/thermal.py TemperatureProfile
+    #: keyword arguments, e.g. {"kind": "ramp", "start": 20, "end": 32, "rate": 2}):
+    #: the raw offsets follow each IMU's ThermalTruth and the firmware holds (and applies)
+    #: its thermal compensation parameters; None: a constant temperature, no such params
+    thermal: dict[str, Any] | None = None
 
 
 #: rotated multi-IMU boards used by the flight-controller tests and benchmark (VehicleConfig
@@ -214,6 +219,17 @@ class MavlinkVehicle:
                     seed=int(self.rng.integers(2**31)),
                 )
             )
+        #: one ThermalModel per IMU with ``thermal`` (truth: ``thermals[i].truth``)
+        self.thermals: list[Any] = []
+        if cfg.thermal is not None:
+            from drivers.simulated.thermal import TemperatureProfile, ThermalModel, ThermalTruth
+
+            profile = TemperatureProfile(**cfg.thermal)
+            for i in range(cfg.imus):
+                rng = np.random.default_rng([cfg.seed, 7013, i])
+                self.thermals.append(
+                    ThermalModel(profile, ThermalTruth.random(rng), seed=int(rng.integers(2**31)))
+                )
         self.params: dict[str, list[Any]] = {}  # name → [value, type] (RAM)
         #: the sensors' device ids as detected at boot (a replaced sensor gets a new one)
         self.detected_acc: list[int] = []
@@ -355,11 +371,109 @@ class MavlinkVehicle:
                 "COM_ARM_IMU_ACC": (0.7, REAL32),
             }
         self.slot_of = slot_of
+        if cfg.thermal is not None:
+            extras.update(self._thermal_param_table())
         for name, (value, ptype) in extras.items():
             p[name] = [_f32(value) if ptype == REAL32 else float(value), ptype]
         # a realistic table is long: fillers so PARAM_REQUEST_LIST has work to do
         for k in range(60):
             p[f"SIM_FILL_{k:02d}"] = [_f32(float(rng.normal())), REAL32]
+
+    def _thermal_param_table(self) -> dict[str, tuple[float, int]]:
+        """The thermal compensation parameters, disabled (defaults of the firmware source).
+
+        ArduPilot (libraries/AP_InertialSensor/AP_InertialSensor_tempcal.cpp var_info):
+        INS_TCAL{1..3}_ENABLE (0), _TMIN (0), _TMAX (70), _ACC{1..3}_{X,Y,Z},
+        _GYR{1..3}_{X,Y,Z} (0); AP_InertialSensor.cpp: INS_ACC{n}_CALTEMP /
+        INS_GYR{n}_CALTEMP (-300: not calibrated). PX4 (temp_comp_params_accel_0.yaml,
+        gyro): TC_{A,G}{0..2}_ID (0), _X{0..3}_{0..2} (0), _TREF (25), _TMIN (0), _TMAX (100).
+        """
+        out: dict[str, tuple[float, int]] = {}
+        if self.config.flavour == "ardupilot":
+            for n in (1, 2, 3):
+                p = f"INS_TCAL{n}_"
+                out[p + "ENABLE"] = (0, INT8)
+                out[p + "TMIN"] = (0.0, REAL32)
+                out[p + "TMAX"] = (70.0, REAL32)
+                for kind in ("ACC", "GYR"):
+                    for k in (1, 2, 3):
+                        for a in "XYZ":
+                            out[f"{p}{kind}{k}_{a}"] = (0.0, REAL32)
+                out[f"INS_ACC{n}_CALTEMP"] = (-300.0, REAL32)
+                out[f"INS_GYR{n}_CALTEMP"] = (-300.0, REAL32)
+            return out
+        for s in ("A", "G"):
+            for j in range(3):
+                out[f"TC_{s}{j}_ID"] = (0, INT32)
+                for i in range(3):
+                    for k in range(4):
+                        out[f"TC_{s}{j}_X{k}_{i}"] = (0.0, REAL32)
+                out[f"TC_{s}{j}_TREF"] = (25.0, REAL32)
+                out[f"TC_{s}{j}_TMIN"] = (0.0, REAL32)
+                out[f"TC_{s}{j}_TMAX"] = (100.0, REAL32)
+        return out
+
+    def thermal_correction(self, i: int, sensor: str, temp: np.ndarray) -> np.ndarray:
+        """What the firmware subtracts from IMU ``i``'s raw ``sensor`` reading (n, 3) at
+        ``temp`` (n,) °C, written out from each firmware's source (independent of
+        drivers/thermal_convention.py, which the station uses to make the values).
+
+        ArduPilot AP_InertialSensor_tempcal.cpp ``correct_sensor``: with ENABLE = 1,
+        T and CALTEMP constrained to [TMIN, TMAX], ``v -= p(T - 35) - p(CALTEMP - 35)``
+        with ``p(x) = (c1 x + c2 x² + c3 x³) / 1e6`` (no CALTEMP term while it is -300).
+        PX4 TemperatureCompensation.cpp ``calc_thermal_offsets_3D``: the slot whose
+        TC_{A,G}j_ID is the sensor's id, ``X0 + X1 d + X2 d² + X3 d³``, d = constrained
+        T - TREF, with TC_A_ENABLE / TC_G_ENABLE = 1.
+        """
+        temp = np.asarray(temp, float)
+        zero = np.zeros((temp.shape[0], 3))
+        if self.config.thermal is None:
+            return zero
+        p = {k: v[0] for k, v in self.params.items()}
+        if self.config.flavour == "ardupilot":
+            pre = f"INS_TCAL{i + 1}_"
+            if int(p[pre + "ENABLE"]) != 1:
+                return zero
+            kind = "ACC" if sensor == "accelerometer" else "GYR"
+            lo, hi = p[pre + "TMIN"], p[pre + "TMAX"]
+            c = np.array([[p[f"{pre}{kind}{k}_{a}"] for k in (1, 2, 3)] for a in "XYZ"]) / 1e6
+
+            def poly(tt: np.ndarray) -> np.ndarray:
+                x = np.clip(tt, lo, hi)[:, None] - 35.0
+                return x * c[:, 0] + x**2 * c[:, 1] + x**3 * c[:, 2]
+
+            out = poly(temp)
+            cal = p[f"INS_{kind}{i + 1}_CALTEMP"]
+            if cal > -300.0:
+                out = out - poly(np.array([cal]))
+            return out
+        s = "A" if sensor == "accelerometer" else "G"
+        if int(p[f"TC_{s}_ENABLE"]) != 1:
+            return zero
+        dev = self.detected_acc[i] if s == "A" else self.detected_gyro[i]
+        slot = next((j for j in range(3) if int(p[f"TC_{s}{j}_ID"]) == dev), None)
+        if slot is None:
+            return zero
+        d = np.clip(temp, p[f"TC_{s}{slot}_TMIN"], p[f"TC_{s}{slot}_TMAX"])[:, None]
+        d = d - p[f"TC_{s}{slot}_TREF"]
+        x = np.array([[p[f"TC_{s}{slot}_X{k}_{a}"] for k in range(4)] for a in range(3)])
+        return x[:, 0] + d * x[:, 1] + d**2 * x[:, 2] + d**3 * x[:, 3]
+
+    def set_temperature(self, target_c: float, rate_c_per_min: float | None = None) -> None:
+        """Drive the simulated chamber: ramp from the temperature now to ``target_c``."""
+        from dataclasses import replace
+
+        if not self.thermals:
+            raise ValueError("the vehicle has no temperature model (VehicleConfig.thermal)")
+        with self._lock:
+            t_now = self.device.imu.index / self.config.rate_hz
+            for model in self.thermals:
+                prof = model.profile
+                now = float(prof.true_temperature(np.array([t_now]))[0])
+                model.profile = replace(
+                    prof, kind="ramp", start=now, end=float(target_c),
+                    rate=float(rate_c_per_min or prof.rate), soak_s=t_now,
+                )  # fmt: skip
 
     def _previous_calibration(self, intr: ImuIntrinsics) -> tuple[np.ndarray, ...]:
         """Parameter values of an earlier, slightly imperfect calibration (or factory ones)."""
@@ -413,18 +527,28 @@ class MavlinkVehicle:
             return ardupilot_rotation_from_params(values)
         return px4_rotation_from_params(values)
 
-    def correct(self, i: int, acc: np.ndarray, gyro: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def correct(
+        self, i: int, acc: np.ndarray, gyro: np.ndarray, temp: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The firmware's correction of raw (n, 3) samples of IMU ``i`` (before the board
-        rotation: the calibration is stored in the sensor frame)."""
+        rotation: the calibration is stored in the sensor frame); with ``temp`` the
+        thermal compensation first (:meth:`thermal_correction`; ArduPilot
+        AP_InertialSensor_Backend.cpp: correct_accel before the offsets; PX4
+        Accelerometer.hpp Correct: thermal and CAL offsets subtracted together)."""
+        if temp is not None and self.thermals:
+            acc = acc - self.thermal_correction(i, "accelerometer", temp)
+            gyro = gyro - self.thermal_correction(i, "gyroscope", temp)
         off, scale, goff = self.current_calibration(i)
         if self.config.flavour == "ardupilot":
             return scale * (acc - off), gyro - goff  # a = S ⊙ (a_raw − INS_ACCOFFS)
         return (acc - off) * scale, gyro - goff  # a = (a_raw − CAL_ACCn_OFF) ⊙ SCALE
 
-    def output(self, i: int, acc: np.ndarray, gyro: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def output(
+        self, i: int, acc: np.ndarray, gyro: np.ndarray, temp: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """What the firmware streams for raw samples of IMU ``i``: corrected, then rotated
         into the vehicle frame (v = R @ corrected)."""
-        a, g = self.correct(i, acc, gyro)
+        a, g = self.correct(i, acc, gyro, temp)
         r = self.board_rotation()
         if np.array_equal(r, np.eye(3)):
             return a, g
@@ -845,6 +969,11 @@ class MavlinkVehicle:
         if n == 0:
             return []
         samples = [s0] + [imu.sample(n) for imu in self._extra_imus]
+        for i, model in enumerate(self.thermals):  # the vehicle's own clock: no reboot restart
+            s = samples[i]
+            s["accel"], s["gyro"], s["temp"] = model.apply(
+                s["t"], s["accel"], s["gyro"], -self.intrinsics[i].acc_bias
+            )
         with self._lock:
             t_dev = s0["t"] - self._boot_t
             usec = np.rint(t_dev * 1e6).astype(np.int64)
@@ -855,7 +984,7 @@ class MavlinkVehicle:
             return []
         out: list[bytes] = []
         ms = np.floor(t_dev * 1e3 + 1e-6).astype(np.int64) & 0xFFFFFFFF
-        streamed = [self.output(i, s["accel"], s["gyro"]) for i, s in enumerate(samples)]
+        streamed = [self.output(i, s["accel"], s["gyro"], s["temp"]) for i, s in enumerate(samples)]
         if self.config.lowpass_hz:
             streamed = [self._lowpass(i, a, g) for i, (a, g) in enumerate(streamed)]
         temps = [s["temp"] for s in samples]

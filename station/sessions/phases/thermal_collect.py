@@ -139,8 +139,8 @@ def run(s: Session) -> None:
                 "start a new session; the recording is kept",
             )
         if t_now >= deadline:
-            if progress.get("ready"):
-                break  # the span is in; the pose rounds that did not come are missed
+            if progress.get("ready") or progress.get("covered_c", 0.0) >= tp.min_span_c:
+                break  # the span is in: the review says what is short (bins, pose rounds)
             raise Failure(
                 "thermal_span_not_reached",
                 f"after {tp.max_duration_min:g} min the temperature covered "
