@@ -10,6 +10,7 @@ import { loadHistory } from "./views/history.js";
 import { planTable, renderReview } from "./views/review.js";
 import { loadSessions } from "./views/sessions.js";
 import { loadStartForm, readStartForm, rememberChoices } from "./views/start.js";
+import { renderThermalProgress, renderThermalReview } from "./views/thermal.js";
 import { renderWrite } from "./views/write.js";
 
 const STEP_OF = {
@@ -478,9 +479,13 @@ function render() {
   }
   if (view === "connecting") $("connecting-device").textContent = (snap && snap.device && snap.device.string) || state.pendingDevice || "";
   if (view === "warmup") renderWarmup(state);
-  if (view === "collect") renderCollect(state);
+  if (view === "collect") {
+    renderCollect(state);
+    renderThermalProgress(state);
+  }
   if (view === "review") {
     renderReview(state);
+    renderThermalReview(state);
     $("back-button").hidden = !state.showResults || ["fitting", "review"].includes(snap && snap.state);
   }
   const ended = ["done", "failed", "cancelled"].includes(snap && snap.state);
