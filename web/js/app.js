@@ -484,8 +484,8 @@ function render() {
     renderThermalProgress(state);
   }
   if (view === "review") {
-    renderReview(state);
     renderThermalReview(state);
+    renderReview(state);
     $("back-button").hidden = !state.showResults || ["fitting", "review"].includes(snap && snap.state);
   }
   const ended = ["done", "failed", "cancelled"].includes(snap && snap.state);

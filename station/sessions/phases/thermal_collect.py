@@ -90,6 +90,9 @@ def run(s: Session) -> None:
     tracks = {st.instance: Track() for st in s.streams}
     for st in s.streams:
         st.thermal_runs = tracks[st.instance].runs  # the fit reads them
+        att = st.warm.attempt  # the warm-up's still run goes on: the fit gets it too
+        if att is not None and st.still:
+            tracks[st.instance].run_t0 = float(att["t0"])
     targets = _targets(s)
     rounds = [Round(float(t), len(targets)) for t in tp.pose_temps_c] if targets else []
     direction = _direction(tp)
