@@ -90,6 +90,49 @@ def test_ardupilot_thermal_session_end_to_end(api: TestClient) -> None:
         v.stop()
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_px4_thermal_session_end_to_end(api: TestClient) -> None:
+    """PX4: TC_A{slot}_* / TC_G{slot}_* with the sensors' ids, TC_A_ENABLE / TC_G_ENABLE
+    written once and last, applied at once (no reboot), verified at two temperatures."""
+    v = MavlinkVehicle(
+        flavour="px4", imus=2, rate_hz=25.0, speed=20.0, seed=13, fresh=True,
+        operator=STILL, thermal=RAMP,
+    ).start()  # fmt: skip
+    try:
+        device = v.device_string(profile="px4") + "&msg=scaled"
+        device += "&accel_id=" + ",".join(map(str, v.detected_acc))
+        device += "&gyro_id=" + ",".join(map(str, v.detected_gyro))
+        r = api.post("/api/sessions", json={"device": device, "plan": "small-chamber"})
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+        deadline = time.monotonic() + 180
+        snap = {}
+        while time.monotonic() < deadline:
+            snap = api.get(f"/api/sessions/{sid}").json()
+            if snap["state"] in ("review", "failed", "cancelled"):
+                break
+            time.sleep(0.2)
+        assert snap["state"] == "review", (snap["error"], snap["stats"])
+        result = api.get(f"/api/sessions/{sid}/result").json()
+        params = result["params"]
+        for k in (0, 1):
+            assert params[f"TC_A{k}_ID"] == v.detected_acc[k]
+            assert params[f"TC_G{k}_ID"] == v.detected_gyro[k]
+            assert params[f"TC_A{k}_X0_0"] == 0.0  # PX4 normalises the accel at TREF
+        r = api.post(f"/api/sessions/{sid}/write", json={"confirm": True, "force": True})
+        assert r.status_code == 202, r.text
+        snap = play_chamber(lambda: api.get(f"/api/sessions/{sid}").json(), v, {"done", "failed"})
+        assert snap["state"] == "done", snap["error"]
+        names = [w["name"] for w in snap["write"]["writes"]]
+        assert names[-2:] == ["TC_A_ENABLE", "TC_G_ENABLE"] and names.count("TC_A_ENABLE") == 1
+        assert snap["verify"]["ok"] and "reboot" not in snap["verify"]
+        for name, value in params.items():
+            assert abs(v.saved[name] - value) <= 1e-6 * max(1.0, abs(value)), name
+    finally:
+        v.stop()
+
+
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_the_vehicles_thermal_compensation_is_the_stations_formula(flavour: str) -> None:
     """Written independently of drivers/thermal_convention.py: they must agree."""
