@@ -50,6 +50,21 @@ class TooFewPosesToFinish(SessionError):
         self.done, self.needed = done, needed
 
 
+class SpanTooSmallToFinish(SessionError):
+    """Finish asked of a thermal session before the span allows any fit."""
+
+    code = "thermal_span_too_small"
+    status = 409
+
+    def __init__(self, covered: float, needed: float) -> None:
+        super().__init__(
+            f"the temperature covered {covered:.1f} °C so far: a fit needs at least "
+            f"{needed:g} °C, so the session keeps recording",
+            hint="let the temperature change further, then finish (or cancel)",
+        )
+        self.covered, self.needed = covered, needed
+
+
 class DeviceBusy(SessionError):
     """A live session already owns this device."""
 

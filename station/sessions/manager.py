@@ -33,6 +33,7 @@ from station.sessions.errors import (
     InvalidState,
     ReviewFailed,
     SessionNotFound,
+    SpanTooSmallToFinish,
     TooFewPosesToFinish,
     UnknownProfile,
 )
@@ -459,6 +460,14 @@ class SessionManager:
         session = self.get(session_id)
         if session.state != "collecting":
             raise InvalidState("finish", session.state, ("collecting",))
+        if session.plan.thermal is not None:  # a thermal session: the span decides
+            from station.calibration.thermal import ThermalOptions
+
+            covered = float(((session.progress or {}).get("thermal") or {}).get("covered_c") or 0.0)
+            if covered < ThermalOptions().min_span_c:
+                raise SpanTooSmallToFinish(covered, ThermalOptions().min_span_c)
+            session.request_finish()
+            return session
         done, needed = session.poses_for_fit()
         if done < needed:
             raise TooFewPosesToFinish(done, needed)  # nothing is lost: it keeps collecting

@@ -324,3 +324,30 @@ def test_the_sim_applies_what_it_holds_like_ardupilot() -> None:
     assert abs(acc[0, 0] - 3000e-6 * 25) < 1e-9  # 3e-3 m/s²/°C × (35 − 10)
     assert drv.thermal_firmware() == "ardupilot"
     drv.close()
+
+
+def test_finish_early_fits_what_was_recorded_and_the_review_says_the_span_is_short(
+    client: TestClient,
+) -> None:
+    device = f"sim:?{SIM_RAMP}&{SIM_FAST}&seed=9"
+    sid = client.post("/api/sessions", json={"device": device, "plan": "small-chamber"}).json()[
+        "id"
+    ]
+    _until(client, sid, {"collecting"})
+    r = client.post(f"/api/sessions/{sid}/finish")  # nothing covered yet: refused, goes on
+    assert r.status_code == 409 and r.json()["error"]["code"] == "thermal_span_too_small"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        th = client.get(f"/api/sessions/{sid}").json()["progress"].get("thermal") or {}
+        if (th.get("covered_c") or 0) >= 4.0:
+            break
+        time.sleep(0.1)
+    assert client.post(f"/api/sessions/{sid}/finish").status_code == 202
+    snap = _until(client, sid, {"review"})
+    assert snap["state"] == "review", snap["error"]
+    span = next(c for c in snap["review"]["checks"] if c["name"] == "thermal_span_c")
+    assert span["pass"] is False and 3.0 <= span["value"] < 10.0 and span["limit"] == 10.0
+    assert snap["review"]["pass"] is False
+    r = client.post(f"/api/sessions/{sid}/write", json={"confirm": True})
+    assert r.status_code == 409 and r.json()["error"]["code"] == "review_failed"
+    assert client.post(f"/api/sessions/{sid}/cancel").status_code == 200
