@@ -501,6 +501,8 @@ class Session:
         tiles = self.sequencer.tiles()  # the current tile changed
         with self.lock:
             self.tiles = tiles
+        if self.plan.thermal is not None:
+            return  # a thermal session prompts its own poses (phases.thermal_collect)
         if self.state in ("collecting", "warmup", "reconnecting"):
             self.set_prompt(text, target)
 

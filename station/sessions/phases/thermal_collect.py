@@ -278,7 +278,7 @@ def _poses(
                 return
         return
     r = rounds[active]
-    if abs(temp - r.temp_c) > tol:  # out of the window before every target was held
+    if direction * (temp - r.temp_c) > tol:  # went past the window before every target
         r.state = "missed" if r.faces_done < r.faces_total else "done"
         face["round"] = None
         s.set_prompt(_rest_text(tp), rest)
