@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 from test_operator_page import canvas_ink, session_id, visible
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 # a board warming by itself 5 → 30 °C (tau 2 device min): the plan's 15 °C span, then
 # the plateau ends the recording; speed 50 makes it seconds
