@@ -231,6 +231,7 @@ class MavlinkVehicle:
                 assert model is not None
                 self.thermal_models.append(model)
         self._px4_hold = [VT.Px4Hold() for _ in range(cfg.imus)]
+        self.thermals = self.thermal_models  # the same models (thermal sessions' name)
         self.params: dict[str, list[Any]] = {}  # name → [value, type] (RAM)
         #: the sensors' device ids as detected at boot (a replaced sensor gets a new one)
         self.detected_acc: list[int] = []
@@ -379,6 +380,68 @@ class MavlinkVehicle:
         # a realistic table is long: fillers so PARAM_REQUEST_LIST has work to do
         for k in range(60):
             p[f"SIM_FILL_{k:02d}"] = [_f32(float(rng.normal())), REAL32]
+
+    def thermal_correction(self, i: int, sensor: str, temp: np.ndarray) -> np.ndarray:
+        """What the firmware subtracts from IMU ``i``'s raw ``sensor`` reading (n, 3) at
+        ``temp`` (n,) °C, written out from each firmware's source (independent of
+        drivers/thermal_convention.py, which the station uses to make the values).
+
+        ArduPilot AP_InertialSensor_tempcal.cpp ``correct_sensor``: with ENABLE = 1,
+        T and CALTEMP constrained to [TMIN, TMAX], ``v -= p(T - 35) - p(CALTEMP - 35)``
+        with ``p(x) = (c1 x + c2 x² + c3 x³) / 1e6`` (no CALTEMP term while it is -300).
+        PX4 TemperatureCompensation.cpp ``calc_thermal_offsets_3D``: the slot whose
+        TC_{A,G}j_ID is the sensor's id, ``X0 + X1 d + X2 d² + X3 d³``, d = constrained
+        T - TREF, with TC_A_ENABLE / TC_G_ENABLE = 1.
+        """
+        temp = np.asarray(temp, float)
+        zero = np.zeros((temp.shape[0], 3))
+        if self.config.thermal is None:
+            return zero
+        p = {k: v[0] for k, v in self.params.items()}
+        if self.config.flavour == "ardupilot":
+            pre = f"INS_TCAL{i + 1}_"
+            if int(p[pre + "ENABLE"]) != 1:
+                return zero
+            kind = "ACC" if sensor == "accelerometer" else "GYR"
+            lo, hi = p[pre + "TMIN"], p[pre + "TMAX"]
+            c = np.array([[p[f"{pre}{kind}{k}_{a}"] for k in (1, 2, 3)] for a in "XYZ"]) / 1e6
+
+            def poly(tt: np.ndarray) -> np.ndarray:
+                x = np.clip(tt, lo, hi)[:, None] - 35.0
+                return x * c[:, 0] + x**2 * c[:, 1] + x**3 * c[:, 2]
+
+            out = poly(temp)
+            cal = p[f"INS_{kind}{i + 1}_CALTEMP"]
+            if cal > -300.0:
+                out = out - poly(np.array([cal]))
+            return out
+        s = "A" if sensor == "accelerometer" else "G"
+        if int(p[f"TC_{s}_ENABLE"]) != 1:
+            return zero
+        dev = self.detected_acc[i] if s == "A" else self.detected_gyro[i]
+        slot = next((j for j in range(3) if int(p[f"TC_{s}{j}_ID"]) == dev), None)
+        if slot is None:
+            return zero
+        d = np.clip(temp, p[f"TC_{s}{slot}_TMIN"], p[f"TC_{s}{slot}_TMAX"])[:, None]
+        d = d - p[f"TC_{s}{slot}_TREF"]
+        x = np.array([[p[f"TC_{s}{slot}_X{k}_{a}"] for k in range(4)] for a in range(3)])
+        return x[:, 0] + d * x[:, 1] + d**2 * x[:, 2] + d**3 * x[:, 3]
+
+    def set_temperature(self, target_c: float, rate_c_per_min: float | None = None) -> None:
+        """Drive the simulated chamber: ramp from the temperature now to ``target_c``."""
+        from dataclasses import replace
+
+        if not self.thermals:
+            raise ValueError("the vehicle has no temperature model (VehicleConfig.thermal)")
+        with self._lock:
+            t_now = self.device.imu.index / self.config.rate_hz
+            for model in self.thermals:
+                prof = model.profile
+                now = float(prof.true_temperature(np.array([t_now]))[0])
+                model.profile = replace(
+                    prof, kind="ramp", start=now, end=float(target_c),
+                    rate=float(rate_c_per_min or prof.rate), soak_s=t_now,
+                )  # fmt: skip
 
     def _previous_calibration(self, intr: ImuIntrinsics) -> tuple[np.ndarray, ...]:
         """Parameter values of an earlier, slightly imperfect calibration (or factory ones)."""

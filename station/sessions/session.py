@@ -502,6 +502,8 @@ class Session:
         tiles = self.sequencer.tiles()  # the current tile changed
         with self.lock:
             self.tiles = tiles
+        if self.plan.thermal is not None:
+            return  # a thermal session prompts its own poses (phases.thermal_collect)
         if self.state in ("collecting", "warmup", "reconnecting"):
             self.set_prompt(text, target)
 
@@ -516,11 +518,18 @@ class Session:
                 phases.resume.run(self)
             else:
                 phases.warmup.run(self)
-            phases.collect.run(self)
-            phases.fit.run(self)
-            phases.review.run(self)
-            phases.write.run(self)
-            phases.verify.run(self)
+            if self.plan.thermal is not None:  # a temperature calibration (DESIGN section 13)
+                phases.thermal_collect.run(self)
+                phases.thermal_fit.run(self)
+                phases.review.run(self)
+                phases.thermal_write.run(self)
+                phases.thermal_verify.run(self)
+            else:
+                phases.collect.run(self)
+                phases.fit.run(self)
+                phases.review.run(self)
+                phases.write.run(self)
+                phases.verify.run(self)
             final = ("done", "verified" if (self.verify or {}).get("ok") else "written")
         except Cancelled:
             final = ("cancelled", self.cancel_reason)
