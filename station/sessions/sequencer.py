@@ -25,6 +25,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from station.jsonsafe import plain_json
 from station.sessions.guidance import Guide, describe_direction
 from station.sessions.plans import Plan
 from station.sessions.stream import StillRun
@@ -196,7 +197,7 @@ class PoseSequencer:
                 "tiles": self.tiles(),
             }
             try:
-                out["uncertainty"] = _json(self.guide.uncertainty(dirs, self._sample_array()))
+                out["uncertainty"] = plain_json(self.guide.uncertainty(dirs, self._sample_array()))
                 out["poses_to_go"] = int(
                     self.guide.poses_to_go(dirs, self.prompt_target, self._sample_array())
                 )
@@ -208,14 +209,14 @@ class PoseSequencer:
         """The plan's named poses (done / current / to do) for the page; [] without names."""
         with self._lock:
             try:
-                return _json(self.guide.tiles(self._dirs, self.prompt_target))
+                return plain_json(self.guide.tiles(self._dirs, self.prompt_target))
             except Exception:
                 return []
 
     def orientation_hint(self, gravity: np.ndarray) -> dict[str, Any] | None:
         with self._lock:
             try:
-                return _json(self.guide.orientation_hint(gravity, self.prompt_target))
+                return plain_json(self.guide.orientation_hint(gravity, self.prompt_target))
             except Exception:
                 return None
 
@@ -364,19 +365,6 @@ class PoseSequencer:
         """Stop collecting now (finish requested)."""
         with self._lock:
             self.finished = True
-
-
-def _json(value: Any) -> Any:
-    """numpy values → plain JSON values (the guide's answers go into snapshots)."""
-    if isinstance(value, dict):
-        return {k: _json(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.floating | np.integer | np.bool_):
-        return value.item()
-    return value
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

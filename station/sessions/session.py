@@ -32,6 +32,7 @@ from drivers.base import Driver
 from drivers.errors import DeviceDisconnected, DeviceTimeout, DriverError
 from station.calibration.errors import CalibrationError
 from station.errors import StationError
+from station.jsonsafe import copy_json
 from station.memory import release_free_memory
 from station.sessions.events import EventBus, utc_now_iso
 from station.sessions.failures import Cancelled, Failure
@@ -638,17 +639,3 @@ class Session:
             driver.stop()
         with contextlib.suppress(Exception):
             driver.close()
-
-
-# ------------------------------------------------------------------ helpers
-def copy_json(value: Any) -> Any:
-    """A deep copy of JSON-like data (dicts, lists, scalars); keys starting with ``_`` dropped."""
-    if isinstance(value, dict):
-        return {k: copy_json(v) for k, v in value.items() if not str(k).startswith("_")}
-    if isinstance(value, list | tuple):
-        return [copy_json(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.floating | np.integer | np.bool_):
-        return value.item()
-    return value

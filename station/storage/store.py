@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import StaticPool
 
 from station.errors import StationError
+from station.jsonsafe import json_safe as _json_safe
 from station.states import TERMINAL
 from station.storage.models import OUTCOMES, Calibration, Device, ParamWrite, SessionRow, utcnow
 from station.storage.rollup import bump
@@ -62,17 +63,7 @@ def _iso(value: datetime | None) -> str | None:
 
 def json_safe(value: Any) -> Any:
     """A copy of ``value`` that any JSON column takes: numpy → Python, NaN/inf → None."""
-    if isinstance(value, Mapping):
-        return {str(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
-    if hasattr(value, "tolist") and not isinstance(value, (str, bytes)):  # numpy arrays/scalars
-        return json_safe(value.tolist())
-    if isinstance(value, bool) or value is None or isinstance(value, (int, str)):
-        return value
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    raise StorageError(f"cannot store a value of type {type(value).__name__} in a record")
+    return _json_safe(value, StorageError)
 
 
 def _float_or_none(value: Any) -> float | None:
