@@ -8,6 +8,7 @@ against the spec.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path as FsPath
 from typing import Annotated, Any, Literal
 
@@ -17,6 +18,7 @@ from fastapi.responses import FileResponse, HTMLResponse, Response
 from station.api.errors import responses
 from station.api.services import Services, get_services
 from station.products import ProductError, check_name, load_products
+from station.storage import Store
 from station.storage.line import (
     LineFilter,
     control_chart,
@@ -39,10 +41,24 @@ Key = Annotated[KeyName, Query(description="e.g. accelerometer.scale.s_x")]
 BY_PATTERN = r"^(day|product|station)(,(day|product|station)){0,2}$"
 
 
-def _filter(
-    days: float, product: str | None, station: str | None, outcome: str | None
+async def _line_filter(
+    days: Days = 30, product: Product = None, station: Station = None
 ) -> LineFilter:
-    return LineFilter(days=days, product=product or None, station=station or None, outcome=outcome)
+    """The query parameters every line query takes (async: no threadpool for a dataclass)."""
+    return LineFilter(days=days, product=product or None, station=station or None)
+
+
+async def _outcome_filter(
+    flt: Annotated[LineFilter, Depends(_line_filter)], outcome: Outcome = None
+) -> LineFilter:
+    """The same, and the calibrations' outcome (the per-parameter queries take it)."""
+    return replace(flt, outcome=outcome)
+
+
+#: ``days``, ``product``, ``station`` as a LineFilter
+Filter = Annotated[LineFilter, Depends(_line_filter)]
+#: the same and ``outcome``
+OutcomeFilter = Annotated[LineFilter, Depends(_outcome_filter)]
 
 
 def _products(svc: Services) -> dict[str, Any]:
@@ -64,11 +80,19 @@ def _spec(
     return {"product": name, "low": lim.low, "high": lim.high}
 
 
-@router.get("/api/line/summary", tags=["line"], summary="products, stations and keys on the line")
-def summary(
-    svc: Svc, days: Days = 30, product: Product = None, station: Station = None
+def _described(
+    svc: Services, store: Store, key: str, flt: LineFilter, out: dict[str, Any]
 ) -> dict[str, Any]:
-    out = line_summary(svc.require_store(), _filter(days, product, station, None))
+    """A chart of parameter ``key`` with its name, unit and the product's limit on it."""
+    out["name"], out["unit"] = check_name(key, "parameter"), unit_of(key)
+    seen = products_seen(store, flt) if not flt.product else [flt.product]
+    out["spec"] = _spec(svc, key, flt.product, seen)
+    return out
+
+
+@router.get("/api/line/summary", tags=["line"], summary="products, stations and keys on the line")
+def summary(svc: Svc, flt: Filter) -> dict[str, Any]:
+    out = line_summary(svc.require_store(), flt)
     out["names"] = {k: check_name(k, "parameter") for k in out["keys"]}
     out["spec_products"] = sorted(_products(svc))
     return out
@@ -82,12 +106,10 @@ def summary(
 )
 def yield_(
     svc: Svc,
+    flt: Filter,
     by: Annotated[
         str, Query(pattern=BY_PATTERN, description="comma list of day, product, station")
     ] = "day",
-    days: Days = 30,
-    product: Product = None,
-    station: Station = None,
     units: Annotated[
         bool, Query(description="also count distinct serials (scans every row)")
     ] = False,
@@ -95,7 +117,7 @@ def yield_(
     """yield = calibrations verified on the device AND passing the spec / all calibrations
     (whole UTC days)."""
     dims = list(dict.fromkeys(d.strip() for d in by.split(",") if d.strip()))
-    rows = line_yield(svc.require_store(), dims, _filter(days, product, station, None), units=units)
+    rows = line_yield(svc.require_store(), dims, flt, units=units)
     return {"by": dims, "rows": rows}
 
 
@@ -108,19 +130,11 @@ def yield_(
 def dist(
     svc: Svc,
     key: Key,
-    days: Days = 30,
-    product: Product = None,
-    station: Station = None,
-    outcome: Outcome = None,
+    flt: OutcomeFilter,
     bins: Annotated[int, Query(ge=1, le=500)] = 30,
 ) -> dict[str, Any]:
     store = svc.require_store()
-    flt = _filter(days, product, station, outcome)
-    out = distribution(store, key, flt, bins)
-    out["name"], out["unit"] = check_name(key, "parameter"), unit_of(key)
-    seen = products_seen(store, flt) if not product else [product]
-    out["spec"] = _spec(svc, key, product, seen)
-    return out
+    return _described(svc, store, key, flt, distribution(store, key, flt, bins))
 
 
 @router.get(
@@ -132,19 +146,11 @@ def dist(
 def control(
     svc: Svc,
     key: Key,
-    days: Days = 30,
-    product: Product = None,
-    station: Station = None,
-    outcome: Outcome = None,
+    flt: OutcomeFilter,
     by: Literal["day", "station", "product"] = "day",
 ) -> dict[str, Any]:
     store = svc.require_store()
-    flt = _filter(days, product, station, outcome)
-    out = control_chart(store, key, flt, by)
-    out["name"], out["unit"] = check_name(key, "parameter"), unit_of(key)
-    seen = products_seen(store, flt) if not product else [product]
-    out["spec"] = _spec(svc, key, product, seen)
-    return out
+    return _described(svc, store, key, flt, control_chart(store, key, flt, by))
 
 
 @router.get("/line", include_in_schema=False)

@@ -14,6 +14,7 @@ from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from station.api.errors import responses
+from station.api.lookup import LiveRun, find_run
 from station.api.models import NAME_PATTERN, PLAIN_TEXT, DeviceRef, DeviceText, ErrorInfo
 from station.api.services import Services, get_services
 from station.api.sse import session_stream
@@ -174,15 +175,11 @@ class RunWriteAnswer(BaseModel):
     run: RunSnapshot
 
 
-def _runs(svc: Services) -> Any:
-    return svc.runs
-
-
 @router.get("", response_model=list[RunSnapshot], summary="fixture runs of this station")
 def list_runs(svc: Svc) -> list[dict[str, Any]]:
     if not svc.has_manager:
         return []
-    return [r.snapshot() for r in reversed(_runs(svc).list())]
+    return [r.snapshot() for r in reversed(svc.runs.list())]
 
 
 @router.post(
@@ -209,7 +206,7 @@ def create_run(body: CreateRunBody, svc: Svc, response: Response) -> dict[str, A
         gyro_bias=body.gyro_bias,
         reconnect_s=body.reconnect_s,
     )
-    run = _runs(svc).create(req)
+    run = svc.runs.create(req)
     response.headers["Location"] = f"/api/runs/{run.id}"
     return run.snapshot()
 
@@ -220,9 +217,9 @@ def create_run(body: CreateRunBody, svc: Svc, response: Response) -> dict[str, A
     responses=responses(404),
     summary="the run's state, prompt (with its rotation), progress and slots",
 )
-async def get_run(run_id: str, svc: Svc) -> dict[str, Any]:
+async def get_run(run: LiveRun) -> dict[str, Any]:
     # an in-memory copy: cheap enough for the event loop (the polling hot path)
-    return _runs(svc).get(run_id).snapshot()
+    return run.snapshot()
 
 
 @router.post(
@@ -234,7 +231,7 @@ async def get_run(run_id: str, svc: Svc) -> dict[str, Any]:
 def at_pose(run_id: str, body: AtPoseBody, svc: Svc) -> dict[str, Any]:
     """Waits at most ``timeout_s`` (wall) for the pose to be decided: ``accepted`` (with the
     next prompt), ``rejected`` (with the reason; move and answer again) or ``pending``."""
-    return _runs(svc).get(run_id).at_pose(body.prompt, body.timeout_s)
+    return find_run(svc, run_id).at_pose(body.prompt, body.timeout_s)
 
 
 @router.post(
@@ -247,7 +244,7 @@ def at_pose(run_id: str, body: AtPoseBody, svc: Svc) -> dict[str, Any]:
 def write_run(run_id: str, body: RunWriteBody, svc: Svc) -> dict[str, Any]:
     """Needs ``{"confirm": true}``; waits up to ``wait_s`` for slots still fitting. A slot
     whose review failed is skipped (unless ``force``); the others are written."""
-    run = _runs(svc).get(run_id)
+    run = find_run(svc, run_id)
     slots = run.write(force=body.force, reboot=body.reboot, wait_s=body.wait_s)
     return {"slots": slots, "run": run.snapshot()}
 
@@ -259,8 +256,7 @@ def write_run(run_id: str, body: RunWriteBody, svc: Svc) -> dict[str, Any]:
     responses=responses(401, 403, 404, 409),
     summary="stop collecting now: every slot fits the poses it has",
 )
-def finish_run(run_id: str, svc: Svc) -> dict[str, Any]:
-    run = _runs(svc).get(run_id)
+def finish_run(run: LiveRun) -> dict[str, Any]:
     run.finish()
     return run.snapshot()
 
@@ -271,8 +267,7 @@ def finish_run(run_id: str, svc: Svc) -> dict[str, Any]:
     responses=responses(401, 403, 404, 409),
     summary="cancel every live slot (devices keep their parameters)",
 )
-def cancel_run(run_id: str, svc: Svc) -> dict[str, Any]:
-    run = _runs(svc).get(run_id)
+def cancel_run(run: LiveRun) -> dict[str, Any]:
     run.cancel()
     return run.snapshot()
 
@@ -283,11 +278,10 @@ def cancel_run(run_id: str, svc: Svc) -> dict[str, Any]:
     | responses(404),
     summary="the run's live events (server-sent events)",
 )
-async def run_events(run_id: str, request: Request, svc: Svc) -> StreamingResponse:
+async def run_events(run_id: str, request: Request, svc: Svc, run: LiveRun) -> StreamingResponse:
     """As for sessions: first a ``snapshot`` of the run, then ``prompt``, ``pose_accepted``,
     ``pose_rejected``, ``slot`` (a slot's session changed state), ``state``, ``write``;
     ``end`` when every slot has ended. Each slot's own events: its session's stream."""
-    run = _runs(svc).get(run_id)
     stream = session_stream(
         run, run_id, svc.settings.sse_keepalive_s, request.app.state.metrics, svc.closing
     )

@@ -10,6 +10,7 @@ from fastapi.responses import FileResponse, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from station.api.errors import ApiError, responses
+from station.api.lookup import live_session, live_session_or_error, session_not_found
 from station.api.models import CreateSessionBody, SessionResult, SessionSnapshot, WriteBody
 from station.api.services import Services, get_services, stored_snapshot
 from station.api.sse import session_stream, stored_stream
@@ -19,40 +20,14 @@ router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 Svc = Annotated[Services, Depends(get_services)]
 
 
-def _not_found(session_id: str) -> ApiError:
-    return ApiError(
-        404,
-        "session_not_found",
-        f"no session {session_id!r}",
-        hint="list the sessions with GET /api/sessions",
-    )
-
-
 def _snapshot(svc: Services, session_id: str) -> dict[str, Any]:
     session = svc.live_session(session_id)
     if session is not None:
         return session.snapshot()
     stored = svc.stored_snapshot(session_id)
     if stored is None:
-        raise _not_found(session_id)
+        raise session_not_found(session_id)
     return stored
-
-
-def _live_or_error(svc: Services, session_id: str, action: str) -> Any:
-    """The live session, or 404 (unknown) / 409 (known but over, e.g. interrupted)."""
-    svc.require_manager()  # 503 when the session engine is missing
-    session = svc.live_session(session_id)
-    if session is not None:
-        return session
-    stored = svc.stored_snapshot(session_id)
-    if stored is None:
-        raise _not_found(session_id)
-    raise ApiError(
-        409,
-        "invalid_state",
-        f"cannot {action} session {session_id}: it is {stored['state']} and no longer live",
-        hint="start a new session",
-    )
 
 
 def _create_request(body: CreateSessionBody) -> Any:
@@ -129,9 +104,9 @@ async def get_session(session_id: str, svc: Svc) -> dict[str, Any]:
     response_model=SessionSnapshot,
     responses=responses(401, 403, 404, 409, 503),
     summary="stop collecting now and fit",
+    dependencies=[Depends(live_session("finish"))],
 )
 def finish_session(session_id: str, svc: Svc) -> dict[str, Any]:
-    _live_or_error(svc, session_id, "finish")
     svc.manager.finish(session_id)
     return _snapshot(svc, session_id)
 
@@ -172,7 +147,7 @@ def write_session(session_id: str, body: WriteBody, svc: Svc) -> dict[str, Any]:
     """Needs ``{"confirm": true}``. The session goes on to ``writing`` → ``verifying`` →
     ``done``, or ``failed`` with the reason (parameters already written are rolled back)."""
     # body.confirm is True here: anything else was refused as confirm_required (422)
-    _live_or_error(svc, session_id, "write")
+    live_session_or_error(svc, session_id, "write")
     svc.manager.write(session_id, confirm=True, force=body.force, reboot=body.reboot)
     return _snapshot(svc, session_id)
 
@@ -182,9 +157,9 @@ def write_session(session_id: str, body: WriteBody, svc: Svc) -> dict[str, Any]:
     response_model=SessionSnapshot,
     responses=responses(401, 403, 404, 409, 503),
     summary="cancel the session (the device keeps its parameters)",
+    dependencies=[Depends(live_session("cancel"))],
 )
 def cancel_session(session_id: str, svc: Svc) -> dict[str, Any]:
-    _live_or_error(svc, session_id, "cancel")
     svc.manager.cancel(session_id)
     return _snapshot(svc, session_id)
 
@@ -210,7 +185,7 @@ def session_result(session_id: str, svc: Svc) -> dict[str, Any]:
             (svc.stored_snapshot(session_id) or {}).get("state")
         )
         if state is None:
-            raise _not_found(session_id)
+            raise session_not_found(session_id)
         raise ApiError(
             409,
             "no_result",
@@ -242,7 +217,7 @@ async def session_events(session_id: str, request: Request, svc: Svc) -> Streami
     else:
         stored = svc.stored_snapshot(session_id)
         if stored is None:
-            raise _not_found(session_id)
+            raise session_not_found(session_id)
         stream = stored_stream(stored)
     return StreamingResponse(stream, media_type="text/event-stream", headers=headers)
 
@@ -290,7 +265,7 @@ def session_recording(session_id: str, svc: Svc) -> FileResponse:
     if not path and svc.store is not None:
         row = svc.store.get_session(session_id)
         if row is None and session is None:
-            raise _not_found(session_id)
+            raise session_not_found(session_id)
         path = (row or {}).get("recording_path")
     if not path:
         raise ApiError(404, "recording_not_found", f"session {session_id} has no recording")

@@ -192,6 +192,27 @@ def test_stored_sessions_survive_in_the_api(api) -> None:
     _err(client.get("/api/sessions/s-old/result"), 409, "no_result")
 
 
+def test_lookup_errors_and_their_order(api) -> None:
+    """The shared lookups (station.api.lookup): an action on a session that is over is
+    409, an unknown one 404, for every action; a bad body is still answered 422 first."""
+    client, _, store = api
+    store.create_session("s-end", None, "bob", "bench-1", "sim:?seed=9", "default", "")
+    store.mark_interrupted()
+    for action in ("finish", "cancel"):
+        body = _err(client.post(f"/api/sessions/s-end/{action}"), 409, "invalid_state")
+        assert f"cannot {action} session s-end" in body["message"]
+        _err(client.post(f"/api/sessions/s-gone/{action}"), 404, "session_not_found")
+    _err(client.post("/api/sessions/s-end/write", json={"confirm": True}), 409, "invalid_state")
+    # the body is checked before the session is looked up
+    _err(client.post("/api/sessions/s-end/write", json={}), 422, "confirm_required")
+    _err(client.post("/api/sessions/s-gone/write", json={}), 422, "confirm_required")
+    _err(client.post("/api/runs/r-gone/write", json={}), 422, "confirm_required")
+    _err(client.post("/api/runs/r-gone/at-pose", json={"timeout_s": -1}), 422, "bad_request")
+    for path in ("", "/finish", "/cancel", "/events"):
+        method = client.get if path in ("", "/events") else client.post
+        _err(method(f"/api/runs/r-gone{path}"), 404, "run_not_found")
+
+
 def test_stored_session_keeps_its_writes_and_rollback(api) -> None:
     """After a restart a failed write is still explained: what went out, what came back."""
     client, _, store = api

@@ -185,6 +185,59 @@ def test_http_endpoints_and_page(client: TestClient, store: Store) -> None:
     assert page.status_code == 200 and "line.js" in page.text
 
 
+def test_http_filters_reach_every_line_query(client: TestClient, store: Store) -> None:
+    """days, product, station (and outcome where taken) filter each endpoint alike; an
+    empty product or station is no filter."""
+    now = datetime.now(UTC)
+    rows = [
+        ("sim-imu", "bench-1", "verified", 1),
+        ("sim-imu", "bench-2", "rolled_back", 2),
+        ("other", "bench-1", "verified", 3),
+        ("sim-imu", "bench-1", "verified", 24 * 10),  # ten days ago
+    ]
+    bulk_insert_calibrations(
+        store,
+        [
+            dict(
+                record=_rec(1.0 + 0.001 * k),
+                product=product,
+                station_id=station,
+                outcome=outcome,
+                passed=True,
+                created_at=now - timedelta(hours=hours),
+            )
+            for k, (product, station, outcome, hours) in enumerate(rows)
+        ],
+    )
+    key = "accelerometer.scale.s_x"
+
+    def count(path: str, **params) -> int:
+        r = client.get(f"/api/line/{path}", params=params)
+        assert r.status_code == 200, r.text
+        body = r.json()
+        if path == "summary":
+            return body["count"]
+        if path == "yield":
+            return sum(row["total"] for row in body["rows"])
+        if path == "control":
+            return sum(p["n"] for p in body["points"])
+        return body["count"]
+
+    for path, extra in [("summary", {}), ("yield", {}), ("distribution", {"key": key}),
+                        ("control", {"key": key})]:  # fmt: skip
+        assert count(path, **extra) == 4, path
+        assert count(path, days=5, **extra) == 3, path
+        assert count(path, product="sim-imu", **extra) == 3, path
+        assert count(path, product="", station="", **extra) == 4, path
+        assert count(path, station="bench-1", days=5, **extra) == 2, path
+    for path in ("distribution", "control"):
+        assert count(path, key=key, outcome="rolled_back") == 1
+        assert count(path, key=key, outcome="verified", product="sim-imu") == 2
+    # outcome is not a filter of summary and yield: ignored there, as any unknown parameter
+    assert count("summary", outcome="rolled_back") == 4
+    assert client.get("/api/line/control", params={"key": key, "outcome": "x"}).status_code == 422
+
+
 @pytest.mark.postgres
 def test_two_stations_share_one_postgres_database(pg_url: str, tmp_path) -> None:
     stations = {}
