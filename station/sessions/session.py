@@ -165,6 +165,9 @@ class Session:
         self.t_device: float | None = None
         self._last_live_wall = 0.0
         self.warmup_info: dict[str, Any] | None = None
+        #: (driver, stored-frame target) last handed to driver.follow_prompt: an
+        #: unchanged prompt is not handed again (see set_prompt)
+        self._sent_prompt: tuple[Any, np.ndarray | None] | None = None
         self.store_errors = 0
         self._store_pending: list[tuple[str, tuple, dict, Any]] = []
         self._store_retry_wall = -math.inf
@@ -350,8 +353,22 @@ class Session:
                     with contextlib.suppress(KeyError):
                         rot = self.sequencer.rotation(self.pid(prim))
                 local = rot.T @ np.asarray(target, float)  # sequence frame → stored frame
+            if self._prompt_unchanged(driver, local):
+                # the device has this prompt already: a simulated operator or a robot told
+                # again would do the pose again, so a hold would look twice as long (the
+                # prompt repeated when collecting starts after the warm-up prompted it)
+                return
+            self._sent_prompt = (driver, local)
             with contextlib.suppress(DriverError):  # a hint only
                 driver.follow_prompt(local)
+
+    def _prompt_unchanged(self, driver: Any, local: np.ndarray | None) -> bool:
+        sent = self._sent_prompt
+        if sent is None or sent[0] is not driver:
+            return False  # never sent, or a new driver (after a reconnect) that has not heard it
+        if sent[1] is None or local is None:
+            return sent[1] is None and local is None
+        return bool(np.array_equal(sent[1], local))
 
     def store_call(
         self, name: str, *args: Any, on_result: Callable[[Any], None] | None = None, **kwargs: Any

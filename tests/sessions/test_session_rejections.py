@@ -58,3 +58,34 @@ def test_pose_left_before_the_hold_time_is_rejected(make_manager):
     assert len(s.snapshot()["poses"]) == 1
     m.cancel(s.id)
     assert wait_state(s, "cancelled") == "cancelled"
+
+
+class EagerOperator(FakeDriver):
+    """Takes each prompt into its motion schedule at once: what the device thread of a
+    loaded machine does when it reads samples between two of the session's calls (the
+    race behind an intermittent failure of the test above)."""
+
+    def follow_prompt(self, target_gravity: np.ndarray | None) -> None:
+        super().follow_prompt(target_gravity)
+        dev = self.device
+        with dev._lock:
+            # extend the schedule just past its end: the pending prompt becomes the next move
+            dev._extend_schedule(int(dev.schedule.t_end * dev.rate_hz) + 1)
+
+
+def test_a_prompt_is_handed_to_the_device_once_however_the_phases_repeat_it(make_manager):
+    # the warm-up's end prompts the first pose and collecting prompts it again: a device
+    # (operator, robot) told twice does the pose twice — a 0° "move" between two short
+    # holds is one still stretch longer than the hold, and was accepted as a pose
+    dev = fake_device(seed=3, warmup_s=12.0, hold_s=(2.4, 2.6), scripted=True)
+    drv = EagerOperator(dev, convention=ScaleBiasConvention())
+    m = make_manager(driver_factory=lambda device: drv)
+    s = m.create(CreateSession(device="sim:?fake=eager", poses=14, warmup_s=10))
+    wait_state(s, "collecting")
+    poll(lambda: len(s.events.history("pose_rejected")) >= 3)
+    targets = [p for p in drv.prompts if p is not None]
+    assert len(targets) == 1  # one prompt so far, handed over once
+    assert {r["reason"] for r in s.events.history("pose_rejected")} == {"moved_too_early"}
+    assert len(s.snapshot()["poses"]) == 1
+    m.cancel(s.id)
+    assert wait_state(s, "cancelled") == "cancelled"
