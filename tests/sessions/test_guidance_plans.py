@@ -44,7 +44,7 @@ def test_shipped_named_plans_load():
     assert [t.id for t in box18.target_info][:2] == ["face-bottom", "face-left"]
     guided = load_plan("guided")
     assert guided.guided and guided.adaptive and len(guided.candidates) == 26
-    assert set(guided.target_std) == {"misalignment", "scale", "bias"}
+    assert set(guided.target_std) == {"misalignment", "scale", "bias", "gyro_bias"}
     tiles = guided.as_dict()["tiles"]
     assert len(tiles) == 26 and tiles[0]["name"] == "level (bottom down)"
     # an old plan of bare targets gets names from the nearest box pose

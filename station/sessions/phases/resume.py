@@ -14,6 +14,7 @@ between poses for the fit (as a reconnect gap).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -60,6 +61,10 @@ def run(s: Session) -> None:
         stream.rate = 1.0 / float(np.median(dt[dt > 0]))
         stream.window = live.window_for(stream.rate, cfg)
         stream.k = live.live_k(cfg)
+        # the warm-up's length as it ended (an adaptive plan's is shorter than warmup_s)
+        init_s = float(data.metadata.get("init_s") or s.plan.warmup_s)
+        if init_s != s.plan.warmup_s:
+            s.plan = dataclasses.replace(s.plan, warmup_s=init_s)
         init = t - t[0] < s.plan.warmup_s
         acc = rows[init, 1:4]
         stream.threshold = live.threshold_from_still(acc, stream.k)

@@ -4,8 +4,20 @@ Before a stream's threshold is known, each moving variance is compared with
 k × the quietest 0.5 s block of moving variance seen so far (the noise floor).
 An attempt whose largest variance exceeds that restarts the stream's warm-up
 (``warmup_restart``) and its recording, which always begins with the still
-start so that ``station calibrate --init-s warmup_s`` on it sees the same
-initial period. The phase ends when every stream has been still ``warmup_s``.
+start so that ``station calibrate --init-s <init_s>`` on it sees the same
+initial period.
+
+How long: a plan without ``target_std`` has a fixed warm-up (``warmup_s``).
+An adaptive plan's warm-up lasts as long as the measured noise needs
+(:meth:`station.sessions.guidance.Guide.warmup_needed`: the still variance
+to 10 % for the live threshold and, with a ``gyro_bias`` target, the gyro
+bias of the still period to that 1σ), never shorter than ``warmup_min_s``
+(the floor) nor longer than ``warmup_s`` (the ceiling). The need is
+recomputed from each stream's gyro noise over the attempt so far (the worst
+stream decides for all: the fit's ``init_s`` is one number), and the phase
+ends when every stream has been still that long. The length it ended with
+becomes the session's ``warmup_s`` (the fit's ``init_s``, the recording
+header's ``init_s``), and the snapshot's ``warmup`` says why it ended.
 """
 
 from __future__ import annotations
@@ -67,8 +79,14 @@ def run(s: Session) -> None:
     s.set_state("warmup", "connected")
     info = s.info
     warm = s.plan.warmup_s
+    adaptive = bool(getattr(s.plan, "adaptive", False))
+    how_long = (
+        f"for {min(s.plan.warmup_min_s, warm):g}-{warm:g} s (as long as its noise needs)"
+        if adaptive
+        else f"for {warm:g} s"
+    )
     s.set_prompt(
-        f"Put the device down and keep it completely still for {warm:g} s "
+        f"Put the device down and keep it completely still {how_long} "
         f"({getattr(info, 'name', '') or getattr(info, 'kind', 'device')})",
         None,
     )
@@ -98,6 +116,11 @@ def run(s: Session) -> None:
         for inst, batch in pending.items():
             _advance(s, s.link.streams[inst], batch)  # type: ignore[union-attr]
         pending = None
+        warm = _goal(s)
+        for st in s.streams:  # the need may have fallen below what a stream has held
+            att = st.warm.attempt
+            if not st.warm.done and att is not None and att["t1"] - att["t0"] >= warm:
+                st.warm.done = True
         done = min(_fraction(st, warm) for st in s.streams)
         s.set_still(all(st.still for st in s.streams))
         with s.lock:
@@ -107,8 +130,80 @@ def run(s: Session) -> None:
             s.publish_progress()
         if all(st.warm.done for st in s.streams):
             break
+    length = _settle_length(s, _goal(s))
     for stream in s.streams:
-        _finish(s, stream)
+        _finish(s, stream, length)
+
+
+#: still samples before the noise-based need is trusted (below: the ceiling applies)
+_MIN_NOISE_SAMPLES = 50
+
+
+def _gyro_std(stream: SensorStream) -> np.ndarray | None:
+    """(3,) gyro noise per sample over the current attempt's still samples (None: too few)."""
+    att = stream.warm.attempt
+    if att is None or att.get("n", 0) < _MIN_NOISE_SAMPLES:
+        return None
+    n = float(att["n"])
+    mean = att["sg"] / n
+    return np.sqrt(np.clip(att["sg2"] / n - mean * mean, 0.0, None))
+
+
+def _goal(s: Session) -> float:
+    """Seconds of still warm-up the noise measured so far needs (the worst stream's;
+    the plan's fixed ``warmup_s`` for plans without ``target_std``)."""
+    guide = s.sequencer.guide
+    if not getattr(s.plan, "adaptive", False):
+        return float(s.plan.warmup_s)
+    need = 0.0
+    for stream in s.streams:
+        std = _gyro_std(stream)
+        if std is None and not stream.warm.done:
+            return float(s.plan.warmup_s)  # nothing measured yet: the longest
+        need = max(need, float(guide.warmup_needed(stream.rate, std)))
+    return min(need, float(s.plan.warmup_s))  # the plan's (or the request's) longest
+
+
+def _settle_length(s: Session, goal: float) -> dict[str, Any]:
+    """The warm-up's length becomes the session's ``warmup_s`` (the fit's ``init_s``);
+    the snapshot's ``warmup`` says why it ended then."""
+    plan = s.plan
+    floor, ceiling = min(plan.warmup_min_s, plan.warmup_s), plan.warmup_s
+    target = (plan.target_std or {}).get("gyro_bias")
+    stds = [st_ for st_ in (_gyro_std(st) for st in s.streams) if st_ is not None]
+    gyro = float(max(np.max(x) for x in stds)) if stds else None
+    if not getattr(plan, "adaptive", False):
+        ended, why = "fixed", f"the plan's fixed warm-up of {ceiling:g} s"
+    else:
+        noise = (f"gyro noise {gyro:.2g} rad/s per sample" if gyro is not None else "the noise") + (
+            f" for the plan's gyro bias 1σ of {target:g} rad/s" if target else ""
+        )
+        if goal <= floor + 1e-9:
+            ended = "floor"
+            why = f"the shortest warm-up the plan allows ({floor:g} s): {noise} needs no more"
+        elif goal >= ceiling - 1e-9:
+            ended = "ceiling"
+            why = f"the longest warm-up the plan allows ({ceiling:g} s): {noise} would need more"
+        else:
+            ended = "noise"
+            why = f"what {noise} needs ({goal:.1f} s)"
+    info = {
+        "warmup_s": round(goal, 3),
+        "shortest_s": floor if getattr(plan, "adaptive", False) else ceiling,
+        "longest_s": ceiling,
+        "ended": ended,
+        "why": why,
+        "gyro_noise_std": gyro,
+    }
+    with s.lock:
+        s.progress["warmup_s"] = round(goal, 2)
+        s.progress["warmup_ended"] = ended
+    if goal != plan.warmup_s:
+        s.plan = dataclasses.replace(plan, warmup_s=goal)
+        if not s.shared_sequencer:  # a fixture's plan is the run's: each session keeps its own
+            s.sequencer.plan = s.plan
+            s.sequencer.guide.plan = s.plan
+    return info
 
 
 def _fraction(stream: SensorStream, warm: float) -> float:
@@ -173,7 +268,15 @@ def _advance(s: Session, stream: SensorStream, batch: SampleBatch) -> None:
             return
         dec = dec.part(slice(int(still[0]), None))
         v = dec.variance
-        w.attempt = {"t0": float(dec.t[0]), "t1": float(dec.t[0]), "max_var": 0.0}
+        w.attempt = {
+            "t0": float(dec.t[0]),
+            "t1": float(dec.t[0]),
+            "max_var": 0.0,
+            "n": 0,
+            "g0": dec.gyro[0].copy(),
+            "sg": np.zeros(3),
+            "sg2": np.zeros(3),
+        }  # fmt: skip  (gyro sums relative to g0: no cancellation against the bias)
         _restart_recording_at(s, stream, float(dec.t[0]) - (stream.window - 1) / stream.rate)
     att = w.attempt
     moved = bool(np.any(v > limit))
@@ -181,13 +284,18 @@ def _advance(s: Session, stream: SensorStream, batch: SampleBatch) -> None:
     if upto:
         att["max_var"] = max(att["max_var"], float(v[:upto].max()))
         att["t1"] = float(dec.t[upto - 1])
-    if moved and att["t1"] - att["t0"] < s.plan.warmup_s:
+        g = dec.gyro[:upto] - att["g0"]  # the gyro noise of the still samples: how long
+        att["n"] += upto
+        att["sg"] = att["sg"] + g.sum(axis=0)
+        att["sg2"] = att["sg2"] + (g * g).sum(axis=0)
+    goal = _goal(s)
+    if moved and att["t1"] - att["t0"] < goal:
         att["t1"] = float(dec.t[upto])
         _restart(s, stream)
         stream.still = False
         return
     stream.still = True
-    if att["t1"] - att["t0"] >= s.plan.warmup_s:
+    if att["t1"] - att["t0"] >= goal:
         w.done = True
 
 
@@ -211,7 +319,7 @@ def _restart(s: Session, stream: SensorStream) -> None:
     stream.warm.restarts += 1
     text = (
         f"The device moved after {held:.1f} s still: the warmup starts again. "
-        f"Keep it completely still for {s.plan.warmup_s:g} s."
+        f"Keep it completely still for {_asked(s)}."
     )
     with s.lock:
         s.progress["warmup"] = 0.0
@@ -227,11 +335,18 @@ def _restart(s: Session, stream: SensorStream) -> None:
     stream.warm.chunks = [recent.part(slice(max(0, len(recent) - keep), None))]
 
 
+def _asked(s: Session) -> str:
+    """How long the operator is asked to keep still (adaptive plans: up to the longest)."""
+    if getattr(s.plan, "adaptive", False):
+        return f"up to {s.plan.warmup_s:g} s (as long as its noise needs)"
+    return f"{s.plan.warmup_s:g} s"
+
+
 def _warmup_stuck(s: Session, stream: SensorStream, held: float) -> None:
     n = stream.warm.restarts
     text = (
         f"The warm-up restarted {n} times (the last still stretch lasted {held:.1f} s of "
-        f"{s.plan.warmup_s:g} s). Likely cause: the device is touched, on a vibrating bench, "
+        f"{_asked(s)}). Likely cause: the device is touched, on a vibrating bench, "
         "or its cable pulls on it. Put it down on a firm surface and let go; or cancel and "
         "start with a shorter warm-up."
     )
@@ -242,9 +357,14 @@ def _warmup_stuck(s: Session, stream: SensorStream, held: float) -> None:
     s.events.publish("warmup_stuck", notice, s.t_device)
 
 
-def _finish(s: Session, stream: SensorStream) -> None:
+def _finish(s: Session, stream: SensorStream, length: dict[str, Any]) -> None:
     rec = SampleBatch.concat(stream.warm.chunks)
     stream.warm.chunks = []
+    if s.plan.warmup_s != length["longest_s"]:
+        # the header was written with the longest warm-up: the recording starts again
+        # with the same samples and the init_s the warm-up ended with (an offline fit of
+        # the file must see the same initial period as the session's)
+        stream.open_recording(s.recording_factory, recording_meta(s, stream), rec)
     att = stream.warm.attempt
     init = rec.t - rec.t[0] < s.plan.warmup_s  # the offline fit's initial period
     acc, gyr = rec.accel[init], rec.gyro[init]
@@ -259,6 +379,7 @@ def _finish(s: Session, stream: SensorStream) -> None:
         "k": stream.k,
         "window": stream.window,
         "rate_hz": stream.rate,
+        **length,
     }
     stream.warmup_info = info
     if stream.primary:
