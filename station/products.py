@@ -398,6 +398,14 @@ def evaluate(
             }
             if value is None:
                 check["message"] = "the record holds no value for this check"
+            elif lim.key == "gyroscope.residual_rms" and gyro_scale_held(recs[imus.index(imu)]):
+                # no gyro scale was fitted: the residual is the sensor's own scale error
+                # over the turns, not a measure of the fit (the bias is from still poses)
+                check["pass"], check["applies"] = True, False
+                check["message"] = (
+                    "not checked: the motions do not determine the gyroscope scale (held at "
+                    "nominal, model bias), so the residual shows the sensor's scale error"
+                )
             checks.append(check)
     if several:
         for lim in product.agreement:
@@ -418,6 +426,14 @@ def evaluate(
                 check["message"] = "an IMU's record holds no value for this check"
             checks.append(check)
     return checks
+
+
+def gyro_scale_held(record: Mapping[str, Any]) -> bool:
+    """The fit held the gyro scale at nominal because the motions could not determine it
+    (``model_used``: gyroscope ``bias`` where more was requested)."""
+    used = record.get("model_used") if isinstance(record.get("model_used"), Mapping) else {}
+    requested = used.get("requested") if isinstance(used.get("requested"), Mapping) else {}
+    return used.get("gyroscope") == "bias" and requested.get("gyroscope") != "bias"
 
 
 def verdict(

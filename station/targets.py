@@ -23,6 +23,7 @@ import numpy as np
 
 from drivers.convention import CalibrationConvention, Correction
 from station.errors import StationError
+from station.products import gyro_scale_held
 
 #: relative tolerance of a read-back (devices store float32: 2^-23 ≈ 1.2e-7)
 READ_BACK_RTOL = 1e-6
@@ -194,6 +195,18 @@ def review_checks(
     lim("accel_residual_rms_max", float(acc.get("residual_rms", math.nan)))
     gyro_src = full if (gyro_model == "bias" and full is not None) else stored
     lim("gyro_residual_rms_max", float(gyro_src.get("gyroscope", {}).get("residual_rms", math.nan)))
+    if checks and checks[-1]["name"] == "gyro_residual_rms_max" and gyro_scale_held(gyro_src):
+        # the motions determined no gyro scale (held at the unit's nominal, model bias):
+        # the residual is what the sensor's own scale error leaves over the turns, not
+        # a measure of the fit; the bias comes from the still poses
+        checks[-1].update(
+            {
+                "pass": True,
+                "applies": False,
+                "note": "not checked: the motions do not determine the gyroscope scale (held "
+                "at nominal), so the residual shows the sensor's scale error over the turns",
+            }
+        )
     units = (stored.get("units") or {}).get("accelerometer", "m/s^2")
     if units in ("m/s^2", "m/s²", "si"):
         scale = np.asarray(acc.get("scale", [1, 1, 1]), float)

@@ -76,6 +76,12 @@ class FitOptions:
       pose's is in ``gyroscope.bias_series``. See gyro_fit's module docstring.
       ``auto``: ``pooled``, refitted as ``interpolated`` when the pooled fit
       raises the ``gyro_bias_drift`` flag (identical to ``pooled`` otherwise).
+    gyro_nominal_scale: the raw gyro unit's nominal scale when the caller knows it
+      (e.g. 1.0: the station's drivers hand rad/s, drivers/units.py). The ``bias``
+      model holds the scale there, and motions that cannot determine the scale
+      (face poses turned by 180° barely turn about some axes) fall back to the
+      ``bias`` model at it instead of the ``gyro_unobservable`` error; None: the
+      unit is told from the fitted scales (counts have no nominal).
     """
 
     accel_model: str = "full"
@@ -85,8 +91,15 @@ class FitOptions:
     outlier_sigma: float = 5.0
     detector: DetectorConfig = field(default_factory=_default_detector)
     gyro_bias: str = "pooled"
+    gyro_nominal_scale: float | None = None
 
     def __post_init__(self) -> None:
+        if self.gyro_nominal_scale is not None and not (
+            math.isfinite(self.gyro_nominal_scale) and self.gyro_nominal_scale > 0
+        ):
+            raise InvalidInputError(
+                f"gyro_nominal_scale must be a positive number, not {self.gyro_nominal_scale!r}"
+            )
         if self.accel_model not in ("full", "scale_bias"):
             raise InvalidInputError(
                 f"accel_model must be 'full' or 'scale_bias', not {self.accel_model!r}"
@@ -480,6 +493,8 @@ def calibrate(
     ) -> tuple[gyro_fit.GyroFit, str, float | None]:
         """The gyro fit of one model; ``nominal``: the scale the ``bias`` model holds
         (default: the unit's, told from a ``scale_bias`` fit first)."""
+        if g_model == "bias" and nominal is None:
+            nominal = opts.gyro_nominal_scale  # a known unit: no scale fit needed first
         if g_model != "bias" or nominal is None:
             fit_model = "scale_bias" if g_model == "bias" else g_model
             gf = gyro_fit.fit_gyro(
@@ -516,8 +531,17 @@ def calibrate(
         # the full model can fail where the motions leave a direction unseen (no turn
         # about one axis): the smaller model may still converge; the observability
         # check below then says what was held and why
-        gf, g_unit, g_nominal = fit_gyro_stage(first_bias_model, "scale_bias")
-        gyro_first_model = "scale_bias"
+        try:
+            gf, g_unit, g_nominal = fit_gyro_stage(first_bias_model, "scale_bias")
+            gyro_first_model = "scale_bias"
+        except FitFailedError:
+            if opts.gyro_nominal_scale is None:
+                raise
+            # neither converges: the bias alone, the scale held at the known unit's
+            gf, g_unit, g_nominal = fit_gyro_stage(
+                first_bias_model, "bias", opts.gyro_nominal_scale
+            )
+            gyro_first_model = "bias"
     g_noise = None
     auto_chi2 = None
     if auto:
@@ -530,6 +554,7 @@ def calibrate(
     gf, g_unit, g_nominal, gyro_model_used, reduced = _fit_gyro_observable(
         fit_gyro_stage, gf, g_unit, g_nominal, gyro_first_model, held, flags,
         full_failed=gyro_first_model != opts.gyro_model,
+        known_nominal=opts.gyro_nominal_scale,
     )  # fmt: skip
     if reduced:
         g_noise = None  # the noise report is of the calibrated gyro: recompute
@@ -820,10 +845,12 @@ def _fit_gyro_observable(
     held: list[dict],
     flags: list[dict],
     full_failed: bool = False,
+    known_nominal: float | None = None,
 ) -> tuple[gyro_fit.GyroFit, str, float | None, str, bool]:
     """The largest gyroscope model the motions determine: the requested one, then
     misalignment held at 0 (``scale_bias``), then scale held at the unit's nominal
-    (``bias``, only when the unit is known); an error flag when even that is not
+    (``bias``, only when the unit is known: told from the scales the motions do
+    determine, or ``known_nominal``); an error flag when even that is not
     possible. Returns (fit, unit, nominal, model used, refitted?)."""
     names6 = list(quality.GYRO_MISALIGNMENT_NAMES)
     used, refit = model, False
@@ -834,6 +861,34 @@ def _fit_gyro_observable(
         free = g.free[g.free < 9] if len(g.free) else g.free
         return quality.undetermined(nat, free, 6, None), nat
 
+    if model == "bias" and full_failed:
+        # neither the full nor the scale_bias fit converged (FitOptions.gyro_nominal_scale)
+        nominal = float(g_nominal if g_nominal is not None else known_nominal or 1.0)
+        held.extend(
+            [
+                {
+                    "sensor": "gyroscope", "group": "misalignment", "parameters": names6,
+                    "value": 0.0, "std_if_fitted": {}, "limit": quality.SPREAD_MISALIGNMENT,
+                    "why": "no gyroscope model with scale converged on these motions",
+                },
+                {
+                    "sensor": "gyroscope", "group": "scale", "parameters": ["s_x", "s_y", "s_z"],
+                    "value": nominal, "std_if_fitted": {}, "limit": quality.SPREAD_SCALE,
+                    "why": "no gyroscope model with scale converged on these motions",
+                },
+            ]
+        )  # fmt: skip
+        flags.append(
+            quality.flag(
+                "gyro_model_reduced",
+                "warning",
+                f"no gyroscope model with scale converged on these motions: the gyro is left "
+                f"at its nominal scale for {g_unit} without misalignment, bias fitted (model "
+                "bias). To calibrate its scale, turn the device about each of its three axes "
+                "between poses, by 90° or more",
+            )
+        )
+        return gf, g_unit, g_nominal, "bias", True
     weak, nat = weak_of(gf)
     if full_failed:
         # the full fit did not converge: already the smaller model (gf is scale_bias)
@@ -905,6 +960,10 @@ def _fit_gyro_observable(
         seen = [i for i in range(6, 9) if i not in sc]
         if seen:  # the unit from the scales the motions did determine
             g_unit, g_nominal = units.gyro_units(gf.theta[seen])
+        if g_nominal is None and known_nominal is not None:  # the caller knows the unit
+            g_unit, g_nominal = units.gyro_units(np.full(3, known_nominal))
+            if g_nominal is None:  # a unit outside the table (counts): held at it all the same
+                g_nominal = float(known_nominal)
         if g_nominal is not None:
             gf, g_unit, g_nominal = fit(gf.bias_model, "bias", g_nominal)
             if used == "full":  # the bias model holds the misalignment too

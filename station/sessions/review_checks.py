@@ -42,6 +42,22 @@ def stream_review(
         "writable": plan is not None,
         "reboot_required": bool(plan and plan.reboot_required),
         "flags": (full.get("quality") or {}).get("flags", []),
+        # what the poses and motions could not determine and was held (engine
+        # _fit_*_observable): the models fitted, and per group the value held and why
+        "models": _models(full),
+    }
+
+
+def _models(record: dict[str, Any]) -> dict[str, Any]:
+    used = record.get("model_used") or {}
+    return {
+        "accelerometer": used.get("accelerometer"),
+        "gyroscope": used.get("gyroscope"),
+        "requested": used.get("requested"),
+        "held": [
+            {k: h.get(k) for k in ("sensor", "group", "parameters", "value", "why")}
+            for h in used.get("held", [])
+        ],
     }
 
 
@@ -124,6 +140,7 @@ def session_review(streams: list[SensorStream], agreement: list[dict[str, Any]])
         "writable": all(rv.get("writable") for rv in reviews),
         "reboot_required": any(rv.get("reboot_required") for rv in reviews),
         "flags": first.get("flags", []),
+        "models": first.get("models"),
         "imus": [
             {"instance": st.instance, "label": st.label, **rv}
             for st, rv in zip(streams, reviews, strict=True)

@@ -23,6 +23,10 @@ if TYPE_CHECKING:
     from station.sessions.stream import SensorStream
 
 
+#: the raw gyro unit of every driver's samples: rad/s (drivers/units.py)
+GYRO_NOMINAL_SCALE = 1.0
+
+
 def run(s: Session) -> None:
     s.set_state("fitting", "poses done" if not s.finish_requested.is_set() else "finish requested")
     s.set_prompt("Fitting the calibration…", None)
@@ -100,7 +104,13 @@ def _fit_stream(s: Session, stream: SensorStream, i: int, n: int) -> None:
             gravity=s.cfg.gravity,
             init_s=init_s,
             options=FitOptions(
-                accel_model=accel, gyro_model=gyro, detector=det_cfg, gyro_bias=s.cfg.gyro_bias
+                accel_model=accel,
+                gyro_model=gyro,
+                detector=det_cfg,
+                gyro_bias=s.cfg.gyro_bias,
+                # drivers hand the gyro in rad/s (drivers/units.py): motions that cannot
+                # determine its scale (a face plan's 180° turns) fit the bias at scale 1
+                gyro_nominal_scale=GYRO_NOMINAL_SCALE,
             ),
             progress=progress,
         ).to_record()
