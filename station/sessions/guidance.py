@@ -43,6 +43,10 @@ PLAN_HORIZON = 14
 #: seconds a pose costs besides the turn for a person: ~1 s to react, ~0.8 s until
 #: stillness is seen, the hold (measured with drivers.simulated.operator; bench_guidance.py)
 POSE_OVERHEAD_S = 1.8
+#: of that, still time the fit uses: a person reads the next prompt before turning
+#: (drivers/simulated/operator.py HumanConfig.reaction_s); the adaptive stop counts it
+#: once the pose's still run ends (PoseSequencer.pose_held), holds are sized with it
+REACTION_STILL_S = 1.0
 
 
 def describe_direction(target: np.ndarray) -> str:

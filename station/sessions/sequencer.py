@@ -77,6 +77,10 @@ class PoseSequencer:
         #: still samples behind each accepted pose (the slowest participant's): the
         #: adaptive stop's information per pose
         self._samples: list[float] = []
+        #: ... as counted when each pose was accepted, and per pose the participants'
+        #: whole still intervals once their runs ended (:meth:`pose_held`)
+        self._accepted_samples: list[float] = []
+        self._held: dict[int, dict[str, float]] = {}
         #: fixture runs: listener keys that must join (or leave) before collecting starts
         self._expected: set[str] = set()
         self._left: set[str] = set()
@@ -87,6 +91,9 @@ class PoseSequencer:
         self.prompt_from: np.ndarray | None = None
         #: decisions so far (accepted + rejected): lets a waiter see that one happened
         self.decisions = 0
+        #: the poses are enough (Guide.complete when the last was accepted or ended): no
+        #: more poses are decided, however many still runs a late batch still holds
+        self._enough = False
 
     # ----------------------------------------------------------- membership
     def join(self, listener_key: str, listener: Listener, pid: str, rotation: Any = None) -> None:
@@ -113,7 +120,7 @@ class PoseSequencer:
         still runs that hold long enough (runs under way count from their start)."""
         with self._lock:
             self._armed = True
-            if self.collecting and not self.finished:
+            if self.collecting and not self.finished and not self._enough:
                 active = self._active()
                 runs = [p.run for p in active]
                 if active and not any(
@@ -204,6 +211,14 @@ class PoseSequencer:
                 pass
             return out
 
+    def uncertainty(self) -> dict[str, Any] | None:
+        """The guide's predicted 1σ from the poses and their still samples so far."""
+        with self._lock:
+            try:
+                return _json(self.guide.uncertainty(self._dirs, self._sample_array()))
+            except Exception:  # an estimate only
+                return None
+
     def tiles(self) -> list[dict[str, Any]]:
         """The plan's named poses (done / current / to do) for the page; [] without names."""
         with self._lock:
@@ -224,7 +239,7 @@ class PoseSequencer:
 
     def complete(self) -> bool:
         with self._lock:
-            if self.finished:
+            if self.finished or self._enough:
                 return True
             return self.collecting and self.guide.complete(self._dirs, self._sample_array())
 
@@ -243,7 +258,7 @@ class PoseSequencer:
             if part is None:
                 return
             part.run = run
-            if not self.collecting or self.finished:
+            if not self.collecting or self.finished or self._enough:
                 return
             if self.gated and not self._armed:
                 return
@@ -252,6 +267,34 @@ class PoseSequencer:
             if any(r is None or r.evaluated or r.duration < self.plan.hold_s for r in runs):
                 return
             self._evaluate(active)
+
+    def pose_held(self, pid: str, index: int, samples: float, *, extends: bool = False) -> None:
+        """``pid``'s still run of accepted pose ``index`` ended after ``samples`` still
+        samples (``extends``: samples after those counted at acceptance, the warm-up's run
+        going on). The adaptive stop counts each pose's whole still interval, as the fit
+        does (the operator stays still while reacting to the next prompt); reaching the
+        target that way ends the sequence now, without the pose being turned to."""
+        with self._lock:
+            if not 0 <= index < len(self._samples):
+                return
+            accepted = self._accepted_samples[index]
+            n = accepted + float(samples) if extends else max(accepted, float(samples))
+            held = self._held.setdefault(index, {})
+            held[pid] = n
+            self._samples[index] = max(accepted, min(held.values()))
+            if (
+                self.collecting
+                and not self.finished
+                and not self._enough
+                and self.guide.plan.adaptive
+                and self.guide.complete(self._dirs, self._sample_array())
+            ):
+                self._enough = True
+                self._prompt(
+                    "Enough poses: the calibration reaches its target. Keep the device still "
+                    "while the station fits",
+                    None,
+                )
 
     def moved_early(self, pid: str, held_s: float) -> None:
         """``pid``'s run ended after ``held_s`` still but before the pose was accepted."""
@@ -307,11 +350,12 @@ class PoseSequencer:
         }
         for r in runs.values():
             r.pose_index = index  # type: ignore[union-attr]
-        self._pending_samples = float(min(r.n for r in runs.values()))  # type: ignore[union-attr]
+        self._pending_samples = float(min(r.samples for r in runs.values()))  # type: ignore[union-attr]
         self._append(pose, runs)  # type: ignore[arg-type]
         if not self.guide.complete(self._dirs, self._sample_array()):
             self._prompt_next()
         else:
+            self._enough = True
             self._prompt("All poses done: keep the device still while the station fits", None)
 
     def _append(self, pose: dict[str, Any], runs: dict[str, StillRun]) -> None:
@@ -319,6 +363,7 @@ class PoseSequencer:
         self.poses.append(pose)
         self._dirs = np.vstack([self._dirs, pose["gravity"]])
         self._samples.append(getattr(self, "_pending_samples", self.guide.samples_per_pose))
+        self._accepted_samples.append(self._samples[-1])
         for entry in list(self._listeners.values()):
             mine = {pid: r for pid, r in runs.items() if pid in entry.pids}
             entry.target.on_pose_accepted(pose, mine)

@@ -38,10 +38,20 @@ class StillRun:
     evaluated: bool = False
     #: index of the pose this run was accepted as (the hold's end time follows the run)
     pose_index: int | None = None
+    #: still samples before ``t0`` that the detector's trailing window needed to call the
+    #: first one still (window − 1): the offline interval starts there (static_detection)
+    lead: int = 0
+    #: the warm-up's still run going on into collecting (its samples add to pose 0's)
+    warmup: bool = False
 
     @property
     def duration(self) -> float:
         return self.t1 - self.t0
+
+    @property
+    def samples(self) -> int:
+        """Still samples of the interval as the offline fit will see it (lead included)."""
+        return self.n + self.lead
 
     @property
     def gravity(self) -> np.ndarray:

@@ -28,7 +28,7 @@ def run(s: Session) -> None:
     for stream in s.streams:
         if not s.cfg.resume:
             t = stream.t_device or 0.0
-            stream.run = StillRun(t, t, evaluated=True)  # the warm-up run goes on
+            stream.run = StillRun(t, t, evaluated=True, warmup=True)  # the warm-up run goes on
     if seq.collecting:
         s.set_prompt(seq.prompt_text, seq.prompt_target)
     else:
@@ -163,7 +163,7 @@ def advance(s: Session, stream: SensorStream, batch: SampleBatch, early: float) 
                 s.sequencer.offer(pid, None)
             continue
         if run is None:
-            run = stream.run = StillRun(float(dec.t[a]), float(dec.t[a]))
+            run = stream.run = StillRun(float(dec.t[a]), float(dec.t[a]), lead=stream.window - 1)
         run.add(dec.t[a:b], dec.accel[a:b], dec.gyro[a:b])
         stream.last_gravity = run.gravity
         if not run.evaluated:
@@ -172,7 +172,18 @@ def advance(s: Session, stream: SensorStream, batch: SampleBatch, early: float) 
 
 
 def _close_pose(s: Session, stream: SensorStream, run: StillRun) -> None:
-    """The hold of an accepted pose ended: its final end time on this stream's clock."""
+    """The hold of an accepted pose ended: its final end time on this stream's clock, and
+    its whole still interval for the adaptive stop (the fit uses all of it, not just the
+    samples up to the acceptance)."""
+    if run.warmup:
+        s.sequencer.pose_held(s.pid(stream), 0, run.n, extends=True)
+    elif run.pose_index is not None:
+        s.sequencer.pose_held(s.pid(stream), run.pose_index, run.samples)
+    if stream.primary and (run.warmup or run.pose_index is not None):
+        unc = s.sequencer.uncertainty()
+        if unc is not None:
+            with s.lock:
+                s.uncertainty = unc
     if run.pose_index is None:
         return
     end = round(run.t1, 4)

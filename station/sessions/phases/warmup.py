@@ -31,6 +31,7 @@ import numpy as np
 from drivers.base import SampleBatch
 from station.sessions import detector as live
 from station.sessions.failures import Failure
+from station.sessions.guidance import REACTION_STILL_S
 from station.sessions.stream import SensorStream, WarmupState
 
 if TYPE_CHECKING:
@@ -386,14 +387,20 @@ def _finish(s: Session, stream: SensorStream, length: dict[str, Any]) -> None:
         s.sequencer.guide.noise_std = stream.noise_std
         if getattr(s.plan, "adaptive", False) and not s.shared_sequencer:
             # hold each pose as long as the measured noise needs for the plan's target
-            hold = float(s.sequencer.guide.hold_needed(stream.rate))
+            # still time per pose besides the hold: the detector window's lead (counted at
+            # acceptance, StillRun.lead) and the operator reading the next prompt (counted
+            # when the pose's run ends)
+            extra_s = (stream.window - 1) / stream.rate + REACTION_STILL_S
+            hold = float(s.sequencer.guide.hold_needed(stream.rate, extra_still_s=extra_s))
             s.plan = dataclasses.replace(s.plan, hold_s=hold)
             s.sequencer.plan = s.plan
             s.sequencer.guide.plan = s.plan
             info_hold = {"hold_s": round(hold, 2), "why": "what the measured noise needs"}
             with s.lock:
                 s.progress["hold_s"] = info_hold["hold_s"]
-        s.sequencer.guide.samples_per_pose = max(10.0, s.plan.hold_s * stream.rate)
+        s.sequencer.guide.samples_per_pose = max(10.0, s.plan.hold_s * stream.rate) + (
+            stream.window - 1
+        )  # what a pose's count at acceptance holds (StillRun.samples)
         with s.lock:
             s.progress["warmup"] = 1.0
             s.warmup_info = dict(info)
