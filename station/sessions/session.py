@@ -165,9 +165,9 @@ class Session:
         self.t_device: float | None = None
         self._last_live_wall = 0.0
         self.warmup_info: dict[str, Any] | None = None
-        #: (driver, stored-frame target) last handed to driver.follow_prompt: an
-        #: unchanged prompt is not handed again (see set_prompt)
-        self._sent_prompt: tuple[Any, np.ndarray | None] | None = None
+        #: (driver, stored-frame target, sequencer decisions) last handed to
+        #: driver.follow_prompt: an unchanged prompt is not handed again (see set_prompt)
+        self._sent_prompt: tuple[Any, np.ndarray | None, int] | None = None
         self.store_errors = 0
         self._store_pending: list[tuple[str, tuple, dict, Any]] = []
         self._store_retry_wall = -math.inf
@@ -353,19 +353,22 @@ class Session:
                     with contextlib.suppress(KeyError):
                         rot = self.sequencer.rotation(self.pid(prim))
                 local = rot.T @ np.asarray(target, float)  # sequence frame → stored frame
-            if self._prompt_unchanged(driver, local):
-                # the device has this prompt already: a simulated operator or a robot told
-                # again would do the pose again, so a hold would look twice as long (the
-                # prompt repeated when collecting starts after the warm-up prompted it)
+            decisions = self.sequencer.decisions
+            if self._prompt_unchanged(driver, local, decisions):
+                # the device has this prompt already and no pose was decided since: a
+                # simulated operator or a robot told again would do the pose again, so a
+                # hold would look twice as long (the prompt repeated when collecting
+                # starts after the warm-up prompted it). After a decision the same target
+                # is a new request (the pose was taken elsewhere) and is handed over.
                 return
-            self._sent_prompt = (driver, local)
+            self._sent_prompt = (driver, local, decisions)
             with contextlib.suppress(DriverError):  # a hint only
                 driver.follow_prompt(local)
 
-    def _prompt_unchanged(self, driver: Any, local: np.ndarray | None) -> bool:
+    def _prompt_unchanged(self, driver: Any, local: np.ndarray | None, decisions: int) -> bool:
         sent = self._sent_prompt
-        if sent is None or sent[0] is not driver:
-            return False  # never sent, or a new driver (after a reconnect) that has not heard it
+        if sent is None or sent[0] is not driver or sent[2] != decisions:
+            return False  # never sent, a new driver (after a reconnect), or a new request
         if sent[1] is None or local is None:
             return sent[1] is None and local is None
         return bool(np.array_equal(sent[1], local))
