@@ -965,6 +965,7 @@ def _fit_gyro_observable(
             if g_nominal is None:  # a unit outside the table (counts): held at it all the same
                 g_nominal = float(known_nominal)
         if g_nominal is not None:
+            held_at = float(g_nominal)  # (a unit outside the table fits back as None)
             gf, g_unit, g_nominal = fit(gf.bias_model, "bias", g_nominal)
             if used == "full":  # the bias model holds the misalignment too
                 held.append(
@@ -984,7 +985,7 @@ def _fit_gyro_observable(
                     "sensor": "gyroscope",
                     "group": "scale",
                     "parameters": ["s_x", "s_y", "s_z"],
-                    "value": float(g_nominal),
+                    "value": held_at,
                     "std_if_fitted": {f"s_{'xyz'[i - 6]}": float(nat[i]) for i in sc},
                     "limit": quality.SPREAD_SCALE,
                     "why": f"the motions do not turn the device enough about {about}",

@@ -132,3 +132,28 @@ def test_gyro_never_turned_about_z_in_counts_is_an_error_flag():
     err = [f for f in res.flags if f["severity"] == "error"]
     assert [f["code"] for f in err] == ["gyro_unobservable"]
     assert "turn the device about z" in err[0]["message"]
+
+
+def test_gyro_in_counts_with_its_unit_given_holds_the_scale_there():
+    # the caller knows the raw unit (FitOptions.gyro_nominal_scale): the motions that
+    # cannot tell it fit the bias at that scale instead of the gyro_unobservable error
+    from obs_helpers import xy_turns_session
+
+    from station.calibration import FitOptions
+
+    t, a, g, _ = xy_turns_session(1, units="counts")
+    res = calibrate(t, a, g, options=FitOptions(gyro_nominal_scale=1 / 4772.0))
+    assert res.gyro_model_used == "bias"
+    held = {h["group"]: h for h in res.held if h["sensor"] == "gyroscope"}
+    assert held["scale"]["value"] == pytest.approx(1 / 4772.0)
+    assert not [f for f in res.flags if f["severity"] == "error"]
+    assert any(f["code"] == "gyro_model_reduced" for f in res.flags)
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan")])
+def test_a_bad_gyro_nominal_scale_is_refused(bad):
+    from station.calibration import FitOptions
+    from station.calibration.errors import InvalidInputError
+
+    with pytest.raises(InvalidInputError, match="gyro_nominal_scale"):
+        FitOptions(gyro_nominal_scale=bad)
