@@ -290,7 +290,10 @@ def offline_session(
     q = rec["quality"]
     return {
         "fit": {k: float(np.max(v)) for k, v in rec["accelerometer"]["std"].items()},
-        "pred_hold_only": guide.predicted_std(np.array(dirs), np.array(counted)),
+        "pred_session_count": guide.predicted_std(np.array(dirs), np.array(counted)),
+        "pred_hold_only": guide.predicted_std(
+            np.array(dirs), np.array([warm * rate] + [hold * rate] * (len(dirs) - 1))
+        ),
         "pred_whole_interval": guide.predicted_std(fit_dirs, fit_n),
         "birge": q["accel_fit_sigma"] / q["accel_noise_sigma"],
         "poses": len(fit_n),
@@ -387,11 +390,12 @@ def information_bound(seeds: int) -> dict:
     runs = [offline_session("guided", 200.0, 3.0, seed=k, poses=14) for k in range(seeds)]
     ratio = {
         name: {g: round(float(np.mean([r["fit"][g] / r[name][g] for r in runs])), 3) for g in GROUPS}
-        for name in ("pred_hold_only", "pred_whole_interval")
+        for name in ("pred_hold_only", "pred_session_count", "pred_whole_interval")
     }  # fmt: skip
     out["sigma_check_200hz"] = {
         "runs": len(runs),
         "fit_over_prediction_hold_only": ratio["pred_hold_only"],
+        "fit_over_prediction_session_count": ratio["pred_session_count"],
         "fit_over_prediction_whole_interval": ratio["pred_whole_interval"],
         "birge_factor": [round(r["birge"], 3) for r in runs],
         "fit_over_crb_whole_interval": {
