@@ -257,6 +257,8 @@ def calibrate(
                 bias_model=bias_model, exclude=g_exclude, held=np.asarray(held, int),
             )  # fmt: skip
             return (gf, *units.gyro_units(gf.theta[6:9]))
+        if g_model == "bias" and nominal is None:
+            nominal = opts.gyro_nominal_scale  # a known unit: no scale fit needed first
         if g_model != "bias" or nominal is None:
             fit_model = "scale_bias" if g_model == "bias" else g_model
             gf = gyro_fit.fit_gyro(
@@ -293,8 +295,17 @@ def calibrate(
         # the full model can fail where the motions leave a direction unseen (no turn
         # about one axis): the smaller model may still converge; the observability
         # check below then says what was held and why
-        gf, g_unit, g_nominal = fit_gyro_stage(first_bias_model, "scale_bias")
-        gyro_first_model = "scale_bias"
+        try:
+            gf, g_unit, g_nominal = fit_gyro_stage(first_bias_model, "scale_bias")
+            gyro_first_model = "scale_bias"
+        except FitFailedError:
+            if opts.gyro_nominal_scale is None:
+                raise
+            # neither converges: the bias alone, the scale held at the known unit's
+            gf, g_unit, g_nominal = fit_gyro_stage(
+                first_bias_model, "bias", opts.gyro_nominal_scale
+            )
+            gyro_first_model = "bias"
     g_noise = None
     auto_chi2 = None
     if auto:
@@ -307,6 +318,7 @@ def calibrate(
     gf, g_unit, g_nominal, gyro_model_used, reduced = _fit_gyro_observable(
         fit_gyro_stage, gf, g_unit, g_nominal, gyro_first_model, held, flags,
         full_failed=gyro_first_model != opts.gyro_model,
+        known_nominal=opts.gyro_nominal_scale,
     )  # fmt: skip
     if reduced:
         g_noise = None  # the noise report is of the calibrated gyro: recompute

@@ -234,13 +234,44 @@ def _fit_gyro_observable(
     held: list[dict],
     flags: list[dict],
     full_failed: bool = False,
+    known_nominal: float | None = None,
 ) -> tuple[gyro_fit.GyroFit, str, float | None, str, bool]:
     """The largest gyroscope model the motions determine: the requested one, with
     only the parameters the motions do not determine held (misalignments at 0,
     scales at the unit's nominal: :func:`_fit_gyro_partial`); when that does not
     settle, whole groups: misalignment held at 0 (``scale_bias``), then scale held
-    at the unit's nominal (``bias``, only when the unit is known); an error flag
-    when even that is not possible. Returns (fit, unit, nominal, model used, refitted?)."""
+    at the unit's nominal (``bias``, only when the unit is known: told from the scales
+    the motions do determine, or ``known_nominal``); an error flag when even that is
+    not possible. Returns (fit, unit, nominal, model used, refitted?)."""
+    names6 = list(quality.GYRO_MISALIGNMENT_NAMES)
+    if model == "bias" and full_failed:
+        # neither the full nor the scale_bias fit converged (FitOptions.gyro_nominal_scale)
+        nominal = float(g_nominal if g_nominal is not None else known_nominal or 1.0)
+        why = "no gyroscope model with scale converged on these motions"
+        held.extend(
+            [
+                {
+                    "sensor": "gyroscope", "group": "misalignment", "parameters": names6,
+                    "value": 0.0, "std_if_fitted": {}, "limit": quality.SPREAD_MISALIGNMENT,
+                    "why": why,
+                },
+                {
+                    "sensor": "gyroscope", "group": "scale", "parameters": ["s_x", "s_y", "s_z"],
+                    "value": nominal, "std_if_fitted": {}, "limit": quality.SPREAD_SCALE,
+                    "why": why,
+                },
+            ]
+        )  # fmt: skip
+        flags.append(
+            quality.flag(
+                "gyro_model_reduced",
+                "warning",
+                f"{why}: the gyro is left at its nominal scale for {g_unit} without "
+                "misalignment, bias fitted (model bias). To calibrate its scale, turn the "
+                "device about each of its three axes between poses, by 90° or more",
+            )
+        )
+        return gf, g_unit, g_nominal, "bias", True
     if not full_failed:
         if not _gyro_weak(gf)[0]:
             return gf, g_unit, g_nominal, model, False  # every parameter determined
@@ -327,7 +358,12 @@ def _fit_gyro_observable(
         seen = [i for i in range(6, 9) if i not in sc]
         if seen:  # the unit from the scales the motions did determine
             g_unit, g_nominal = units.gyro_units(gf.theta[seen])
+        if g_nominal is None and known_nominal is not None:  # the caller knows the unit
+            g_unit, g_nominal = units.gyro_units(np.full(3, known_nominal))
+            if g_nominal is None:  # a unit outside the table (counts): held at it all the same
+                g_nominal = float(known_nominal)
         if g_nominal is not None:
+            held_at = float(g_nominal)  # (a unit outside the table fits back as None)
             gf, g_unit, g_nominal = fit(gf.bias_model, "bias", g_nominal)
             if used == "full":  # the bias model holds the misalignment too
                 held.append(
@@ -347,7 +383,7 @@ def _fit_gyro_observable(
                     "sensor": "gyroscope",
                     "group": "scale",
                     "parameters": ["s_x", "s_y", "s_z"],
-                    "value": float(g_nominal),
+                    "value": held_at,
                     "std_if_fitted": {f"s_{'xyz'[i - 6]}": float(nat[i]) for i in sc},
                     "limit": quality.SPREAD_SCALE,
                     "why": f"the motions do not turn the device enough about {about}",

@@ -4,6 +4,7 @@ models and the fewest static intervals it fits.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from station.calibration.errors import InvalidInputError
@@ -42,6 +43,12 @@ class FitOptions:
       pose's is in ``gyroscope.bias_series``. See gyro_fit's module docstring.
       ``auto``: ``pooled``, refitted as ``interpolated`` when the pooled fit
       raises the ``gyro_bias_drift`` flag (identical to ``pooled`` otherwise).
+    gyro_nominal_scale: the raw gyro unit's nominal scale when the caller knows it
+      (e.g. 1.0: the station's drivers hand rad/s, drivers/units.py). The ``bias``
+      model holds the scale there, and motions that cannot determine the scale
+      (face poses turned by 180° barely turn about some axes) fall back to the
+      ``bias`` model at it instead of the ``gyro_unobservable`` error; None: the
+      unit is told from the fitted scales (counts have no nominal).
     """
 
     accel_model: str = "full"
@@ -51,8 +58,15 @@ class FitOptions:
     outlier_sigma: float = 5.0
     detector: DetectorConfig = field(default_factory=_default_detector)
     gyro_bias: str = "pooled"
+    gyro_nominal_scale: float | None = None
 
     def __post_init__(self) -> None:
+        if self.gyro_nominal_scale is not None and not (
+            math.isfinite(self.gyro_nominal_scale) and self.gyro_nominal_scale > 0
+        ):
+            raise InvalidInputError(
+                f"gyro_nominal_scale must be a positive number, not {self.gyro_nominal_scale!r}"
+            )
         if self.accel_model not in ("full", "scale_bias"):
             raise InvalidInputError(
                 f"accel_model must be 'full' or 'scale_bias', not {self.accel_model!r}"
