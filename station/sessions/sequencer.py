@@ -216,7 +216,7 @@ class PoseSequencer:
         """The guide's predicted 1σ from the poses and their still samples so far."""
         with self._lock:
             try:
-                return _json(self.guide.uncertainty(self._dirs, self._sample_array()))
+                return plain_json(self.guide.uncertainty(self._dirs, self._sample_array()))
             except Exception:  # an estimate only
                 return None
 
