@@ -17,9 +17,10 @@ Formats (``FORMATS``):
 The ArduPilot and PX4 files hold what those firmwares can store: accelerometer
 offsets and per-axis scale, gyroscope offsets (DESIGN section 5). When the
 record carries the parameters the session wrote for that firmware, those are
-exported unchanged; else the session's fit of that restricted model
-(``target.stored_model``) when present; else values derived from the full
-model by dropping what the firmware cannot hold (misalignment, gyro scale).
+exported unchanged; else the session's values for that restricted model
+(``target.stored_model``: the full fit projected onto it, or a refit of it,
+as ``target.stored_values`` says) when present; else values derived from the
+full model by dropping what the firmware cannot hold (misalignment, gyro scale).
 The file says which in a comment. The device's raw units must be SI for those two formats.
 
 Every export of a stored row says what happened on the device (its ``outcome``,
@@ -206,6 +207,14 @@ def _flight_controller_model(
         and all(isinstance(stored.get(k), Mapping) for k in SENSORS)
     ):
         model = {**stored, "units": record.get("units")}
+        how = (
+            target.get("stored_values") if isinstance(target.get("stored_values"), Mapping) else {}
+        )
+        if how.get("accelerometer") == "projection":
+            return model, (
+                "the session's values for this firmware: the full fit's offsets and accel "
+                "scales (misalignment left uncorrected)"
+            )
         return model, "from the fit of the model the firmware stores (offsets and accel scale)"
     return record, (
         f"derived from the full model: {firmware} stores no misalignment and no gyro scale "

@@ -15,6 +15,7 @@ from typing import Any
 
 from station.calibration.engine import GYRO_BIAS_OPTIONS
 from station.errors import InputError
+from station.stored_projection import STORED_VALUES_OPTIONS
 
 _ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,6 +36,9 @@ class Profile:
     limits: dict[str, float] = field(default_factory=dict)
     #: the engine's gyro-bias model for this device (FitOptions.gyro_bias); None: pooled
     gyro_bias: str | None = None
+    #: how the values written to a device storing a nested model are obtained
+    #: (station.stored_projection: "projection" | "refit"); None: projection
+    stored_values: str | None = None
     path: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -79,6 +83,12 @@ def load_profile(path: str | os.PathLike[str]) -> Profile:
             f"device profile {path}: gyro_bias must be one of {', '.join(GYRO_BIAS_OPTIONS)}, "
             f"not {gyro_bias!r}"
         )
+    stored_values = data.pop("stored_values", None)
+    if stored_values is not None and stored_values not in STORED_VALUES_OPTIONS:
+        raise ProfileError(
+            f"device profile {path}: stored_values must be one of "
+            f"{', '.join(STORED_VALUES_OPTIONS)}, not {stored_values!r}"
+        )
     return Profile(
         name=name,
         device=device.strip(),
@@ -87,6 +97,7 @@ def load_profile(path: str | os.PathLike[str]) -> Profile:
         rate_hz=float(rate) if rate is not None else None,
         limits={str(k): float(v) for k, v in limits.items()},
         gyro_bias=gyro_bias,
+        stored_values=stored_values,
         path=str(path),
         extra=data,
     )

@@ -77,6 +77,13 @@ class CreateSessionBody(BaseModel):
         "interpolated (drifts linearly between still poses: for gyros that warm up), "
         "auto (interpolated when the drift flag fires); default: the profile's, else pooled",
     )
+    stored_values: Literal["projection", "refit"] | None = Field(
+        default=None,
+        description="values written to a device that stores offsets/scales only: projection "
+        "(the full fit's offsets and scales, misalignment left uncorrected) or refit (a fit of "
+        "the restricted model); projection falls back to refit when the poses do not "
+        "determine the full model; default: the profile's, else projection",
+    )
     reconnect_s: float | None = Field(
         default=None,
         ge=0,

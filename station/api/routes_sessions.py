@@ -64,6 +64,7 @@ def _create_request(body: CreateSessionBody) -> Any:
         "serial": body.serial,
         "plan": body.plan,
         "gyro_bias": body.gyro_bias,
+        "stored_values": body.stored_values,
         "reconnect_s": body.reconnect_s,
         "product": body.product,
     }

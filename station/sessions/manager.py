@@ -38,6 +38,7 @@ from station.sessions.errors import (
 )
 from station.sessions.plans import Plan, load_plan
 from station.sessions.session import TERMINAL, Session, SessionConfig
+from station.stored_projection import STORED_VALUES_OPTIONS
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +60,9 @@ class CreateSession:
     plan: str | None = None
     #: FitOptions.gyro_bias (pooled | interpolated | auto); None: the profile's, else pooled
     gyro_bias: str | None = None
+    #: the values written to a device storing a nested model (station.stored_projection):
+    #: projection | refit; None: the profile's, else projection
+    stored_values: str | None = None
     #: wall s to wait for a lost device (state ``reconnecting``); None: the profile's, else 60
     reconnect_s: float | None = None
     #: a product spec (configs/products/NAME.toml); None: the profile's, else none
@@ -265,6 +269,12 @@ class SessionManager:
             raise BadRequest(
                 f"gyro_bias must be one of {', '.join(GYRO_BIAS_OPTIONS)}, not {gyro_bias!r}"
             )
+        stored_values = req.stored_values or _get(profile, "stored_values", None) or "projection"
+        if stored_values not in STORED_VALUES_OPTIONS:
+            raise BadRequest(
+                f"stored_values must be one of {', '.join(STORED_VALUES_OPTIONS)}, "
+                f"not {stored_values!r}"
+            )
         reconnect_s = req.reconnect_s
         if reconnect_s is None:
             reconnect_s = _get(profile, "reconnect_s", None)
@@ -299,6 +309,7 @@ class SessionManager:
             recording_path=recording_path
             or (None if rec_dir is None else rec_dir / f"{session_id}.imurec"),
             gyro_bias=gyro_bias,
+            stored_values=stored_values,
             reconnect_s=float(reconnect_s),
             product=product,
             run_id=run_id,
@@ -311,6 +322,7 @@ class SessionManager:
                 "warmup_s": req.warmup_s,
                 "plan": req.plan,
                 "gyro_bias": req.gyro_bias,
+                "stored_values": req.stored_values,
                 "reconnect_s": req.reconnect_s,
                 "product": req.product,
                 "operator": req.operator,
@@ -368,6 +380,7 @@ class SessionManager:
             serial=asked.get("serial") or row.get("serial") or "",
             plan=asked.get("plan") or row.get("plan"),
             gyro_bias=asked.get("gyro_bias"),
+            stored_values=asked.get("stored_values"),
             reconnect_s=asked.get("reconnect_s"),
             product=asked.get("product"),
         )

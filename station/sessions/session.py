@@ -79,6 +79,9 @@ class SessionConfig:
     no_data_timeout_s: float = 10.0  # wall s without a sample: the device is silent
     detector: Any = None  # a station.calibration.static_detection.DetectorConfig
     gyro_bias: str = "pooled"  # FitOptions.gyro_bias: interpolated for a drifting gyro bias
+    #: how the values written to a device storing a nested model are obtained
+    #: (station.stored_projection): "projection" of the full fit, or a "refit"
+    stored_values: str = "projection"
     #: wall s to wait for a lost device to come back (DESIGN state ``reconnecting``); 0: fail
     reconnect_s: float = 60.0
     #: a product spec (station.products) whose checks the review adds; None: the profile's limits

@@ -67,4 +67,22 @@ def test_every_imu_of_a_rotated_board_in_one_session_verified_after_reboot(api, 
     assert len(verify["imus"]) == n
     rows = api.get(f"/api/calibrations?session={sid}").json()
     assert len(rows) == n and all(r["outcome"] == "verified" for r in rows)
+    # what the vehicle now holds is each IMU's own offsets and scales (the full fit
+    # projected onto what the firmware stores, station.stored_projection), not a refit
+    # that absorbs the ~1 % misalignment into them (errors of ~1e-2 m/s², ~4e-3)
+    for imu in result["imus"]:
+        k = imu["sensor"]["instance"]
+        how = imu["target"]["stored_values"]
+        assert (how["policy"], how["accelerometer"], how["gyroscope"]) == (
+            "projection",
+            "projection",
+            "projection",
+        ), how
+        truth = board.intrinsics[k]
+        off, scale, _ = board.current_calibration(k)
+        assert np.abs(off + truth.acc_bias).max() < 0.003, k
+        assert np.abs(scale - np.diag(truth.acc_matrix)).max() < 5e-4, k
+        full = imu["accelerometer"]
+        np.testing.assert_allclose(off, full["offset"], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(scale, np.diag(full["matrix"]), rtol=1e-6)
     assert time.monotonic() - t0 < 240

@@ -191,3 +191,23 @@ def test_flight_controller_formats_prefer_the_stored_model_fit() -> None:
     assert _mission_planner(text)["INS_ACCOFFS_X"] == pytest.approx(
         restricted["accelerometer"]["offset"][0], rel=1e-8
     )
+
+
+def test_flight_controller_formats_say_when_the_values_are_the_projection() -> None:
+    rec = make_record(8)
+    projected = {k: dict(rec[k]) for k in ("accelerometer", "gyroscope")}
+    for part in projected.values():  # the full fit's offsets and scales, no misalignment
+        part["misalignment"] = [0.0] * len(part["misalignment"])
+        part["matrix"] = np.diag(part["scale"]).tolist()
+    rec["target"] = {
+        "convention": "ardupilot",
+        "accel_model": "scale_bias",
+        "gyro_model": "bias",
+        "stored_values": {"policy": "projection", "accelerometer": "projection"},
+        "stored_model": projected,
+    }
+    text = export_calibration(_stored(rec), "ardupilot").content
+    assert "misalignment left uncorrected" in text
+    assert _mission_planner(text)["INS_ACCOFFS_Y"] == pytest.approx(
+        rec["accelerometer"]["offset"][1], rel=1e-8
+    )

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from station import stored_projection
 from station.sessions.failures import Failure
 from station.sessions.phases import warmup
 from station.sessions.review_checks import (
@@ -107,9 +108,15 @@ def _fit_stream(s: Session, stream: SensorStream, i: int, n: int) -> None:
 
     t0 = time.monotonic()
     full = fit(full_accel, "full")
-    stored = (
-        full if (accel_model, gyro_model) == (full_accel, "full") else fit(accel_model, gyro_model)
-    )
+    # the values to write: the full fit projected onto what the device stores, or a
+    # refit of that model (policy and reasoning: station.stored_projection)
+    stored, how = stored_projection.stored_values(
+        full,
+        _stored_parts(stream.convention, (accel_model, gyro_model), full_accel),
+        s.cfg.stored_values,
+        lambda: fit(accel_model, gyro_model),
+        t=rec.t, accel=rec.accel, gyro=rec.gyro, gravity=s.cfg.gravity,
+    )  # fmt: skip
     fit_s = time.monotonic() - t0
     s.check_cancel()
     plan = None
@@ -148,6 +155,7 @@ def _fit_stream(s: Session, stream: SensorStream, i: int, n: int) -> None:
         "convention": None if stream.convention is None else stream.convention.name,
         "accel_model": accel_model,
         "gyro_model": gyro_model,
+        "stored_values": how,
         "stored_model": {
             "accelerometer": _sensor_part(stored["accelerometer"]),
             "gyroscope": _sensor_part(stored["gyroscope"]),
@@ -157,6 +165,16 @@ def _fit_stream(s: Session, stream: SensorStream, i: int, n: int) -> None:
     record["fit_wall_s"] = round(fit_s, 4)
     stream.record = record
     stream.review = stream_review(stream, full, stored, plan, s.cfg.limits, s.cfg.product)
+    stream.review["stored_values"] = how
+
+
+def _stored_parts(convention: Any, fit_parts: tuple[str, str], full_accel: str) -> tuple[str, str]:
+    """The (accel, gyro) model parts the device stores; ``full`` where the full fit is
+    already what is stored (no target, a full-model target, a face-only plan's full fit)."""
+    if convention is None or fit_parts == (full_accel, "full"):
+        return "full", "full"
+    accel = "full" if fit_parts[0] == "full" else convention.accel_model
+    return accel, "full" if fit_parts[1] == "full" else convention.gyro_model
 
 
 def _product_verdict(s: Session) -> dict[str, Any] | None:

@@ -208,9 +208,10 @@ def _limits(s: Session, stream: SensorStream) -> dict[str, Any]:
     device stores cannot hold. A device holding offsets and per-axis scales only (no
     misalignment) outputs, at an orientation u still under gravity g,
     ``c = S (M⁻¹ g u + o_full − o_stored)``: its |c| differs from g by up to the largest
-    ``| |c| − g |`` over the sphere, which is computed here from the two fits (the full
-    model is the truth as well as the station knows it). The check then tests that the
-    device applies what was written, at whatever orientation it is verified."""
+    ``| |c| − g |`` over the sphere, which is computed here from the full fit (the truth
+    as well as the station knows it) and the values written (``stream.stored``: the
+    projection of the full fit or the refit, station.stored_projection). The check then
+    tests that the device applies what was written, at whatever orientation it is verified."""
     from station.calibration.coverage import fibonacci_sphere
     from station.targets import DEFAULT_VERIFY_ACCEL_NORM_MAX
 

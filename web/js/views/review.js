@@ -207,10 +207,14 @@ export function renderReview(state) {
 
   const full = (review && review.full_model) || {};
   const stored = (review && review.stored_model) || {};
+  // how the written values were obtained (station/stored_projection.py): the full fit's
+  // offsets and scales ("projection") or a fit of the stored model alone ("refit")
+  const how = (review && review.stored_values) || {};
+  const method = how.accelerometer && how.accelerometer !== "full" ? ` (${how.accelerometer})` : "";
   fill(
     $("models-table"),
     review
-      ? table(["", "full model", "stored"], [
+      ? table(["", "full model", `written${method}`], [
           ["accel RMS (m/s²)", num(full.accel_residual_rms, 3), num(stored.accel_residual_rms, 3)],
           ["gyro RMS (°)", deg(full.gyro_residual_rms), deg(stored.gyro_residual_rms)],
         ])
