@@ -1,7 +1,9 @@
 """Flight controllers in one session (issue 9 figures): a rotated 3-IMU ArduPilot board and a
 rotated 2-IMU PX4 board, each calibrated in ONE session over MAVLink/TCP against the simulated
-vehicle: every IMU's offsets and scales against truth, start → verified after the reboot in
-device and wall seconds, and the device time saved against one session per IMU.
+vehicle: every IMU's offsets and scales against truth (the full fit's, and the values written:
+``stored_*``, obtained as ``stored_values`` says, station/stored_projection.py), start →
+verified after the reboot in device and wall seconds, and the device time saved against one
+session per IMU.
 
     .venv/bin/python benchmarks/bench_fc_session.py [--speed 25]
 
@@ -64,7 +66,9 @@ def bench_board(flavour: str, speed: float) -> dict:
                 "stored_offset": 0.0,
                 "stored_scale": 0.0,
             }
+            methods: set[str] = set()  # how the written values were obtained (stored_projection)
             for imu in result["imus"]:
+                methods.add(str((imu["target"].get("stored_values") or {}).get("accelerometer")))
                 truth = vehicle.intrinsics[imu["sensor"]["instance"]]
                 acc = imu["accelerometer"]
                 st = imu["target"]["stored_model"]["accelerometer"]
@@ -103,6 +107,7 @@ def bench_board(flavour: str, speed: float) -> dict:
                 "device_checks_pass": all(c["pass"] for c in verify.get("device_checks", [])),
                 "relearned_at_boot": len((verify.get("reboot") or {}).get("relearned", [])),
                 **{f"{k}_err_max": v for k, v in errs.items()},
+                "stored_values": sorted(methods),
                 "collect_device_s": round(review_dev, 1),
                 "start_to_verified_wall_s": round(wall, 1),
                 "device_clock_at_end_s": round(t_dev1, 1),
