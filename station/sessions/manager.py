@@ -79,6 +79,10 @@ def _get(obj: Any, key: str, default: Any = None) -> Any:
     return getattr(obj, key, default)
 
 
+#: ended sessions kept whole (driver, link, detectors); older ended ones are compacted
+KEEP_WHOLE = 8
+
+
 class SessionManager:
     """One per service. Thread-safe."""
 
@@ -450,11 +454,18 @@ class SessionManager:
             for key, sid in list(self._live_by_device.items()):
                 if sid == session.id:
                     del self._live_by_device[key]
+            older = [s for s in self._sessions.values() if not s.live and s is not session]
+            for s in older[: max(0, len(older) + 1 - KEEP_WHOLE)]:
+                s.compact()
 
     def _prune(self) -> None:
         ended = [s for s in self._sessions.values() if not s.live]
         for s in ended[: max(0, len(ended) - self.keep_ended)]:
             del self._sessions[s.id]
+        # the newest few ended sessions stay whole (their driver: a test's or a demo's
+        # truth); older ones keep only what the API reads
+        for s in ended[: max(0, len(ended) - KEEP_WHOLE)]:
+            s.compact()
 
     def get(self, session_id: str) -> Session:
         with self._lock:

@@ -133,6 +133,7 @@ class Session:
         self.updated_at = self.created_at
         self.driver: Driver | None = None
         self.link: DeviceLink | None = None
+        self._final_stats: dict[str, Any] | None = None  # the link's, once compacted
         self.info: Any = None
         self.board_rotation: np.ndarray | None = None
         self.streams: list[SensorStream] = []
@@ -267,7 +268,28 @@ class Session:
         if self.link is not None:
             with contextlib.suppress(Exception):
                 base.update(self.link.stats())
+        elif self._final_stats is not None:
+            base.update(self._final_stats)
         return base
+
+    def compact(self) -> None:
+        """Drop what only a live session needs: the driver (with its queue and, for a
+        simulated device, its whole motion schedule), the link and the live detectors'
+        running sums. An ended session stays listed (``SessionManager.keep_ended``) for
+        the page and the API, which read only its snapshot, result and events; kept
+        whole, each held ~3–5 MB at 400 Hz (benchmarks/bench_soak.py)."""
+        if self.live:
+            return
+        with self.lock:
+            if self.link is not None:
+                with contextlib.suppress(Exception):
+                    self._final_stats = self.link.stats()
+            self.link = None
+            self.driver = None
+            self._sent_prompt = None
+            for stream in self.streams:
+                stream.detector = None
+                stream.run = None
 
     def result(self) -> dict[str, Any] | None:
         """The calibration record plus ``params`` (what will be written), once fitted."""

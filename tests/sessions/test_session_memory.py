@@ -33,3 +33,25 @@ def test_every_ended_session_releases_free_memory(make_manager, monkeypatch) -> 
     m.cancel(s.id)
     assert wait_state(s, "cancelled") == "cancelled"
     poll(lambda: calls == [1])
+
+
+def test_older_ended_sessions_are_compacted_newest_kept_whole(make_manager, monkeypatch) -> None:
+    import station.sessions.manager as manager_module
+
+    monkeypatch.setattr(manager_module, "KEEP_WHOLE", 1)
+    drivers = iter([FakeDriver(fake_device(seed=k)) for k in range(3)])
+    m = make_manager(driver_factory=lambda device: next(drivers))
+    ended = []
+    for k in range(3):
+        s = m.create(CreateSession(device=f"sim:?fake={k}", poses=14, warmup_s=10))
+        poll(lambda s=s: s.state in ("warmup", "collecting"))
+        m.cancel(s.id)
+        assert wait_state(s, "cancelled") == "cancelled"
+        ended.append(s)
+    poll(lambda: ended[0].driver is None and ended[1].driver is None)
+    assert ended[2].driver is not None  # the newest stays whole
+    for s in ended[:2]:
+        assert s.link is None and all(st.detector is None for st in s.streams)
+        snap = s.snapshot()  # what the API reads still works, with the link's last counts
+        assert snap["state"] == "cancelled" and snap["stats"]["samples"] > 0
+        assert m.get(s.id) is s
