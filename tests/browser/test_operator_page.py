@@ -180,6 +180,8 @@ def test_whole_calibration_start_to_done(page: object, station: object) -> None:
     for cv in ("#pl-accel", "#pl-gyro", "#pl-allan-a", "#pl-allan-g"):
         assert canvas_ink(page, cv) > 2000, f"{cv} is blank"
     assert fits_screen(page), "the review step must fit 1280×800"
+    # no raw objects leak into the text (the profile was once shown as [object Object])
+    assert "[object Object]" not in page.inner_text("body")
     page.shots("review")
 
     # write: an explicit confirm first (keyboard W), then writing, verifying, done

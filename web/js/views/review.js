@@ -182,7 +182,7 @@ export function renderReview(state) {
   const extra = [];
   const poseCount = (snap.progress && snap.progress.poses_done) ?? (snap.poses || []).length;
   $("review-sub").textContent = record
-    ? `${poseCount ? `${poseCount} poses · ` : ""}${record.samples ?? "?"} samples at ${num(record.rate_hz, 4)} Hz · g = ${num(record.gravity, 6)} m/s²${review && review.profile ? ` · limits of profile ${review.profile}` : ""}`
+    ? `${poseCount ? `${poseCount} poses · ` : ""}${record.samples ?? "?"} samples at ${num(record.rate_hz, 4)} Hz · g = ${num(record.gravity, 6)} m/s²${profileName(review) ? ` · limits of profile ${profileName(review)}` : ""}`
     : "";
   // the engine's quality remarks worth the operator's attention (info ones are not)
   const flags = ((record && record.quality && record.quality.flags) || []).filter((f) => f.severity && f.severity !== "info");
@@ -278,4 +278,11 @@ export function planTable(review, record) {
   else if (record && record.params) rows = Object.entries(record.params).map(([k, v]) => [k, "—", num(v, 6)]);
   if (!rows.length) return h("p", { class: "muted" }, "Nothing to write.");
   return table(["parameter", "old", "new"], rows.map((cells) => ({ cells, attrs: { "data-write": cells[0] } })));
+}
+
+// review.profile is {name, limits} (older stations sent the name alone)
+function profileName(review) {
+  const p = review && review.profile;
+  if (!p) return null;
+  return typeof p === "string" ? p : p.name || null;
 }
