@@ -32,7 +32,13 @@ def test_unplug_and_replug_while_collecting_keeps_every_pose(make_manager):
         1 for e in s.events.history() if e["type"] == "pose_accepted" and e["seq"] < lost["seq"]
     )
     assert poses_before >= 1
-    prompts = [e for e in s.events.history() if e["type"] == "prompt" and e["seq"] > lost["seq"]]
+    # the reconnect prompt goes out with the state (just before it: a snapshot that reads
+    # `reconnecting` reads its prompt too)
+    prompts = [
+        e
+        for e in s.events.history()
+        if e["type"] == "prompt" and e.get("kind") == "reconnect" and e["seq"] >= lost["seq"] - 1
+    ]
     assert prompts and "Plug it back in" in prompts[0]["text"]
     assert wait_state(s, "review", timeout=120) == "review"
     snap = s.snapshot()

@@ -47,13 +47,14 @@ def run(s: Session, exc: DriverError) -> None:
             "t_device_lost": t_lost,
             "_deadline_wall": deadline,
         }
-    s.set_state("reconnecting", f"device lost: {exc.message}")
+    # the prompt first: whoever reads the state `reconnecting` reads its prompt with it
     s.set_prompt(
         "The device was disconnected. Plug it back in (same device): the session will "
         f"continue where it was, poses kept. Waiting up to {s.cfg.reconnect_s:g} s.",
         None,
         kind="reconnect",
     )
+    s.set_state("reconnecting", f"device lost: {exc.message}")
     s.events.publish("reconnecting", dict(s.reconnect_info or {}), s.t_device)
     info = None
     while time.monotonic() < deadline:
