@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import signal
+from scipy import linalg, signal
 
 from station.calibration.errors import CalibrationError, InvalidInputError
 
@@ -394,6 +394,10 @@ def _noise_model(
         yg = yo[: g * k].reshape(g, k).mean(axis=1)
         parts.append((vec.T @ xg, vec.T @ yg, sw[a] / k))
     span = max(float(tg.max()), 1e-9)
+    if any(g < xt.shape[1] + 2 or np.linalg.matrix_rank(xt) < xt.shape[1] for xt, _, _ in parts):
+        # fewer groups than the REML needs (a short record, or poses missed): the drift
+        # cannot be told from the fitted terms, so none is assumed (the white bands stand)
+        return sw, 0.0
 
     def nll(q: float) -> float:
         total = 0.0
@@ -405,7 +409,9 @@ def _noise_model(
                 ca = np.linalg.cholesky(a)
             except np.linalg.LinAlgError:
                 return 1e300
-            bhat = np.linalg.solve(a, (xt * wi[:, None]).T @ yt)
+            # with the factor just computed (an LU solve can call a matrix singular that
+            # Cholesky accepted, at the last bits)
+            bhat = linalg.cho_solve((ca, True), (xt * wi[:, None]).T @ yt)
             r = yt - xt @ bhat
             total += float(
                 np.sum(np.log(ev)) + 2 * np.sum(np.log(np.diag(ca))) + np.sum(wi * r * r)

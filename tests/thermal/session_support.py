@@ -30,7 +30,7 @@ target_tolerance_deg = 20.0
 mode = "chamber"
 t_start_c = 20.0
 t_end_c = 32.0
-ramp_c_per_min = 2.0
+ramp_c_per_min = {ramp}
 soak_min = 0.3
 min_span_c = 10.0
 bin_c = 1.0
@@ -64,6 +64,10 @@ bin_s = 2.0
 #: the simulated chamber of SMALL_CHAMBER (20 → 32 °C at 2 °C/min after 20 s)
 SIM_RAMP = "thermal=ramp&thermal_from=20&thermal_to=32&thermal_rate=2&thermal_soak=20"
 SIM_FAST = "speed=50&rate=50&scripted=0"
+#: the faces plan's chamber, at 1 °C/min: each pose temperature's window (±2 °C) lasts
+#: 4 device minutes, room for six faces even when a loaded station reads the 50x-fast
+#: sim in batches of half a device minute
+SIM_RAMP_SLOW = "thermal=ramp&thermal_from=20&thermal_to=32&thermal_rate=1&thermal_soak=20"
 
 
 def write_plans(folder: Path) -> Path:
@@ -71,14 +75,14 @@ def write_plans(folder: Path) -> Path:
     faces = "targets = [[0, 0, 1], [0, 0, -1], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]]"
     plans = {
         "small-chamber": SMALL_CHAMBER.format(
-            name="small-chamber", poses=1, targets="", pose_temps="[]", max_min=30.0
+            name="small-chamber", poses=1, targets="", pose_temps="[]", max_min=30.0, ramp=2.0
         ),
         "small-chamber-faces": SMALL_CHAMBER.format(
             name="small-chamber-faces", poses=6, targets=faces, pose_temps="[22.0, 30.0]",
-            max_min=30.0,
+            max_min=30.0, ramp=1.0,
         ),
         "small-chamber-short": SMALL_CHAMBER.format(
-            name="small-chamber-short", poses=1, targets="", pose_temps="[]", max_min=2.0
+            name="small-chamber-short", poses=1, targets="", pose_temps="[]", max_min=2.0, ramp=2.0
         ),
         "small-selfheat": SELFHEAT,
     }  # fmt: skip

@@ -24,6 +24,7 @@ from station.storage import Store
 from tests.thermal.session_support import (
     SIM_FAST,
     SIM_RAMP,
+    SIM_RAMP_SLOW,
     KeepDrivers,
     expected_coefficients,
     play_chamber,
@@ -220,7 +221,7 @@ def test_a_refused_thermal_param_rolls_back_every_imu(manager, drivers) -> None:
 # ----------------------------------------------------------- poses at temperatures
 @pytest.mark.slow
 def test_faces_at_each_pose_temperature_give_scale_over_temperature(manager) -> None:
-    device = f"sim:?{SIM_RAMP}&{SIM_FAST}&seed=8&move=1.5"
+    device = f"sim:?{SIM_RAMP_SLOW}&{SIM_FAST}&seed=8&move=1.5"
     s = manager.create(CreateSession(device=device, plan="small-chamber-faces"))
     prompts: list[dict] = []
     deadline = time.monotonic() + 120

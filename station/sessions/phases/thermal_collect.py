@@ -180,24 +180,25 @@ def _require_temperature(s: Session, got: dict[int, SampleBatch]) -> None:
 def _advance(stream: SensorStream, tr: Track, batch: SampleBatch) -> None:
     """One batch: still verdicts (the offline rule), temperatures, still runs."""
     temp = np.asarray(batch.temp, float) if batch.temp is not None else np.full(len(batch), np.nan)
-    keep = max(4 * stream.window, 64)  # the detector's delay is < window samples
-    tr.recent_t = np.concatenate([tr.recent_t, batch.t])[-keep:]
-    tr.recent_temp = np.concatenate([tr.recent_temp, temp])[-keep:]
+    # the decided samples are this batch's (and, at most, the window before it): look their
+    # temperature up in the batch itself plus a short tail of the last one, whatever the
+    # batch's length (a loaded station reads batches of thousands of samples)
+    keep = max(4 * stream.window, 64)
+    recent_t = np.concatenate([tr.recent_t, batch.t])
+    recent_temp = np.concatenate([tr.recent_temp, temp])
+    tr.recent_t, tr.recent_temp = recent_t[-keep:], recent_temp[-keep:]
     fin = np.isfinite(temp)
     if fin.any():
         tr.temp_now = float(np.mean(temp[fin][-16:]))
-        t_last = float(batch.t[-1])
-        if not tr.history or t_last - tr.history[-1][0] >= 1.0:
-            tr.history.append((t_last, tr.temp_now))
+        keep_fin = np.isfinite(recent_temp)  # the last batch's tail: full means at its start
+        _extend_history(tr, recent_t[keep_fin], recent_temp[keep_fin])
     dec = stream.detector.push(batch.t, batch.accel, batch.gyro)  # type: ignore[union-attr]
     if not len(dec):
         return
     mask = dec.variance < stream.threshold
-    ok = np.isfinite(tr.recent_temp)
+    ok = np.isfinite(recent_temp)
     temps = (
-        np.interp(dec.t, tr.recent_t[ok], tr.recent_temp[ok])
-        if ok.any()
-        else np.full(len(dec), np.nan)
+        np.interp(dec.t, recent_t[ok], recent_temp[ok]) if ok.any() else np.full(len(dec), np.nan)
     )
     tr.temps.append(temps.astype(np.float32))
     tr.still.append(mask)
@@ -213,6 +214,21 @@ def _advance(stream: SensorStream, tr: Track, batch: SampleBatch) -> None:
             tr.run_t0 = None
         tr.last_t = float(dec.t[b - 1])
     stream.still = bool(mask[-1])
+
+
+def _extend_history(tr: Track, t: np.ndarray, temp: np.ndarray) -> None:
+    """About one (t, temperature) point per device second, each a mean of up to 16
+    samples, however long the batch (the rate and plateau estimates read them)."""
+    start = tr.history[-1][0] + 1.0 if tr.history else float(t[0])
+    marks = np.arange(start, float(t[-1]) + 1e-9, 1.0)
+    if not len(marks):
+        return
+    end = np.searchsorted(t, marks, side="right")  # samples up to each mark
+    csum = np.concatenate([[0.0], np.cumsum(temp)])
+    begin = np.maximum(end - 16, 0)
+    ok = end > begin
+    means = (csum[end[ok]] - csum[begin[ok]]) / (end[ok] - begin[ok])
+    tr.history.extend(zip(t[end[ok] - 1].tolist(), means.tolist(), strict=True))
 
 
 def _keep_run(tr: Track, t0: float, t1: float) -> None:
