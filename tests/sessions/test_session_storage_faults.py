@@ -60,9 +60,10 @@ def test_a_recording_that_cannot_be_written_fails_cleanly(make_manager, tmp_path
         def __init__(self, path, meta):
             self.n = 0
 
-        def append(self, *a, **k):
-            self.n += 1
-            if self.n > 20:
+        def append(self, t, *a, **k):
+            # full after 2 000 samples (~20 device s), however the station batches them
+            self.n += len(t)
+            if self.n > 2000:
                 raise OSError(28, "No space left on device")
 
         def flush(self):
@@ -77,3 +78,28 @@ def test_a_recording_that_cannot_be_written_fails_cleanly(make_manager, tmp_path
     err = s.snapshot()["error"]
     assert err["code"] == "recording_failed", err
     assert "No space left" in err["message"] and "free" in err["hint"]
+
+
+def test_a_recording_gone_before_the_fit_fails_with_its_cause(make_manager, tmp_path):
+    """The recording vanishes between collecting and the fit (a removed disk, a cleanup
+    job): a typed failure naming the file, not an internal error."""
+
+    class Vanishing:
+        def __init__(self, path, meta):
+            pass
+
+        def append(self, *a, **k):
+            pass  # nothing reaches the disk
+
+        def flush(self):
+            pass
+
+        def close(self):
+            pass
+
+    m = make_manager(recording_factory=Vanishing)
+    s = m.create(CreateSession(device="sim:?speed=100&seed=13", poses=12, warmup_s=5))
+    assert wait_state(s, "failed", timeout=90) == "failed"
+    err = s.snapshot()["error"]
+    assert err["code"] == "recording_failed", err
+    assert "cannot read the session recording" in err["message"] and ".imurec" in err["message"]

@@ -214,7 +214,15 @@ def load_stream_recording(path: Any, breaks_t: list[float]) -> tuple[Any, list[d
     from station.recordings.imurec import read_imurec
     from station.recordings.validation import preprocess
 
-    data = read_imurec(path)
+    try:
+        data = read_imurec(path)
+    except OSError as exc:  # deleted, unmounted or unreadable since it was written
+        raise Failure(
+            "recording_failed",
+            f"cannot read the session recording {path}: {exc.strerror or exc}",
+            "check the data folder (space, permissions, a removed disk); what was recorded "
+            "stays wherever it was written",
+        ) from None
     rows = data.rows
     t = rows[:, 0].copy()
     closed: list[dict[str, Any]] = []
