@@ -17,14 +17,17 @@ TRANSPORTS = ["tcp", "udp", "serial"]
 SCALED_LSB = 0.0099  # m/s²: one int16 mG step (SCALED_IMU*, RAW_IMU)
 
 
-def check_stream(vehicle, batches, tol_by_imu):
+GYRO_LSB = 1e-3  # rad/s: one int16 mrad/s step (SCALED_IMU*)
+
+
+def check_stream(vehicle, batches, tol_by_imu, gyro_tol=1.1e-3):
     """Each IMU's batch is that IMU's raw samples (and not another's)."""
     for imu, batch in batches.items():
         assert batch.imu == imu
         acc, gyr = match_raw(vehicle, batch)
         err = np.abs(batch.accel - acc).max()
         assert err < tol_by_imu[imu], (imu, err)
-        assert np.abs(batch.gyro - gyr).max() < 1.1e-3
+        assert np.abs(batch.gyro - gyr).max() < gyro_tol
         if len(batches) > 1:  # really that sensor, not IMU 0 (different bias and noise)
             other = (imu + 1) % len(vehicle.intrinsics)
             acc_other, _ = match_raw(vehicle, batch, imu=other)
@@ -156,8 +159,11 @@ def test_rotated_board_is_unrotated_as_the_firmware_rotates(
     np.testing.assert_allclose(r, vehicle.board_rotation(), atol=1e-9)
     driver.start(100)
     batches = collect_all(driver, 150)
-    tol = 5e-6 if flavour == "ardupilot" else SCALED_LSB * 1.5  # int16 steps, rotated
-    check_stream(vehicle, batches, {0: tol})
+    # the message's int16 fields are truncated (up to one step per axis, in the board's
+    # frame); un-rotated, a body axis collects a column of R's weights of those steps
+    steps = float(np.abs(np.asarray(r)).sum(axis=0).max()) * (1 + 1e-9)
+    tol = 5e-6 if flavour == "ardupilot" else SCALED_LSB * steps
+    check_stream(vehicle, batches, {0: tol}, gyro_tol=max(1.1e-3, GYRO_LSB * steps))
     # what the vehicle streams is R @ (the stored-frame correction)
     acc, gyr = match_raw(vehicle, batches[0])
     streamed, _ = vehicle.output(0, acc, gyr)
