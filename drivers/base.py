@@ -42,6 +42,11 @@ class SampleBatch:
         imu: the IMU instance the samples come from (the firmware's instance
             number, 0-based; see :class:`ImuInfo`). A device with several IMUs
             yields one batch per IMU and message; consumers demultiplex by it.
+        corrected: True when the samples are the device's own corrected output
+            (:meth:`Driver.set_corrected_output`), False when the driver un-applied
+            the correction it knows, None when the driver does not say. A switch
+            takes effect between batches, never inside one, so a consumer waiting
+            for the corrected output skips the batches marked False.
     """
 
     t: np.ndarray
@@ -49,6 +54,7 @@ class SampleBatch:
     gyro: np.ndarray
     temp: np.ndarray | None = None
     imu: int = 0
+    corrected: bool | None = None
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -64,12 +70,14 @@ class SampleBatch:
             raise ValueError("SampleBatch.concat: batches of different IMUs (split by .imu first)")
         temps = [b.temp for b in batches]
         temp = None if any(t is None for t in temps) else np.concatenate(temps)
+        marks = {b.corrected for b in batches}
         return SampleBatch(
             np.concatenate([b.t for b in batches]),
             np.concatenate([b.accel for b in batches]),
             np.concatenate([b.gyro for b in batches]),
             temp,
             imu,
+            marks.pop() if len(marks) == 1 else None,
         )
 
     def part(self, index: slice | np.ndarray) -> SampleBatch:
@@ -80,6 +88,7 @@ class SampleBatch:
             self.gyro[index],
             None if self.temp is None else self.temp[index],
             self.imu,
+            self.corrected,
         )
 
 

@@ -475,7 +475,8 @@ class SimDriver(Driver):
                     self._unplugged_wall = time.monotonic()
                 temp0 = s["temp"][cut]
                 acc, gyr = self.firmware.output(s["accel"][cut], s["gyro"][cut], temp0)
-                if not self._corrected:
+                corrected = self._corrected  # one verdict per batch (lock held)
+                if not corrected:
                     acc, gyr = self._known_correction.unapply(acc, gyr)
                     acc, gyr = thermal_shift(self._known_thermal[0], 0, acc, gyr, temp0, 1)
                 extra = []
@@ -488,12 +489,12 @@ class SimDriver(Driver):
                     fw = self.firmwares[i]
                     et = e["temp"][cut]
                     ea, eg = fw.output(e["accel"][cut], e["gyro"][cut], et)
-                    if not self._corrected:
+                    if not corrected:
                         ea, eg = self._known[i].unapply(ea, eg)
                         ea, eg = thermal_shift(self._known_thermal[i], i, ea, eg, et, 1)
-                    extra.append(SampleBatch(e["t"][cut], ea, eg, et, i))
+                    extra.append(SampleBatch(e["t"][cut], ea, eg, et, i, corrected))
             if cut.any():
-                yield SampleBatch(t[cut], acc, gyr, s["temp"][cut])
+                yield SampleBatch(t[cut], acc, gyr, s["temp"][cut], corrected=corrected)
                 for batch in extra:
                     self._emit(batch)
             if self._unplugged:

@@ -212,9 +212,11 @@ class CanDriver(Driver):
             self._params[name] = value
             self._correction = self._convention.correction(self._params)
 
-    def _uncorrect(self, accel: np.ndarray, gyro: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _uncorrect(
+        self, accel: np.ndarray, gyro: np.ndarray, corrected: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
         corr = self._correction
-        if self._corrected or corr is None:
+        if corrected or corr is None:
             return accel, gyro
         return corr.unapply(accel, gyro)
 
@@ -242,8 +244,10 @@ class CanDriver(Driver):
         for lo, hi in res.epochs:
             if lo in res.reboot_at:
                 self._refresh_calibration()
-            a, g = self._uncorrect(acc[lo:hi], gyr[lo:hi])
-            yield SampleBatch(res.t[lo:hi], a, g, None if tmp is None else tmp[lo:hi])
+            corrected = self._corrected  # one verdict per batch
+            a, g = self._uncorrect(acc[lo:hi], gyr[lo:hi], corrected)
+            tb = None if tmp is None else tmp[lo:hi]
+            yield SampleBatch(res.t[lo:hi], a, g, tb, corrected=corrected)
 
     def _refresh_calibration(self) -> None:
         """Re-read the calibration params (after a device reboot); keeps the old ones on failure."""

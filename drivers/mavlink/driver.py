@@ -1046,12 +1046,13 @@ class MavlinkDriver(Driver):
             # undo that first (v_stored = R⁻¹ v_vehicle), then the correction
             accel, gyro = accel @ rot_inv.T, gyro @ rot_inv.T
         correction = self._corrections.get(inst)
-        if not self._corrected_output and correction is not None:
+        corrected = self._corrected_output  # one verdict for the whole batch
+        if not corrected and correction is not None:
             accel, gyro = correction.unapply(accel, gyro)
         # HIGHRES_IMU's temperature is the barometer's (module docstring): not the IMU's
         temp = None if source == HIGHRES else arrays.temp
         thermal = self._thermal.get(inst)
-        if thermal is not None and not self._corrected_output:
+        if thermal is not None and not corrected:
             # the firmware subtracted the thermal offset right before the CAL offset:
             # add it back at the streamed temperature (drivers/mavlink/thermal.py)
             unit, _ = tick_units(source)
@@ -1063,7 +1064,12 @@ class MavlinkDriver(Driver):
             if b > a:
                 self._batches.put(
                     SampleBatch(
-                        t[a:b], accel[a:b], gyro[a:b], None if temp is None else temp[a:b], inst
+                        t[a:b],
+                        accel[a:b],
+                        gyro[a:b],
+                        None if temp is None else temp[a:b],
+                        inst,
+                        corrected,
                     )
                 )
         return bool(events.reboots)

@@ -521,10 +521,11 @@ class SerialDriver(Driver):
         if unstamped:
             self._count(malformed=unstamped)
         acc, gyr = b.accel[lo:hi][keep], b.gyro[lo:hi][keep]
-        if self._correction is not None and not self._corrected:
+        corrected = self._corrected  # one verdict per batch
+        if self._correction is not None and not corrected:
             acc, gyr = self._correction.unapply(acc, gyr)
         temp = b.temp[lo:hi][keep] if b.temp is not None else None
-        self._handoff.put(SampleBatch(b.t[lo:hi][keep], acc, gyr, temp))
+        self._handoff.put(SampleBatch(b.t[lo:hi][keep], acc, gyr, temp, corrected=corrected))
 
     def _on_value(self, name: str, text: str) -> None:
         """A PVAL in the stream: the device applies this value from here on (data thread)."""

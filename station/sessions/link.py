@@ -11,6 +11,7 @@ allows it, else raised.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -138,9 +139,7 @@ class DeviceLink:
                 stream.clock_may_restart = False
                 stream.t_device = None
         if stream.t_offset:
-            batch = SampleBatch(
-                batch.t + stream.t_offset, batch.accel, batch.gyro, batch.temp, batch.imu
-            )
+            batch = dataclasses.replace(batch, t=batch.t + stream.t_offset)
         return batch
 
     def _check_clock(self, stream: SensorStream, batch: SampleBatch) -> None:

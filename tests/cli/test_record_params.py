@@ -70,10 +70,11 @@ def test_record_serial_to_imurec(tmp_path: Path, peer, capsys) -> None:
 
 
 def test_record_unplug_keeps_samples_and_fails(tmp_path: Path, peer, capsys) -> None:
-    # 3 s (wall) before the unplug: the serial reader process is up by then
-    p = peer("csv", rate_hz=200, speed=4, unplug_after=12.0)
+    # 6 s (wall) before the unplug: the serial reader process is up by then, even on a
+    # loaded machine (it starts a process of its own; 3 s was once not enough)
+    p = peer("csv", rate_hz=200, speed=4, unplug_after=24.0)
     out = tmp_path / "rec.csv"
-    rc = main(["record", f"serial:{p.path}?format=csv", "-d", "8", "-o", str(out), "-q"])
+    rc = main(["record", f"serial:{p.path}?format=csv", "-d", "12", "-o", str(out), "-q"])
     err = capsys.readouterr().err
     assert rc == 2 and "disconnected" in err
     rows = [ln for ln in out.read_text().splitlines() if ln and ln[0].isdigit()]

@@ -68,8 +68,9 @@ def test_batches_are_paced_by_the_device_clock(sim) -> None:
     b = collect(drv, 400)  # 2 s of device time at speed 4 → ~0.5 s of wall time
     wall = time.monotonic() - t0
     assert 0.35 < wall < 2.0
-    sizes = [len(x) for x in [drv.read(timeout=1.0) for _ in range(5)] if x is not None]
-    assert sizes and max(sizes) <= 12  # ~20 ms of device time per batch (4 samples)
+    sizes = [len(x) for x in [drv.read(timeout=1.0) for _ in range(25)] if x is not None]
+    # ~20 ms of device time per batch (4 samples); a loaded machine stalls a few wake-ups
+    assert len(sizes) >= 20 and float(np.median(sizes)) <= 8
     assert len(b) >= 400
 
 

@@ -174,6 +174,8 @@ def test_robot_moves_by_the_prompts_quaternion_and_reports_at_pose(
     assert r.status_code == 409 and r.json()["error"]["code"] == "invalid_state"
     r = client.post(f"/api/runs/{rid}/write", json={"confirm": True})
     assert r.status_code == 202
+    # every slot written (a skipped one says why: its review's failed checks)
+    assert [e["action"] for e in r.json()["slots"]] == ["writing"] * 3, r.json()["slots"]
     snap = _until(client, rid, {"done"}, timeout=60)
     assert snap["summary"]["verified"] == 3, [s["error"] for s in snap["slots"]]
     # the run's events: after the end, its snapshot then `end`

@@ -30,6 +30,7 @@ import numpy as np
 from drivers.base import SampleBatch
 from station.calibration.thermal import ThermalPlan, thermal_progress
 from station.sessions.failures import Failure
+from station.sessions.recent_temperature import RecentTemperature
 
 if TYPE_CHECKING:
     from station.sessions.session import Session
@@ -48,8 +49,7 @@ class Track:
 
     temps: list[np.ndarray] = field(default_factory=list)  # temperature of decided samples
     still: list[np.ndarray] = field(default_factory=list)  # their still verdicts
-    recent_t: np.ndarray = field(default_factory=lambda: np.empty(0))
-    recent_temp: np.ndarray = field(default_factory=lambda: np.empty(0))
+    recent: RecentTemperature = field(default_factory=RecentTemperature)
     run_t0: float | None = None  # start of the current still run
     runs: list[list[float]] = field(default_factory=list)  # [t0, t1] still runs kept
     last_t: float | None = None
@@ -179,27 +179,15 @@ def _require_temperature(s: Session, got: dict[int, SampleBatch]) -> None:
 
 def _advance(stream: SensorStream, tr: Track, batch: SampleBatch) -> None:
     """One batch: still verdicts (the offline rule), temperatures, still runs."""
-    temp = np.asarray(batch.temp, float) if batch.temp is not None else np.full(len(batch), np.nan)
-    # the decided samples are this batch's (and, at most, the window before it): look their
-    # temperature up in the batch itself plus a short tail of the last one, whatever the
-    # batch's length (a loaded station reads batches of thousands of samples)
-    keep = max(4 * stream.window, 64)
-    recent_t = np.concatenate([tr.recent_t, batch.t])
-    recent_temp = np.concatenate([tr.recent_temp, temp])
-    tr.recent_t, tr.recent_temp = recent_t[-keep:], recent_temp[-keep:]
-    fin = np.isfinite(temp)
-    if fin.any():
-        tr.temp_now = float(np.mean(temp[fin][-16:]))
-        keep_fin = np.isfinite(recent_temp)  # the last batch's tail: full means at its start
-        _extend_history(tr, recent_t[keep_fin], recent_temp[keep_fin])
+    known = tr.recent.extend(batch.t, batch.temp)
+    if known[0].size:
+        tr.temp_now = float(np.mean(known[1][-16:]))
+        _extend_history(tr, *known)
     dec = stream.detector.push(batch.t, batch.accel, batch.gyro)  # type: ignore[union-attr]
     if not len(dec):
         return
     mask = dec.variance < stream.threshold
-    ok = np.isfinite(recent_temp)
-    temps = (
-        np.interp(dec.t, recent_t[ok], recent_temp[ok]) if ok.any() else np.full(len(dec), np.nan)
-    )
+    temps = tr.recent.at(dec.t, known)
     tr.temps.append(temps.astype(np.float32))
     tr.still.append(mask)
     # still runs: edges of the mask (per run, not per sample)

@@ -25,6 +25,7 @@ from station.calibration.thermal import StillSegment, verify_two_temperatures
 from station.sessions import detector as live
 from station.sessions.failures import Failure
 from station.sessions.phases.verify import _reboot_and_read_back
+from station.sessions.recent_temperature import RecentTemperature
 from station.sessions.session import copy_json
 
 if TYPE_CHECKING:
@@ -45,8 +46,7 @@ class _Hold:
     parts: list[tuple[np.ndarray, ...]] = field(default_factory=list)
     t0: float | None = None
     t1: float | None = None
-    recent_t: np.ndarray = field(default_factory=lambda: np.empty(0))
-    recent_temp: np.ndarray = field(default_factory=lambda: np.empty(0))
+    recent: RecentTemperature = field(default_factory=RecentTemperature)
     done: StillSegment | None = None
 
     def reset(self) -> None:
@@ -191,17 +191,13 @@ def _hold_at(
 def _advance(
     stream: SensorStream, h: _Hold, batch: Any, target: float, tol: float, hold_s: float
 ) -> None:
-    temp = np.asarray(batch.temp, float) if batch.temp is not None else np.full(len(batch), np.nan)
-    keep = max(4 * stream.window, 64)
-    h.recent_t = np.concatenate([h.recent_t, batch.t])[-keep:]
-    h.recent_temp = np.concatenate([h.recent_temp, temp])[-keep:]
+    if batch.corrected is False:
+        return  # uncorrected samples still queued from before the switch
+    known = h.recent.extend(batch.t, batch.temp)
     dec = h.det.push(batch.t, batch.accel, batch.gyro)
-    if not len(dec):
+    if not len(dec) or not known[0].size:
         return
-    ok = np.isfinite(h.recent_temp)
-    if not ok.any():
-        return
-    tdec = np.interp(dec.t, h.recent_t[ok], h.recent_temp[ok])
+    tdec = h.recent.at(dec.t, known)
     good = (dec.variance < stream.threshold) & (np.abs(tdec - target) <= tol)
     if not good.all():  # moved, or not at the temperature: start the stretch again after it
         h.reset()

@@ -247,6 +247,10 @@ def _advance(
             "message": f"the device did not hold still for {s.cfg.verify_s:g} s "
             f"within {s.cfg.verify_timeout_s:g} s",
         }
+    if batch.corrected is False:
+        # uncorrected samples still queued (or in the reader's hands) from before the
+        # switch: a loaded station can hold several device seconds of them
+        return None
     if not math.isfinite(st["deadline"]):
         st["deadline"] = float(batch.t[0]) + s.cfg.verify_timeout_s
         st["skip"] = float(batch.t[0]) + 0.25

@@ -98,6 +98,9 @@ def test_rate_request_and_transfer_id_gaps(make_node, open_can):
     d.start(100)
     b = collect(d, 0.5)
     np.testing.assert_allclose(np.diff(b.t), 0.01, atol=2e-6)
+    deadline = time.monotonic() + 5.0  # the node applies the request on its own thread
+    while node.params["imu.rate_hz"].value != 100 and time.monotonic() < deadline:
+        time.sleep(0.02)
     assert node.params["imu.rate_hz"].value == 100
     node.skip = 40  # more than 32: only the timestamp jump can count them all
     b = collect(d, 1.0)

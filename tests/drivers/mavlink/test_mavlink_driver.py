@@ -199,6 +199,10 @@ def test_write_without_echo_times_out_after_three_tries(make_vehicle, connect) -
     with pytest.raises(DeviceTimeout, match="after 3 tries"):
         driver.set_param("INS_ACCOFFS_Y", 0.2)
     assert 0.55 < time.monotonic() - t0 < 5.0
+    deadline = time.monotonic() + 3.0  # the last try may still be on its way to the vehicle
+    while vehicle.param_set_requests < 3 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    time.sleep(0.3)  # and no fourth comes after it
     assert vehicle.param_set_requests == 3
     # the link is still fine for everything else
     assert driver.set_param("INS_ACCOFFS_X", 0.1) == pytest.approx(0.1)
