@@ -340,11 +340,12 @@ class SimulatedCanNode:
         """Put the node back on the bus after :meth:`unplug`. ``power_cycle``: it was
         powered by the connector, so it restarts (saved params back, its clock and uptime
         from 0); else its clock ran on meanwhile (the samples of the gap are never sent).
-        ``unique_seed``: another node of the same id is plugged in (another unique id)."""
+        ``unique_seed``: another unit with the same node id is plugged in (another unique
+        id and serial)."""
         if not self.unplugged:
             self.unplug()
         if unique_seed is not None:
-            self.unique_id = hashlib.sha256(f"sim-can-{unique_seed}".encode()).digest()[:16]
+            self._set_identity(unique_seed)
         if power_cycle:
             self.reboot()
             self._continue_clock = False
@@ -354,6 +355,16 @@ class SimulatedCanNode:
         self.replugs += 1
         self.unplugged = False
         self.start()
+
+    def _set_identity(self, seed: int) -> None:
+        """Become another unit: its unique id (DroneCAN) and its serial parameter (what a
+        DBC IMU is told apart by), current and saved, so a power cycle keeps it."""
+        self.unique_id = hashlib.sha256(f"sim-can-{seed}".encode()).digest()[:16]
+        self.serial = int.from_bytes(self.unique_id[:3], "big")  # < 2^24: exact in float32
+        with self._lock:
+            p = self.params["dev.serial"]
+            p.value = p.default = float(self.serial)
+            self.saved["dev.serial"] = float(self.serial)
 
     @property
     def running(self) -> bool:

@@ -185,3 +185,56 @@ def test_can_adapter_pulled_resumes_on_a_reopened_bus(api, can_channel):
     assert snap["error"] is None and snap["progress"]["poses_done"] >= max(before, 14)
     t = read_imurec(snap["recording"]["path"]).rows[:, 0]
     assert (t[1:] > t[:-1]).all() and lost_outside_gaps(t) == 0
+
+
+@pytest.mark.parametrize("power_cycle", [True, False], ids=["power-cycled", "clock-runs-on"])
+def test_dbc_imu_pulled_resumes_with_the_same_serial_only(api, can_channel, power_cycle):
+    """A DBC-described CAN IMU (no unique id on the bus: its identity is the serial
+    parameter the mapping names) pulled while collecting: another unit with another serial
+    is refused, the same one resumes the session, one recording across the gap."""
+    from drivers.simulated.can_node import _SHARED
+
+    device = (
+        f"can:virtual:{can_channel}?protocol=dbc&map=configs/can/imu.toml&simulate=1"
+        "&speed=50&seed=5&rate=50&timeout=2"  # a loaded machine: late answers, not none
+    )
+    sid = api.post(
+        "/api/sessions", json={"device": device, "poses": 14, "warmup_s": 20, "reconnect_s": 90}
+    ).json()["id"]
+    snap = wait_until(api, sid, lambda s: s["progress"]["poses_done"] >= 4, 120, "4 poses")
+    node = next(n for key, n in _SHARED.items() if key[:2] == (f"virtual:{can_channel}", "dbc"))
+    serial = f"{node.mapping.kind}-{node.serial}"  # DbcDriver._identity
+    assert snap["device"]["unique_id"] == serial
+    node.unplug()  # silent: no sample frames, no acknowledges
+    snap = wait_for_state(api, sid, {"reconnecting"}, 30)
+    before = snap["progress"]["poses_done"]
+    assert "went silent" in snap["reconnect"]["reason"]
+    time.sleep(1.0)
+    assert snap_of(api, sid)["state"] == "reconnecting"
+
+    # another IMU of the same type on the bus (another serial): refused, still waiting
+    node.replug(unique_seed=99, power_cycle=True)
+    other = f"{node.mapping.kind}-{node.serial}"
+    assert other != serial
+    snap = wait_until(
+        api, sid, lambda s: other in str(s["reconnect"].get("last_error")), 60, "refusal"
+    )
+    assert snap["state"] == "reconnecting" and serial in snap["reconnect"]["last_error"]
+
+    node.unplug()
+    node.replug(unique_seed=5, power_cycle=power_cycle)  # the session's own IMU is back
+    assert f"{node.mapping.kind}-{node.serial}" == serial
+    snap = wait_until(api, sid, lambda s: (s.get("reconnect") or {}).get("resumed"), 60, "resume")
+    snap = wait_for_state(api, sid, {"review"}, 150)
+    assert snap["error"] is None and snap["review"] is not None
+    assert snap["progress"]["poses_done"] >= max(before, 14)
+    rows = read_imurec(snap["recording"]["path"]).rows
+    assert rows.shape[0] == snap["recording"]["samples"]
+    t = rows[:, 0]
+    assert (t[1:] > t[:-1]).all(), "one monotonic device clock across the gap"
+    assert lost_outside_gaps(t) == 0
+    breaks = api.get(f"/api/sessions/{sid}/result").json()["recording"]["breaks"]
+    if power_cycle:  # the restarted clock continues one step after the recording: no gap
+        assert np.all(np.diff(t) < 0.5)
+    else:  # the gap the clock ran on through is closed for the fit
+        assert breaks and breaks[0]["gap_s"] > 1.0
