@@ -12,6 +12,8 @@
 # in the /data volume, beside the session recordings. Line events: set
 # STATION_WEBHOOK_URL (signed with STATION_TOKEN) and/or STATION_MQTT_URL; their
 # queues live in /data/outbox, so events survive a container restart.
+# MALLOC_ARENA_MAX=2: few malloc arenas, so memory stays flat over a day of sessions
+# (station/memory.py).
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -21,7 +23,8 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     STATION_DATA_DIR=/data \
     STATION_CONFIGS_DIR=/app/configs \
     STATION_WEB_DIR=/app/web \
-    STATION_PORT=8000
+    STATION_PORT=8000 \
+    MALLOC_ARENA_MAX=2
 
 # an unprivileged user owning only the data folder
 RUN useradd --system --create-home --uid 10001 --user-group station \

@@ -76,6 +76,11 @@ def run(args: argparse.Namespace) -> int:
     import logging
     import sys
 
+    from station.memory import limit_arenas
+
+    # before any session, reader or server thread allocates: see station/memory.py
+    arenas = limit_arenas()
+
     from station.settings import load_settings
 
     settings = load_settings(
@@ -130,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
 
     server = StationServer(config)
     port = sock.getsockname()[1]
+    logging.getLogger("station.memory").info("malloc arenas capped at %s", arenas)
     print(
         f"station: serving on {settings.host} port {port}, http://{settings.host}:{port}/ "
         f"(data {settings.data_dir}, token {'set' if settings.token else 'not set'})",
