@@ -112,6 +112,15 @@ class EventBus:
             events = list(self._history)
         return events if type_ is None else [e for e in events if e["type"] == type_]
 
+    def forget(self, type_: str) -> int:
+        """Drop the events of one type from the history; how many were dropped. Events
+        already delivered to subscribers and the sequence numbers are untouched."""
+        with self._lock:
+            kept = [e for e in self._history if e["type"] != type_]
+            dropped = len(self._history) - len(kept)
+            self._history = deque(kept, maxlen=self._history.maxlen)
+        return dropped
+
     def _deliver(self, sub: Subscription, item: Any) -> None:
         try:
             sub.loop.call_soon_threadsafe(sub._put, item)

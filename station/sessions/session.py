@@ -275,9 +275,11 @@ class Session:
     def compact(self) -> None:
         """Drop what only a live session needs: the driver (with its queue and, for a
         simulated device, its whole motion schedule), the link and the live detectors'
-        running sums. An ended session stays listed (``SessionManager.keep_ended``) for
-        the page and the API, which read only its snapshot, result and events; kept
-        whole, each held ~3–5 MB at 400 Hz (benchmarks/bench_soak.py)."""
+        running sums, and the 10 Hz ``live`` events of its history (~2 000 small dicts,
+        ~1 MB: the live view is over once it has ended). An ended session stays listed
+        (``SessionManager.keep_ended``) for the page and the API, which read only its
+        snapshot, result and events; kept whole, each held ~3–5 MB at 400 Hz
+        (benchmarks/bench_soak.py)."""
         if self.live:
             return
         with self.lock:
@@ -290,6 +292,7 @@ class Session:
             for stream in self.streams:
                 stream.detector = None
                 stream.run = None
+        self.events.forget("live")
 
     def result(self) -> dict[str, Any] | None:
         """The calibration record plus ``params`` (what will be written), once fitted."""

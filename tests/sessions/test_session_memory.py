@@ -124,14 +124,18 @@ def test_older_ended_sessions_are_compacted_newest_kept_whole(make_manager, monk
     ended = []
     for k in range(3):
         s = m.create(CreateSession(device=f"sim:?fake={k}", poses=14, warmup_s=10))
-        poll(lambda s=s: s.state in ("warmup", "collecting"))
+        poll(lambda s=s: s.state in ("warmup", "collecting") and s.events.history("live"))
         m.cancel(s.id)
         assert wait_state(s, "cancelled") == "cancelled"
         ended.append(s)
     poll(lambda: ended[0].driver is None and ended[1].driver is None)
     assert ended[2].driver is not None  # the newest stays whole
+    assert ended[2].events.history("live")  # with its live view
     for s in ended[:2]:
         assert s.link is None and all(st.detector is None for st in s.streams)
+        # the 10 Hz live view is gone from the history; what happened is kept
+        assert s.events.history("live") == []
+        assert [e["to"] for e in s.events.history("state")][-1] == "cancelled"
         snap = s.snapshot()  # what the API reads still works, with the link's last counts
         assert snap["state"] == "cancelled" and snap["stats"]["samples"] > 0
         assert m.get(s.id) is s
