@@ -317,6 +317,13 @@ class Driver(ABC):
         apply no correction ignore it.
         """
 
+    def require_temperature(self) -> None:
+        """The session needs each IMU's temperature with its samples (a thermal
+        calibration); called after ``open``, before ``start``. A driver with a choice of
+        messages picks those that carry it; one that cannot be made to send it raises
+        a DriverError saying what to change. Drivers without a choice ignore it (a
+        stream without temperature is refused by the session, ``no_temperature``)."""
+
     def convention(self, imu: int = 0) -> CalibrationConvention | None:
         """How this device stores the calibration of IMU ``imu`` (None: it stores none)."""
         return None

@@ -303,6 +303,7 @@ class MavlinkDriver(Driver):
         self._streaming = False
         self._sources: dict[int, str] = {}  # instance → message type streamed
         self._candidates: dict[int, list[str]] = {}
+        self._need_temperature = False  # a thermal session: only messages with the IMU's
         self._pending: dict[tuple[str, int], list[Any]] = {}
         self._pending_since = 0.0
         self._trackers: dict[tuple[str, int], ClockTracker] = {}
@@ -634,7 +635,7 @@ class MavlinkDriver(Driver):
         if self.msg_pref == "raw":
             return [RAW]
         if self.profile == "ardupilot":
-            if instance in self._thermal:
+            if instance in self._thermal or self._need_temperature:
                 # HIGHRES_IMU carries the barometer's temperature, not the one the thermal
                 # correction used (drivers/mavlink/thermal.py): un-apply from SCALED_IMU
                 return [scaled, RAW] if instance == 0 else [scaled]
@@ -1417,6 +1418,27 @@ class MavlinkDriver(Driver):
     # ================================================================== extras
     def set_corrected_output(self, corrected: bool) -> None:
         self._corrected_output = bool(corrected)
+
+    def require_temperature(self) -> None:
+        """Stream only messages that carry each IMU's own temperature (before ``start``).
+
+        HIGHRES_IMU's temperature is the barometer's on both firmwares (module
+        docstring), so ArduPilot's IMU 0 goes to SCALED_IMU, else RAW_IMU (both with
+        IMU 0's temperature, GCS_Common.cpp ``send_scaled_imu`` / ``send_raw_imu``);
+        the other instances and PX4 already use SCALED_IMU*. ``msg=highres`` cannot
+        give it: refused with what to change."""
+        if self.msg_pref == "highres":
+            raise BadDeviceString(
+                "msg=highres: HIGHRES_IMU carries the barometer's temperature, not the IMU's, "
+                "and a temperature calibration needs the IMU's",
+                hint="use msg=scaled in the device string (or leave msg out: the station then "
+                "picks SCALED_IMU/RAW_IMU by itself)",
+            )
+        self._need_temperature = True
+        self._candidates = {i: self._candidate_types(i) for i in self._candidates}
+        for info in self._imus:  # what DeviceInfo says is streamed
+            _, sep, rest = (info.source or "").partition("; ")
+            info.source = " or ".join(self._candidates.get(info.instance, [])) + sep + rest
 
     def convention(self, imu: int | None = None) -> CalibrationConvention | None:
         """The calibration parameters of IMU ``imu`` (default: the first streamed);

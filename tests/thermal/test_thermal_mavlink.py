@@ -136,6 +136,29 @@ def test_px4_thermal_session_end_to_end(api: TestClient) -> None:
         v.stop()
 
 
+def test_a_thermal_plan_on_highres_only_is_refused_with_what_to_change(api: TestClient) -> None:
+    """``msg=highres`` cannot carry the IMU temperature: refused at connect, typed, with
+    the option to use (without ``msg=`` the driver picks SCALED_IMU/RAW_IMU itself:
+    tests/thermal/test_thermal_resume.py, tests/cli/test_simulate_mavlink_thermal.py)."""
+    v = MavlinkVehicle(flavour="ardupilot", imus=1, speed=5.0, operator=STILL, thermal=RAMP)
+    v.start()
+    try:
+        device = v.device_string(profile="ardupilot") + "&msg=highres"
+        sid = api.post("/api/sessions", json={"device": device, "plan": "small-chamber"}).json()[
+            "id"
+        ]
+        deadline = time.monotonic() + 30
+        snap = api.get(f"/api/sessions/{sid}").json()
+        while snap["state"] != "failed" and time.monotonic() < deadline:
+            time.sleep(0.1)
+            snap = api.get(f"/api/sessions/{sid}").json()
+        err = snap["error"]
+        assert snap["state"] == "failed" and err["code"] == "bad_device_string", err
+        assert "barometer" in err["message"] and "msg=scaled" in err["hint"]
+    finally:
+        v.stop()
+
+
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_the_vehicles_thermal_compensation_is_the_stations_formula(flavour: str) -> None:
     """Written independently of drivers/thermal_convention.py: they must agree."""

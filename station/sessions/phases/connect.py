@@ -56,6 +56,8 @@ def run(s: Session) -> None:
         state_fn=lambda: s.state,
     )
     driver.set_corrected_output(False)
+    if s.plan.thermal is not None:  # the messages with each IMU's temperature (DESIGN 13)
+        driver.require_temperature()
     driver.start(s.cfg.rate_hz)
 
 
