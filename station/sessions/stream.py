@@ -123,6 +123,8 @@ class SensorStream:
         # clock) recorded during the ramp, and the ThermalFit of this IMU
         self.thermal_runs: list[list[float]] = []
         self.thermal_fit: Any = None
+        #: a resumed thermal session: the track rebuilt from the recording (thermal_collect)
+        self.thermal_track: Any = None
 
     # ------------------------------------------------------------- naming
     @property

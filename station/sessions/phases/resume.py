@@ -10,6 +10,11 @@ and the pose sequencer, so the poses already held are accepted again. The
 device clock may have restarted meanwhile (a power cycle): later samples are
 then shifted to continue after the recorded ones, and the seam is a break
 between poses for the fit (as a reconnect gap).
+
+A thermal session replays its recording through the thermal track instead
+(:func:`station.sessions.phases.thermal_collect.replay_track`): the still runs, the
+temperatures and their history before the restart are kept, so the progress and
+the fit cover the whole ramp, not only what follows the restart.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import numpy as np
 from drivers.base import SampleBatch
 from station.sessions import detector as live
 from station.sessions.failures import Failure
-from station.sessions.phases import collect, warmup
+from station.sessions.phases import collect, thermal_collect, warmup
 from station.sessions.stream import SensorStream, StillRun
 
 if TYPE_CHECKING:
@@ -96,7 +101,10 @@ def run(s: Session) -> None:
             s.recording_factory, warmup.recording_meta(s, stream), None, append=True
         )
         stream.recorded = rows.shape[0]
-        _replay(s, stream, rows, int(init.sum()))
+        if s.plan.thermal is not None:
+            stream.thermal_track = thermal_collect.replay_track(stream, rows)
+        else:
+            _replay(s, stream, rows, int(init.sum()))
         stream.t_device = float(t[-1])
         stream.resume_t = float(t[-1])
     if s.link is not None:

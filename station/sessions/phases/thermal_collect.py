@@ -87,17 +87,21 @@ class Round:
 def run(s: Session) -> None:
     tp: ThermalPlan = s.plan.thermal
     s.set_state("collecting", "warmup done")
-    tracks = {st.instance: Track() for st in s.streams}
+    # a resumed session goes on with the tracks rebuilt from its recording (phases.resume)
+    tracks = {st.instance: st.thermal_track or Track() for st in s.streams}
     for st in s.streams:
         st.thermal_runs = tracks[st.instance].runs  # the fit reads them
         att = st.warm.attempt  # the warm-up's still run goes on: the fit gets it too
-        if att is not None and st.still:
+        if att is not None and st.still and st.thermal_track is None:
             tracks[st.instance].run_t0 = float(att["t0"])
     targets = _targets(s)
     rounds = [Round(float(t), len(targets)) for t in tp.pose_temps_c] if targets else []
     direction = _direction(tp)
     prim = s.streams[0]
     t_start = prim.t_device or 0.0
+    history = tracks[prim.instance].history
+    if prim.thermal_track is not None and history:
+        t_start = history[0][0]  # resumed: the ramp's time limit counts from its start
     deadline = t_start + tp.max_duration_min * 60.0
     rest = targets[0] if targets else None
     s.set_prompt(_rest_text(tp), rest)
@@ -229,6 +233,32 @@ def _extend_history(tr: Track, t: np.ndarray, temp: np.ndarray) -> None:
     ok = end > begin
     means = (csum[end[ok]] - csum[begin[ok]]) / (end[ok] - begin[ok])
     tr.history.extend(zip(t[end[ok] - 1].tolist(), means.tolist(), strict=True))
+
+
+def replay_track(stream: SensorStream, rows: np.ndarray) -> Track:
+    """The thermal track of a recording (rows (n, 8) in the imurec column order), as the
+    live phase would have built it; for a session resumed after a station restart.
+
+    The still run going on at the end of the recording is closed there and the stream
+    gets a fresh detector: no still run spans the restart (the device may have been
+    power-cycled, its clock restarted, its turn-on bias changed)."""
+    from station.sessions import detector as live
+
+    stream.detector = live.LiveDetector(stream.window)
+    tr = Track()
+    step = 2000  # samples per replayed batch (_advance takes batches of any length)
+    for a in range(0, rows.shape[0], step):
+        part = rows[a : a + step]
+        temp = part[:, 7] if part.shape[1] > 7 else None
+        _advance(
+            stream, tr, SampleBatch(part[:, 0], part[:, 1:4], part[:, 4:7], temp, stream.instance)
+        )
+    if tr.run_t0 is not None and tr.last_t is not None:
+        _keep_run(tr, tr.run_t0, tr.last_t)
+    tr.run_t0 = None
+    stream.detector = live.LiveDetector(stream.window)
+    stream.still = False  # until the live samples say otherwise
+    return tr
 
 
 def _keep_run(tr: Track, t0: float, t1: float) -> None:

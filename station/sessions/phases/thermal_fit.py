@@ -96,7 +96,7 @@ def _fit_stream(s: Session, stream: SensorStream) -> None:
             f"the recording of {stream.label} holds no temperature",
             "a temperature calibration needs a device that sends the IMU temperature",
         )
-    starts, ends = _intervals(rec.t, stream)
+    starts, ends = _intervals(rec.t, stream, closed)
     if not len(starts):
         raise Failure(
             "thermal_no_still",
@@ -159,11 +159,23 @@ def _fit_stream(s: Session, stream: SensorStream) -> None:
     stream.review = _stream_review(s, stream, thermal, plan, firmware, problems)
 
 
-def _intervals(t: np.ndarray, stream: SensorStream) -> tuple[np.ndarray, np.ndarray]:
-    """Sample index ranges of the kept still runs, trimmed by the detector's window."""
-    runs = np.asarray(stream.thermal_runs, float).reshape(-1, 2)
+def _intervals(
+    t: np.ndarray, stream: SensorStream, closed: list[dict[str, Any]] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sample index ranges of the kept still runs, trimmed by the detector's window.
+
+    ``closed``: the gaps :func:`load_stream_recording` closed (reconnects, a resume
+    whose device clock went on): the samples after each were moved back to one step
+    after it, so the run times (device clock as streamed) after it move back too."""
+    runs = np.asarray(stream.thermal_runs, float).reshape(-1, 2).copy()
     if not runs.size:
         return np.empty(0, int), np.empty(0, int)
+    if closed and t.size > 2:
+        dt = np.diff(t)
+        step = float(np.median(dt[dt > 0])) if np.any(dt > 0) else 0.0
+        streamed = runs.copy()
+        for gap in closed:  # its "t" is rounded: half a step keeps a run ending there before
+            runs[streamed > gap["t"] + 0.5 * step] -= gap["gap_s"] - step
     trim = stream.window / max(stream.rate, 1e-9)
     a = np.searchsorted(t, runs[:, 0] + trim, side="left")
     b = np.searchsorted(t, runs[:, 1] - trim, side="right")
