@@ -8,6 +8,8 @@ import signal
 import sys
 import time
 
+from station.cli.thermal_args import add_thermal_args, thermal_options
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -92,6 +94,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--lowpass", type=float, default=None, metavar="HZ", help="low-pass the stream (off)"
     )
     parser.add_argument("--truth", metavar="FILE", help="write the IMUs' true intrinsics (JSON)")
+    # the IMUs' temperature (each IMU its own offset curves over it): a thermal session
+    add_thermal_args(parser)
     parser.set_defaults(func=run)
 
 
@@ -133,6 +137,7 @@ def run(args: argparse.Namespace) -> int:
         board_trims=triple(args.board_trims, "--board-trims"),
         px4_swap_slots=args.px4_swap_slots,
         reboot_s=args.reboot_s,
+        thermal=thermal_options(args),
     )
     try:
         vehicle = MavlinkVehicle(
@@ -150,7 +155,10 @@ def run(args: argparse.Namespace) -> int:
         ) from None
     if args.truth:
         with open(args.truth, "w", encoding="utf-8") as fh:
-            json.dump({"flavour": args.flavour, "imus": vehicle.truth()}, fh, indent=2)
+            truth: dict = {"flavour": args.flavour, "imus": vehicle.truth()}
+            if config.thermal:  # each IMU's offset curves over temperature
+                truth["thermal"] = [m.truth.to_json() for m in vehicle.thermal_models]
+            json.dump(truth, fh, indent=2)
     if vehicle.transport == "tcp":
         where = f"on {vehicle.url}"
     elif vehicle.udp_out is not None:
@@ -166,9 +174,10 @@ def run(args: argparse.Namespace) -> int:
         # PX4 has no parameter with its sensors' ids: the driver would assume slot order
         options += "&accel_id=" + ",".join(str(i) for i in vehicle.detected_acc)
         options += "&gyro_id=" + ",".join(str(i) for i in vehicle.detected_gyro)
+    heat = f", temperature {args.thermal}" if config.thermal else ""
     print(
         f"simulated {args.flavour} vehicle {where} ({vehicle.config.imus} IMU, {args.rate:g} Hz, "
-        f"speed {args.speed:g}); device string: mavlink:{vehicle.url}?{options}",
+        f"speed {args.speed:g}{heat}); device string: mavlink:{vehicle.url}?{options}",
         flush=True,
     )
 
