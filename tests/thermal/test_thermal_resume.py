@@ -20,12 +20,15 @@ from station.recordings.imurec import read_imurec
 from station.sessions import CreateSession, SessionManager
 from station.settings import Settings
 from station.storage import Store
-from tests.thermal.session_support import write_plans
+from tests.thermal.session_support import SMALL_CHAMBER, write_plans
 
 RAMP = {
     "thermal": "ramp", "thermal_from": "20", "thermal_to": "34", "thermal_rate": "2",
     "thermal_soak": "20",
 }  # fmt: skip
+#: the chamber soaks at 20 °C until the test starts the ramp (a loaded machine may be slow
+#: to start the session: the ramp must not begin without it)
+SOAK = {**RAMP, "thermal_soak": "1e6"}
 STILL = OperatorConfig(warmup_s=1e6)  # the vehicle rests on the chamber's floor throughout
 
 
@@ -55,13 +58,15 @@ def test_a_resumed_thermal_session_fits_the_ramp_before_and_after_the_restart(se
     settings, store, plans = setup
     v = MavlinkVehicle(
         flavour="ardupilot", imus=1, rate_hz=25.0, speed=20.0, seed=14, fresh=True,
-        operator=STILL, thermal=RAMP,
+        operator=STILL, thermal=SOAK,
     ).start()  # fmt: skip
     first = SessionManager(settings, store, {}, plans_dir=plans)
     second = SessionManager(settings, store, {}, plans_dir=plans)
     try:
         device = v.device_string(profile="ardupilot")
         s1 = first.create(CreateSession(device=device, plan="small-chamber"))
+        _wait(s1, lambda sn: sn["state"] == "collecting", 60, "collecting")
+        v.set_temperature(34.0, 2.0)  # the ramp starts
         # 7 of the plan's 10 °C before the station goes: the rest alone is not enough
         snap = _wait(
             s1,
@@ -141,3 +146,79 @@ def test_still_runs_after_a_closed_gap_move_back_with_the_samples() -> None:
         assert got[-1] == pytest.approx(t1 - trim, abs=0.11)
     a0, _ = _intervals(t, stream)  # without the gap: the second run would start 60 s late
     assert streamed[a0[-1]] > 170.0 + 50.0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_kill_9_and_restart_of_the_station_process_resumes_the_thermal_session(
+    tmp_path: Path,
+) -> None:
+    """The same through ``station serve``: a hard kill (no shutdown code runs), a restart,
+    the session resumed from its recording and fitted over the whole ramp."""
+    import shutil
+    import signal
+
+    import httpx
+
+    from tests.service.test_e2e_service import REPO, _wait_state, serve
+
+    configs = tmp_path / "configs"
+    shutil.copytree(REPO / "configs", configs)
+    write_plans(configs / "plans")
+    # the small chamber ramp with room in its time limit: a loaded machine is slow to restart
+    (configs / "plans" / "small-chamber-long.toml").write_text(
+        SMALL_CHAMBER.format(
+            name="small-chamber-long", poses=1, targets="", pose_temps="[]", max_min=240.0
+        ),
+        encoding="utf-8",
+    )
+    env = {"STATION_CONFIGS_DIR": str(configs)}
+    data = tmp_path / "data"
+    v = MavlinkVehicle(
+        flavour="ardupilot", imus=1, rate_hz=25.0, speed=20.0, seed=15, fresh=True,
+        operator=STILL, thermal=SOAK,
+    ).start()  # fmt: skip
+    try:
+        first = serve(data, env=env)
+        try:
+            device = v.device_string(profile="ardupilot")
+            with httpx.Client(base_url=first.base, timeout=10) as http:
+                r = http.post(
+                    "/api/sessions", json={"device": device, "plan": "small-chamber-long"}
+                )
+                assert r.status_code == 201, r.text
+                sid = r.json()["id"]
+                snap = _wait_state(http, sid, {"collecting"}, 60)
+                v.set_temperature(34.0, 2.0)  # the ramp starts
+                deadline = time.monotonic() + 240
+                while (snap["progress"].get("thermal") or {}).get("covered_c", 0) < 7.0:
+                    assert time.monotonic() < deadline, snap["progress"].get("thermal")
+                    time.sleep(0.2)
+                    snap = http.get(f"/api/sessions/{sid}").json()
+                v.set_temperature(float(snap["progress"]["thermal"]["temp_c"]), 2.0)  # hold
+                path = Path(snap["recording"]["path"])
+                time.sleep(1.0)  # the recording reaches the disk every 0.5 s wall
+        finally:
+            first.stop(signal.SIGKILL)  # a hard kill: no shutdown code runs
+        before = read_imurec(path).rows
+        temp_first = float(before[:25, 7].mean())
+        assert float(before[-25:, 7].mean()) > temp_first + 6.5
+        second = serve(data, env=env)
+        try:
+            with httpx.Client(base_url=second.base, timeout=10) as http:
+                snap = _wait_state(http, sid, {"collecting"}, 60)
+                assert snap["warmup"]["resumed"] is True
+                v.set_temperature(34.0, 2.0)  # the chamber ramps on
+                snap = _wait_state(http, sid, {"review"}, 300)
+                th = snap["progress"]["thermal"]
+                assert th["covered_c"] >= 10.0 and th["ready"], th
+                result = http.get(f"/api/sessions/{sid}/result").json()
+        finally:
+            second.stop()
+        temps = result["thermal"]["temperature"]
+        assert temps["min"] < temp_first + 1.0 and temps["span"] >= 10.0, temps
+        spans = [c for c in snap["review"]["checks"] if c["name"].endswith("thermal_span_c")]
+        assert spans and all(c["pass"] for c in spans)
+        assert "interrupted by the last shutdown" in second.log.read_text()
+    finally:
+        v.stop()
