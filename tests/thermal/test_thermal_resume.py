@@ -168,7 +168,7 @@ def test_kill_9_and_restart_of_the_station_process_resumes_the_thermal_session(
     # the small chamber ramp with room in its time limit: a loaded machine is slow to restart
     (configs / "plans" / "small-chamber-long.toml").write_text(
         SMALL_CHAMBER.format(
-            name="small-chamber-long", poses=1, targets="", pose_temps="[]", max_min=240.0
+            name="small-chamber-long", poses=1, targets="", pose_temps="[]", max_min=240.0, ramp=2.0
         ),
         encoding="utf-8",
     )
