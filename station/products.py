@@ -22,8 +22,9 @@
 Keys are ``station.storage.values`` keys (DESIGN section 2's names).
 
 ``evaluate(product, records)`` → the checks, one per limit and IMU (each
-``{"name", "key", "value", "low", "high", "unit", "pass", "kind", "imu"}``)
-plus the agreement checks; ``verdict(product, records)`` wraps them with the
+``{"name", "key", "value", "low", "high", "unit", "pass", "kind", "imu"}``, plus
+``held`` and ``message`` on a parameter the fit held: a limit on a held
+parameter's 1σ fails, "held, not measured") plus the agreement checks; ``verdict(product, records)`` wraps them with the
 overall ``pass``. The verdict depends only on the records' numbers and the
 product — never on how the device was named — and ``resolve_product`` picks
 the product the same way for a profile name, a device string or a fixture
@@ -396,7 +397,10 @@ def evaluate(
                 "unit": lim.unit,
                 "pass": _passes(value, lim.low, lim.high),
             }
-            if value is None:
+            why = held_parameter(recs[imus.index(imu)], lim.key)
+            if why is not None:
+                _mark_held(check, lim, why)
+            elif value is None:
                 check["message"] = "the record holds no value for this check"
             elif lim.key == "gyroscope.residual_rms" and gyro_scale_held(recs[imus.index(imu)]):
                 # no gyro scale was fitted: the residual is the sensor's own scale error
@@ -426,6 +430,51 @@ def evaluate(
                 check["message"] = "an IMU's record holds no value for this check"
             checks.append(check)
     return checks
+
+
+def held_parameter(record: Mapping[str, Any], key: str) -> str | None:
+    """Why the fit held the parameter of ``key`` (a parameter or its 1σ), or None when it
+    was fitted. From the sensor's ``held`` markers (docs/contracts.md, "Held parameters");
+    a record written before them (1σ 0) from ``model_used.held``."""
+    parts = key.split(".")
+    if len(parts) != 4 and not (len(parts) == 3 and parts[1] != "std"):
+        return None  # a residual
+    sensor, group, name = (parts[0], parts[2], parts[3]) if parts[1] == "std" else parts
+    section = record.get(sensor) if isinstance(record.get(sensor), Mapping) else {}
+    marks = section.get("held") if isinstance(section.get("held"), Mapping) else None
+    if marks is not None:
+        entry = (
+            (marks.get(group) or {}).get(name) if isinstance(marks.get(group), Mapping) else None
+        )
+        return None if entry is None else str(entry.get("why") or "not fitted")
+    used = record.get("model_used") if isinstance(record.get("model_used"), Mapping) else {}
+    for h in used.get("held") or []:
+        if (
+            isinstance(h, Mapping)
+            and h.get("sensor") == sensor
+            and h.get("group") == group
+            and name in (h.get("parameters") or [])
+        ):
+            return str(h.get("why") or "not fitted")
+    return None
+
+
+def _mark_held(check: dict[str, Any], lim: Limit, why: str) -> None:
+    """A check on a parameter the fit held (not measured). A limit on its 1σ fails: the
+    spec asks for the parameter to be measured that well, and it was not measured at
+    all (a null 1σ is no evidence of a small one). A limit on its value is checked on
+    the value held (what the device applies) and says it was not measured."""
+    check["held"] = True
+    if lim.kind == "std":
+        check["value"], check["pass"] = None, False
+        check["message"] = (
+            f"held, not measured ({why}): the spec's limit on its 1σ cannot be met by a "
+            "fit that did not measure it"
+        )
+    else:
+        check["message"] = (
+            f"held, not measured ({why}): checked on the value held, not on the unit's own"
+        )
 
 
 def gyro_scale_held(record: Mapping[str, Any]) -> bool:

@@ -55,6 +55,7 @@ import numpy as np
 
 from station.calibration import timebase, units
 from station.calibration.gyro_fit import build_motions, preintegrate
+from station.calibration.model import ACCEL_MISALIGNMENT_NAMES, GYRO_MISALIGNMENT_NAMES
 
 StoredValues = Literal["projection", "refit"]
 STORED_VALUES_OPTIONS: tuple[str, ...] = ("projection", "refit")
@@ -63,6 +64,8 @@ DEFAULT_STORED_VALUES: StoredValues = "projection"
 #: model parts of drivers.convention.ModelPart, smallest first (each nested in the next)
 _NESTED = ("none", "bias", "scale_bias", "full")
 _MIS = {"accelerometer": 3, "gyroscope": 6}
+_MIS_NAMES = {"accelerometer": ACCEL_MISALIGNMENT_NAMES, "gyroscope": GYRO_MISALIGNMENT_NAMES}
+_AXIS_NAMES = {"scale": ("s_x", "s_y", "s_z"), "bias": ("b_x", "b_y", "b_z")}
 SENSORS = ("accelerometer", "gyroscope")
 
 
@@ -103,8 +106,9 @@ def project_part(part: Mapping[str, Any], model: str, sensor: str) -> dict[str, 
     ``full``: as it is; ``scale_bias``: misalignment 0, scale and bias kept;
     ``bias``: also the scale at the unit's nominal (what the device applies
     when it holds no scale); ``none``: nominal scale and zero bias. The 1σ of
-    what is kept is the full fit's; what is not fitted has 1σ 0. The residual
-    is left out: it depends on the recording (:func:`accel_residual_rms`)."""
+    what is kept is the full fit's; what the model does not store has no 1σ
+    (null) and a ``held`` marker (docs/contracts.md, "Held parameters"). The
+    residual is left out: it depends on the recording (:func:`accel_residual_rms`)."""
     if model not in _NESTED:
         raise ValueError(f"unknown model part {model!r}")
     out = copy.deepcopy(dict(part))
@@ -114,21 +118,32 @@ def project_part(part: Mapping[str, Any], model: str, sensor: str) -> dict[str, 
     scale = np.asarray(part["scale"], float).reshape(3)
     bias = np.asarray(part["bias"], float).reshape(3)
     std = dict(part.get("std") or {})
-    s_std = np.asarray(std.get("scale", [0.0] * 3), float)
-    b_std = np.asarray(std.get("bias", [0.0] * 3), float)
+    s_std = list(std.get("scale") or [None] * 3)
+    b_std = list(std.get("bias") or [None] * 3)
+    held = {g: dict(v) for g, v in (part.get("held") or {}).items()}
+    why = f"not stored by the device (model {model})"
+    dropped = ["misalignment"]
     if model in ("bias", "none"):
         scale = np.full(3, _nominal_scale(scale, sensor))
-        s_std = np.zeros(3)
+        s_std = [None] * 3
+        dropped.append("scale")
     if model == "none":
-        bias, b_std = np.zeros(3), np.zeros(3)
+        bias, b_std = np.zeros(3), [None] * 3
+        dropped.append("bias")
+    values = {"misalignment": [0.0] * nm, "scale": scale.tolist(), "bias": bias.tolist()}
+    for group in dropped:
+        names = _MIS_NAMES[sensor] if group == "misalignment" else _AXIS_NAMES[group]
+        held[group] = {
+            n: {"value": float(v), "why": why, "by": "stored_model"}
+            for n, v in zip(names, values[group], strict=True)
+        }
     out.update(
         {
-            "misalignment": [0.0] * nm,
-            "scale": scale.tolist(),
-            "bias": bias.tolist(),
+            **values,
             "matrix": np.diag(scale).tolist(),
             "offset": (-bias).tolist(),
-            "std": {"misalignment": [0.0] * nm, "scale": s_std.tolist(), "bias": b_std.tolist()},
+            "std": {"misalignment": [None] * nm, "scale": s_std, "bias": b_std},
+            "held": held,
             "model": model,
         }
     )

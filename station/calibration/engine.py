@@ -416,6 +416,8 @@ def calibrate(
         accel_model_used=accel_model_used,
         gyro_model_used=gyro_model_used,
         held=held,
+        accel_free=af.free,
+        gyro_free=gf.free,
         gyro_bias_model=gf.bias_model,
         gyro_bias_series=(
             None

@@ -9,7 +9,12 @@ from typing import Any
 
 import numpy as np
 
-from station.calibration.model import accel_matrix, gyro_matrix
+from station.calibration.model import (
+    ACCEL_MISALIGNMENT_NAMES,
+    GYRO_MISALIGNMENT_NAMES,
+    accel_matrix,
+    gyro_matrix,
+)
 from station.calibration.options import FitOptions
 from station.calibration.static_detection import StaticIntervals
 
@@ -49,6 +54,10 @@ class CalibrationResult:
     accel_model_used: str = ""
     gyro_model_used: str = ""
     held: list[dict] = field(default_factory=list)
+    #: indices of ``accel_theta`` / ``gyro_theta`` the fit estimated (None: all);
+    #: the others were held and have no 1σ (null in the record, :func:`held_markers`)
+    accel_free: np.ndarray | None = None
+    gyro_free: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.accel_model_used = self.accel_model_used or self.options.accel_model
@@ -99,10 +108,27 @@ class CalibrationResult:
             "bias_walk": np.asarray(ser["walk"]).tolist(),
         }
 
+    def _held_mask(self, sensor: str) -> np.ndarray:
+        """(9,) / (12,) bool: the parameters of ``sensor`` the fit did not estimate.
+        The gyro bias is never held: without refinement its 1σ is the still period's."""
+        theta = self.accel_theta if sensor == "accelerometer" else self.gyro_theta
+        free = self.accel_free if sensor == "accelerometer" else self.gyro_free
+        mask = np.zeros(theta.shape[0], bool)
+        if free is None:
+            return mask
+        mask[: theta.shape[0] - 3] = True  # misalignment and scale: held unless fitted
+        if sensor == "accelerometer":
+            mask[6:9] = True
+        mask[np.asarray(free, int)] = False
+        return mask
+
     def to_record(self) -> dict[str, Any]:
-        """DESIGN section 3 record plus extras (docs/contracts.md section 1); JSON-serialisable."""
+        """DESIGN section 3 record plus extras (docs/contracts.md section 1); JSON-serialisable.
+        A held parameter's 1σ is null and its sensor's ``held`` says why."""
         a, g = self.accel_theta, self.gyro_theta
-        sa, sg = self.accel_std, self.gyro_std
+        mask_a, mask_g = self._held_mask("accelerometer"), self._held_mask("gyroscope")
+        sa = [None if h else float(x) for x, h in zip(self.accel_std, mask_a, strict=True)]
+        sg = [None if h else float(x) for x, h in zip(self.gyro_std, mask_g, strict=True)]
         return {
             "schema": "station.calibration/1",
             "model": "tedaldi",
@@ -116,11 +142,10 @@ class CalibrationResult:
                 "bias": a[6:9].tolist(),
                 "matrix": self.accel_matrix.tolist(),
                 "offset": self.accel_offset.tolist(),
-                "std": {
-                    "misalignment": sa[0:3].tolist(),
-                    "scale": sa[3:6].tolist(),
-                    "bias": sa[6:9].tolist(),
-                },
+                "std": {"misalignment": sa[0:3], "scale": sa[3:6], "bias": sa[6:9]},
+                "held": held_markers(
+                    "accelerometer", a, mask_a, self.held, self.options.accel_model
+                ),
                 "residual_rms": float(self.accel_residual_rms),
                 "model": self.accel_model_used,
                 "model_requested": self.options.accel_model,
@@ -131,11 +156,8 @@ class CalibrationResult:
                 "bias": g[9:12].tolist(),
                 "matrix": self.gyro_matrix.tolist(),
                 "offset": self.gyro_offset.tolist(),
-                "std": {
-                    "misalignment": sg[0:6].tolist(),
-                    "scale": sg[6:9].tolist(),
-                    "bias": sg[9:12].tolist(),
-                },
+                "std": {"misalignment": sg[0:6], "scale": sg[6:9], "bias": sg[9:12]},
+                "held": held_markers("gyroscope", g, mask_g, self.held, self.options.gyro_model),
                 "residual_rms": float(self.gyro_residual_rms),
                 "model": self.gyro_model_used,
                 "model_requested": self.options.gyro_model,
@@ -160,3 +182,64 @@ class CalibrationResult:
             "noise": self.noise,
             "units": self.units,
         }
+
+
+#: (group, names) per sensor in DESIGN section 2 order (as station.storage.values.GROUPS)
+_GROUPS = {
+    "accelerometer": (
+        ("misalignment", ACCEL_MISALIGNMENT_NAMES),
+        ("scale", ("s_x", "s_y", "s_z")),
+        ("bias", ("b_x", "b_y", "b_z")),
+    ),
+    "gyroscope": (
+        ("misalignment", GYRO_MISALIGNMENT_NAMES),
+        ("scale", ("s_x", "s_y", "s_z")),
+        ("bias", ("b_x", "b_y", "b_z")),
+    ),
+}
+
+#: why a parameter the requested model leaves out is held (FitOptions accel/gyro_model)
+_BY_MODEL = {
+    ("accelerometer", "scale_bias", "misalignment"): "the model asked for (scale_bias) "
+    "fits no misalignment",
+    ("gyroscope", "scale_bias", "misalignment"): "the model asked for (scale_bias) "
+    "fits no misalignment",
+    ("gyroscope", "bias", "misalignment"): "the model asked for (bias) fits no misalignment",
+    ("gyroscope", "bias", "scale"): "the model asked for (bias) keeps the unit's nominal scale",
+}
+
+
+def held_markers(
+    sensor: str,
+    theta: np.ndarray,
+    mask: np.ndarray,
+    held: list[dict],
+    requested: str,
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """``{group: {name: {"value", "why", "by"}}}`` of the parameters of ``sensor`` the fit
+    held (``mask``, DESIGN section 2 order): ``by`` is ``"observability"`` when the poses
+    or motions could not determine it (the engine's ``held`` entries say why) or
+    ``"model"`` when the model asked for leaves it out. Empty when nothing was held."""
+    why_of: dict[tuple[str, str], str] = {}
+    for h in held:
+        if h.get("sensor") != sensor:
+            continue
+        names = h.get("parameters") or []
+        for name in names:
+            why_of.setdefault((str(h.get("group")), str(name)), str(h.get("why", "")))
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    i = 0
+    for group, names in _GROUPS[sensor]:
+        for name in names:
+            if mask[i]:
+                why = why_of.get((group, name))
+                by = "observability" if why is not None else "model"
+                if why is None:
+                    why = _BY_MODEL.get((sensor, requested, group), "not fitted")
+                out.setdefault(group, {})[name] = {
+                    "value": float(theta[i]),
+                    "why": why,
+                    "by": by,
+                }
+            i += 1
+    return out

@@ -47,9 +47,11 @@ def _parameters(record: Mapping[str, Any]) -> list[dict[str, Any]]:
         if not isinstance(section, Mapping):
             continue
         std = section.get("std") if isinstance(section.get("std"), Mapping) else {}
+        marks = section.get("held") if isinstance(section.get("held"), Mapping) else {}
         for group, names in groups:
             values = section.get(group) or []
             sigmas = std.get(group) or []
+            held = marks.get(group) if isinstance(marks.get(group), Mapping) else {}
             for i, name in enumerate(names):
                 rows.append(
                     {
@@ -59,6 +61,10 @@ def _parameters(record: Mapping[str, Any]) -> list[dict[str, Any]]:
                         "key": f"{sensor}.{group}.{name}",
                         "value": values[i] if i < len(values) else None,
                         "std": sigmas[i] if i < len(sigmas) else None,
+                        # held, not measured (no 1σ): the reason, else None
+                        "held": ((held.get(name) or {}).get("why") or "not fitted")
+                        if name in held
+                        else None,
                     }
                 )
     return rows

@@ -147,7 +147,7 @@ def render_html(data: Mapping[str, Any]) -> str:
     for p in data["parameters"]:
         parts.append(
             f"<tr data-key='{e(p['key'])}'><td>{e(p['sensor'])}</td><td>{e(p['group'])} {e(p['name'])}</td>"
-            f"<td class='num'>{e(fmt(p['value'], 8))}</td><td class='num'>± {e(fmt(p['std'], 3))}</td></tr>"
+            f"<td class='num'>{e(fmt(p['value'], 8))}</td><td class='num'>{e(_sigma_text(p))}</td></tr>"
         )
     parts.append("</table>")
     title = (
@@ -259,7 +259,7 @@ def render_pdf(data: Mapping[str, Any]) -> bytes:
     story += [t, Spacer(1, 4 * mm), Paragraph("Parameters (+/- 1 sigma)", styles["Heading2"])]
     rows: list[list[Any]] = [["sensor", "parameter", "value", "1 sigma"]]
     rows += [
-        [p["sensor"], f"{p['group']} {p['name']}", fmt(p["value"], 8), "± " + fmt(p["std"], 3)]
+        [p["sensor"], f"{p['group']} {p['name']}", fmt(p["value"], 8), _sigma_text(p)]
         for p in data["parameters"]
     ]
     pt = Table(rows, colWidths=[36 * mm, 50 * mm, 44 * mm, 44 * mm], repeatRows=1)
@@ -318,3 +318,8 @@ def _grid() -> TableStyle:
             ("VALIGN", (0, 0), (-1, -1), "MIDDLE"),
         ]
     )
+
+
+def _sigma_text(p: Mapping[str, Any]) -> str:
+    """The 1σ column: "± σ", or "held (not measured)" for a parameter the fit held."""
+    return "held (not measured)" if p.get("held") else "± " + fmt(p["std"], 3)

@@ -3,6 +3,7 @@ for every unit, outliers, restricted models, the information matrix."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -18,6 +19,7 @@ from station.calibration import (
     fisher_information_accel,
 )
 from station.calibration.model import accel_matrix
+from station.products import evaluate
 
 
 @pytest.mark.parametrize("units", ["si", "g", "counts"])
@@ -75,7 +77,7 @@ def _arrays(rec):
     return rec.t, rec.accel, rec.gyro
 
 
-def test_restricted_models_keep_misalignment_zero_with_zero_std() -> None:
+def test_restricted_models_hold_misalignment_at_zero_with_no_std() -> None:
     rec = sim(6)
     res = calibrate(
         *_arrays(rec),
@@ -84,10 +86,24 @@ def test_restricted_models_keep_misalignment_zero_with_zero_std() -> None:
     )
     rec_json = res.to_record()
     acc, gyr = rec_json["accelerometer"], rec_json["gyroscope"]
-    assert acc["misalignment"] == [0.0] * 3 and acc["std"]["misalignment"] == [0.0] * 3
-    assert gyr["misalignment"] == [0.0] * 6 and gyr["std"]["misalignment"] == [0.0] * 6
-    assert gyr["scale"] == [1.0] * 3 and gyr["std"]["scale"] == [0.0] * 3  # nominal rad/s
+    # held, not measured: σ null (not 0), and the sensor's "held" says so and why
+    assert acc["misalignment"] == [0.0] * 3 and acc["std"]["misalignment"] == [None] * 3
+    assert gyr["misalignment"] == [0.0] * 6 and gyr["std"]["misalignment"] == [None] * 6
+    assert gyr["scale"] == [1.0] * 3 and gyr["std"]["scale"] == [None] * 3  # nominal rad/s
     assert all(s > 0 for s in acc["std"]["scale"] + acc["std"]["bias"] + gyr["std"]["bias"])
+    assert set(acc["held"]) == {"misalignment"} and set(gyr["held"]) == {"misalignment", "scale"}
+    assert list(acc["held"]["misalignment"]) == ["a_yz", "a_zy", "a_zx"]
+    s_x = gyr["held"]["scale"]["s_x"]
+    assert s_x["value"] == 1.0 and s_x["by"] == "model" and "bias" in s_x["why"]
+    json.loads(json.dumps(rec_json, allow_nan=False))  # still strict JSON
+    # a product limiting the gyro scale's 1σ is not met by a fit that held the scale
+    from station.products import load_product
+
+    checks = {c["key"]: c for c in evaluate(load_product("sim-imu"), rec_json)}
+    held_check = checks["gyroscope.std.scale.s_z"]
+    assert held_check["pass"] is False and held_check["held"] is True
+    assert "not measured" in held_check["message"] and held_check["value"] is None
+    assert "held" not in checks["accelerometer.std.scale.s_z"]  # fitted: judged on its σ
     # the restricted accel model fits worse than the full one on a misaligned sensor
     full = calibrate(*_arrays(rec), gravity=rec.gravity)
     assert acc["residual_rms"] > full.accel_residual_rms

@@ -34,6 +34,13 @@ def test_face_only_session_fits_scale_and_bias_and_says_misalignment_was_held(fa
     assert len(held) == 1 and held[0]["group"] == "misalignment" and held[0]["value"] == 0.0
     assert held[0]["parameters"] == ["a_yz", "a_zy", "a_zx"]
     assert rec["accelerometer"]["misalignment"] == [0.0, 0.0, 0.0]
+    # held, not measured: no 1σ, and the sensor's held marker gives the engine's why
+    assert rec["accelerometer"]["std"]["misalignment"] == [None, None, None]
+    assert all(s > 0 for s in rec["accelerometer"]["std"]["scale"])
+    marks = rec["accelerometer"]["held"]["misalignment"]
+    assert set(marks) == {"a_yz", "a_zy", "a_zx"}
+    assert {m["by"] for m in marks.values()} == {"observability"}
+    assert marks["a_yz"]["why"] == held[0]["why"] and marks["a_yz"]["value"] == 0.0
     flags = {f["code"]: f for f in rec["quality"]["flags"]}
     msg = flags["accel_model_reduced"]["message"]
     assert flags["accel_model_reduced"]["severity"] == "warning"
@@ -134,6 +141,18 @@ def test_gyro_never_turned_about_z_holds_only_what_it_cannot_determine():
     assert not [f for f in res.flags if f["severity"] == "error"]
     rec = json.loads(json.dumps(res.to_record()))
     assert rec["model_used"]["gyroscope"] == rec["gyroscope"]["model"] == "partial"
+    # only the held ones have a null 1σ and a held marker; the fitted keep their numbers
+    std = rec["gyroscope"]["std"]
+    assert std["scale"][2] is None and all(x > 0 for x in std["scale"][:2])
+    assert [x is None for x in std["misalignment"]] == [False, True, False, True, False, False]
+    assert all(x > 0 for x in std["bias"])
+    marks = rec["gyroscope"]["held"]
+    assert {g: sorted(m) for g, m in marks.items()} == {
+        "misalignment": ["g_zx", "g_zy"],
+        "scale": ["s_z"],
+    }
+    assert marks["scale"]["s_z"]["value"] == 1.0 and "z" in marks["scale"]["s_z"]["why"]
+    assert rec["accelerometer"]["held"] == {}
 
 
 def test_accel_poses_never_tilting_y_and_z_together_hold_only_a_zx():

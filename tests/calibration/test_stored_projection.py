@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import json
 
 import numpy as np
 import pytest
@@ -49,15 +50,25 @@ def test_nested_models_keep_what_the_device_stores_with_the_full_fits_std():
     assert np.allclose(p["matrix"], np.diag(acc["scale"]))
     assert p["offset"] == acc["offset"] and p["bias"] == acc["bias"]
     assert p["std"]["scale"] == acc["std"]["scale"] and p["std"]["bias"] == acc["std"]["bias"]
-    assert p["std"]["misalignment"] == [0.0] * 3 and "residual_rms" not in p
+    # what the device does not store has no 1σ: null, with a held marker saying why
+    assert p["std"]["misalignment"] == [None] * 3 and "residual_rms" not in p
+    assert set(p["held"]) == {"misalignment"}
+    assert p["held"]["misalignment"]["a_zx"] == {
+        "value": 0.0,
+        "why": "not stored by the device (model scale_bias)",
+        "by": "stored_model",
+    }
     g = sp.project_part(gyr, "bias", "gyroscope")
     assert g["misalignment"] == [0.0] * 6 and g["scale"] == [1.0] * 3  # SI: nominal scale 1
     assert g["offset"] == gyr["offset"] and g["std"]["bias"] == gyr["std"]["bias"]
-    assert g["std"]["scale"] == [0.0] * 3 and np.allclose(g["matrix"], np.eye(3))
+    assert g["std"]["scale"] == [None] * 3 and np.allclose(g["matrix"], np.eye(3))
+    assert g["held"]["scale"]["s_y"]["value"] == 1.0 and len(g["held"]["misalignment"]) == 6
     o = sp.project_part(acc, "bias", "accelerometer")
     assert o["scale"] == [1.0] * 3 and o["offset"] == acc["offset"]
     n = sp.project_part(acc, "none", "accelerometer")
-    assert n["offset"] == [0.0] * 3 and n["std"]["bias"] == [0.0] * 3
+    assert n["offset"] == [0.0] * 3 and n["std"]["bias"] == [None] * 3
+    assert set(n["held"]) == {"misalignment", "scale", "bias"}
+    json.dumps(n, allow_nan=False)  # strict JSON: null, never NaN
     assert sp.project_part(acc, "full", "accelerometer") == acc
     with pytest.raises(ValueError):
         sp.project_part(acc, "diagonal", "accelerometer")

@@ -182,3 +182,60 @@ def test_product_review_is_one_call_and_independent_of_naming() -> None:
     assert by_kind == by_profile and by_kind["product"] == "px4-fc"
     assert any(c["kind"] == "agreement" for c in by_kind["checks"])
     assert product_review(recs, device_kind="serial", products_dir=PRODUCTS) is None
+
+
+def _held_scale(rec: dict) -> dict:
+    """The record of a fit that held the gyro scale at nominal (a face plan's bias model)."""
+    rec["gyroscope"]["scale"] = [1.0, 1.0, 1.0]
+    rec["gyroscope"]["std"]["scale"] = [None, None, None]
+    why = "the motions do not turn the device enough about x, y, z"
+    rec["gyroscope"]["held"] = {
+        "scale": {
+            n: {"value": 1.0, "why": why, "by": "observability"} for n in ("s_x", "s_y", "s_z")
+        }
+    }
+    return rec
+
+
+def test_a_limit_on_the_std_of_a_held_parameter_fails_as_not_measured() -> None:
+    sim = load_product("sim-imu", PRODUCTS)
+    assert sim.limit_of("gyroscope.std.scale.s_x") is not None  # the spec limits its 1σ
+    out = verdict(sim, _held_scale(make_record(3)))
+    checks = {c["key"]: c for c in out["checks"]}
+    for axis in ("s_x", "s_y", "s_z"):
+        c = checks[f"gyroscope.std.scale.{axis}"]
+        # not passed silently: held, not measured, and the text says why it fails
+        assert c["pass"] is False and c["held"] is True and c["value"] is None
+        assert c["message"].startswith("held, not measured (the motions do not turn")
+        assert "cannot be met" in c["message"]
+    assert sorted(out["failed"]) == [f"1σ of gyroscope scale {a}" for a in ("s_x", "s_y", "s_z")]
+    # the value limit is checked on the value held, and says it was not measured
+    value = checks["gyroscope.scale.s_x"]
+    assert value["pass"] is True and value["held"] is True and "not measured" in value["message"]
+    # the fitted ones are untouched
+    assert "held" not in checks["accelerometer.std.scale.s_x"]
+    assert checks["accelerometer.std.scale.s_x"]["pass"] is True
+
+
+def test_a_record_from_before_the_held_markers_is_judged_the_same() -> None:
+    # σ 0 and only model_used.held (records stored before the markers): still not measured
+    rec = make_record(4)
+    rec["gyroscope"]["std"]["scale"] = [0.0, 0.0, 0.0]
+    rec["model_used"] = {
+        "gyroscope": "bias",
+        "requested": {"gyroscope": "full"},
+        "held": [
+            {
+                "sensor": "gyroscope",
+                "group": "scale",
+                "parameters": ["s_x", "s_y", "s_z"],
+                "value": 1.0,
+                "why": "the motions do not turn the device enough about x, y, z",
+            }
+        ],
+    }
+    c = next(
+        c for c in evaluate(load_product("sim-imu", PRODUCTS), rec)
+        if c["key"] == "gyroscope.std.scale.s_y"
+    )  # fmt: skip
+    assert c["pass"] is False and c["held"] is True and "not measured" in c["message"]

@@ -124,3 +124,27 @@ def test_no_recording_file_is_stated(stored, tmp_path: Path) -> None:
         _pdf_text(client.get(f"/api/calibrations/{cid}/report?format=pdf").content).split()
     )
     assert "no recording file" in flat and "Checks of the review" in flat
+
+
+def test_a_held_parameter_reads_held_not_plus_minus_zero() -> None:
+    from station.reports.certificate import _parameters
+    from station.reports.render import _sigma_text
+
+    rec = make_record(5)
+    rec["gyroscope"]["std"]["scale"] = [None, None, None]
+    rec["gyroscope"]["held"] = {
+        "scale": {
+            n: {
+                "value": 1.0,
+                "why": "the motions do not turn the device enough",
+                "by": "observability",
+            }
+            for n in ("s_x", "s_y", "s_z")
+        }
+    }
+    rows = {p["key"]: p for p in _parameters(rec)}
+    held = rows["gyroscope.scale.s_y"]
+    assert held["std"] is None and held["held"] == "the motions do not turn the device enough"
+    assert _sigma_text(held) == "held (not measured)"
+    fitted = rows["accelerometer.scale.s_y"]
+    assert fitted["held"] is None and _sigma_text(fitted).startswith("± ")

@@ -24,7 +24,17 @@ def test_cube6_by_a_person_fits_the_gyro_bias_and_reports_what_it_held(make_mana
     )
     snap = s.snapshot()
     review = snap["review"]
-    assert review["pass"], [c for c in review["checks"] if not c["pass"]]
+    # the sim's product (sim-imu, by the device's kind) limits the gyro scale's 1σ: a
+    # fit that held the scale did not measure it, so those checks fail as "held, not
+    # measured" (never a silent pass on σ 0); every other check passes
+    failed = [c for c in review["checks"] if not c["pass"]]
+    assert failed and all(
+        c.get("held") is True
+        and c["key"].startswith("gyroscope.std.scale.")
+        and c["value"] is None
+        and "not measured" in c["message"]
+        for c in failed
+    ), failed
     models = review["models"]
     assert models["requested"]["gyroscope"] == "full" and models["gyroscope"] == "bias"
     held = {h["group"]: h for h in models["held"] if h["sensor"] == "gyroscope"}
@@ -37,9 +47,10 @@ def test_cube6_by_a_person_fits_the_gyro_bias_and_reports_what_it_held(make_mana
     res = [c for c in review["checks"] if c.get("key") == "gyroscope.residual_rms"]
     assert res and all(c["pass"] and c.get("applies") is False for c in res)
     gyr = s.result()["gyroscope"]
-    assert gyr["scale"] == [1.0, 1.0, 1.0] and gyr["misalignment"] == [0.0] * 6
     truth = s.driver.device.intrinsics.gyro_bias
     assert np.max(np.abs(np.subtract(gyr["bias"], truth))) < 5e-4  # the still poses tell it
-    m.write(s.id, confirm=True)
+    held_scales = {n for n, mark in gyr["held"]["scale"].items() if mark["value"] == 1.0}
+    assert {c["key"].rsplit(".", 1)[1] for c in failed} == held_scales
+    m.write(s.id, confirm=True, force=True)  # the operator accepts the unmeasured scale
     assert wait_state(s, "done", "failed", timeout=120) == "done", s.snapshot()["error"]
     assert s.snapshot()["verify"]["ok"]

@@ -74,15 +74,20 @@ function sensorRows(record, sensor, title) {
   const s = record && record[sensor];
   if (!s) return [];
   const std = s.std || {};
+  const held = s.held || {}; // group → name → {value, why, by}: fitted it was not (σ null)
   const units = unitText((record.units && record.units[sensor]) || "raw");
   const rows = [{ group: `${title} (bias in ${units})` }];
   const part = (key, names) => {
     (s[key] || []).forEach((v, i) => {
+      const mark = held[key] && held[key][names[i]];
       const sd = std[key] ? std[key][i] : null;
-      const f = bySigma(v, sd, 6); // the value to the digit of its σ
+      const f = bySigma(v, mark ? null : sd, 6); // the value to the digit of its σ
+      const sdCell = mark
+        ? { text: "held", class: "std held", title: `held at ${num(mark.value, 6)}, not measured: ${mark.why}` }
+        : { text: f.std === "—" ? "—" : `± ${f.std}`, class: "std" };
       rows.push({
-        cells: [`${key} ${names[i]}`, f.value, { text: f.std === "—" ? "—" : `± ${f.std}`, class: "std" }],
-        attrs: { "data-param": `${sensor}.${key}.${names[i]}` },
+        cells: [`${key} ${names[i]}`, f.value, sdCell],
+        attrs: { "data-param": `${sensor}.${key}.${names[i]}`, ...(mark ? { "data-held": mark.by || "held" } : {}) },
       });
     });
   };
@@ -101,8 +106,12 @@ function checkRows(review) {
   const checks = [...((review && review.checks) || [])].sort((a, b) => Number(a.pass) - Number(b.pass));
   return checks.map((c) => {
     const d = describeCheck(c);
+    // a parameter the fit held has no measured value to show: say so, with the reason
+    const valueCell = c.held && (c.value === null || c.value === undefined)
+      ? { text: "held", class: "held", title: c.message || "" }
+      : `${num(d.value, 3)}${d.unit ? ` ${d.unit}` : ""}`;
     return {
-      cells: [{ text: d.label, title: c.name }, `${num(d.value, 3)}${d.unit ? ` ${d.unit}` : ""}`, `${d.limitText}${d.unit && d.limit !== null ? ` ${d.unit}` : ""}`, { text: c.pass ? "PASS" : "FAIL", class: c.pass ? "pass" : "fail" }],
+      cells: [{ text: d.label, title: c.name }, valueCell, `${d.limitText}${d.unit && d.limit !== null ? ` ${d.unit}` : ""}`, { text: c.pass ? "PASS" : "FAIL", class: c.pass ? "pass" : "fail" }],
       attrs: { "data-check": c.name },
     };
   });
