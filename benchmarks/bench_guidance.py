@@ -289,7 +289,11 @@ def offline_session(
     fit_n = np.array([p["samples"] for p in rec["poses"]], float)
     q = rec["quality"]
     return {
-        "fit": {k: float(np.max(v)) for k, v in rec["accelerometer"]["std"].items()},
+        # a held parameter's σ is null (not measured): the worst of the fitted ones
+        "fit": {
+            k: max((float(x) for x in v if x is not None), default=None)
+            for k, v in rec["accelerometer"]["std"].items()
+        },
         "pred_session_count": guide.predicted_std(np.array(dirs), np.array(counted)),
         "pred_hold_only": guide.predicted_std(
             np.array(dirs), np.array([warm * rate] + [hold * rate] * (len(dirs) - 1))

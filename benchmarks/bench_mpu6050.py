@@ -62,7 +62,11 @@ def main() -> None:
             figs[sensor] = {}
             for group, ref in theirs.items():
                 ours = np.array(block[group])
-                std = np.array(block["std"]["bias" if group == "offset" else group])
+                # a held parameter's σ is null: 0 here, printed "(held)" below
+                std = np.array(
+                    [0.0 if x is None else x for x in block["std"]["bias" if group == "offset" else group]],
+                    float,
+                )
                 z = np.where(std > 0, (ours - ref) / np.where(std > 0, std, 1), np.nan)
                 figs[sensor][group] = {
                     "ours": ours.tolist(),

@@ -15,6 +15,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 
 import httpx
 import pytest
@@ -119,6 +120,13 @@ def station(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Station]:
     s = start_station(tmp_path_factory.mktemp("station"), token=TOKEN)
     yield s
     stop_station(s)
+
+
+@pytest.fixture(scope="session")
+def station_tools() -> SimpleNamespace:
+    """``start(tmp, token=)`` / ``stop(station)`` / ``token`` for a test that restarts a
+    station itself (same data folder: a restart), without importing this conftest."""
+    return SimpleNamespace(start=start_station, stop=stop_station, token=TOKEN)
 
 
 @pytest.fixture

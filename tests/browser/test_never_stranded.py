@@ -12,6 +12,10 @@ from __future__ import annotations
 
 import json
 import re
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
 
 import pytest
 from test_operator_page import banner, finish_now, start_from_page, visible
@@ -242,36 +246,149 @@ def _stub(page: object, snapshots: dict[str, dict], calls: list[str]) -> None:
     page.route(f"**/api/sessions/{SID}**", handle)  # type: ignore[attr-defined]
 
 
-def test_interrupted_session_offers_fit_and_discard(page: object, station: object) -> None:
-    snaps = {"now": _snapshot()}
-    calls: list[str] = []
-    _stub(page, snaps, calls)
-    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
+# ------------------------------------------- interrupted sessions, for real
+# A station killed (SIGKILL) mid-session and started again on the same data folder while
+# the device is gone: the simulated flight controller (drivers/simulated/mavlink_vehicle.py)
+# runs in this test process over TCP and is stopped with the station, so the restarted
+# station cannot resume the session and ends it failed/interrupted (DESIGN section 6).
+
+
+@dataclass
+class Interrupted:
+    station: Any  # conftest.Station
+    long_sid: str  # collected enough poses to fit
+    long_poses: int
+    short_sid: str  # stopped before the fit's minimum
+
+
+def _wait_poses(st: Any, sid: str, n: int, timeout: float = 90.0) -> int:
+    deadline = time.monotonic() + timeout
+    done = 0
+    while time.monotonic() < deadline:
+        snap = st.api("GET", f"/api/sessions/{sid}").json()
+        assert snap["state"] in ("connecting", "warmup", "collecting"), snap.get("error")
+        done = len(snap.get("poses") or [])
+        if done >= n:
+            return done
+        time.sleep(0.2)
+    raise AssertionError(f"session {sid}: {done} poses after {timeout} s, wanted {n}")
+
+
+def _wait_interrupted(st: Any, sid: str, timeout: float = 90.0) -> dict:
+    deadline = time.monotonic() + timeout
+    snap: dict = {}
+    while time.monotonic() < deadline:
+        r = st.api("GET", f"/api/sessions/{sid}")
+        snap = r.json() if r.status_code == 200 else {}
+        if snap.get("state") == "failed":
+            return snap
+        time.sleep(0.3)
+    raise AssertionError(f"session {sid} not failed after the restart: {snap}")
+
+
+@pytest.fixture(scope="module")
+def interrupted(
+    tmp_path_factory: pytest.TempPathFactory, station_tools: Any
+) -> Iterator[Interrupted]:
+    from drivers.simulated.device import OperatorConfig
+    from drivers.simulated.mavlink_vehicle import MavlinkVehicle
+
+    tmp = tmp_path_factory.mktemp("interrupted")
+    first = station_tools.start(tmp, token=station_tools.token)
+    # still for 300 device-s (12 wall s) while the station connects and warms up, then posing
+    posing = MavlinkVehicle(
+        flavour="ardupilot", rate_hz=100.0, speed=25.0, seed=7, imus=1,
+        operator=OperatorConfig(warmup_s=300.0, hold_s=(4.0, 4.5), move_s=(1.5, 2.0)),
+    ).start()  # fmt: skip
+    # an operator who never leaves the first pose: the session stays below the minimum
+    still = MavlinkVehicle(
+        flavour="ardupilot", rate_hz=100.0, speed=25.0, seed=8, imus=1,
+        operator=OperatorConfig(warmup_s=1e6),
+    ).start()  # fmt: skip
+    try:
+        sids = []
+        for v, serial in ((posing, "DUT-INT-1"), (still, "DUT-INT-2")):
+            r = first.api(
+                "POST",
+                "/api/sessions",
+                json={
+                    "device": v.device_string(profile="ardupilot"),
+                    "warmup_s": 20,
+                    "serial": serial,
+                },
+            )
+            assert r.status_code == 201, r.text
+            sids.append(r.json()["id"])
+        long_poses = _wait_poses(first, sids[0], 13)
+        _wait_poses(first, sids[1], 1)
+        time.sleep(1.5)  # the recording reaches the disk every 0.5 s wall
+        first.proc.kill()  # a hard kill: no shutdown code runs
+        first.proc.wait(timeout=10)
+    finally:
+        posing.stop()  # the devices are gone when the station comes back
+        still.stop()
+    second = station_tools.start(tmp, token=station_tools.token)
+    try:
+        for sid in sids:
+            snap = _wait_interrupted(second, sid)
+            assert snap["error"]["code"] == "interrupted", snap["error"]
+        yield Interrupted(second, sids[0], long_poses, sids[1])
+    finally:
+        station_tools.stop(second)
+
+
+def test_interrupted_session_offers_fit_and_discard(page: object, interrupted: Interrupted) -> None:
+    st, sid = interrupted.station, interrupted.long_sid
+    page.goto(f"{st.url}/#session={sid}")  # type: ignore[attr-defined]
     assert banner(page, "station restarted") == "The station restarted during this session"
-    assert "14 poses were collected" in page.inner_text("#banner-message")  # type: ignore[attr-defined]
+    # the restarted station knows no pose count of a session it could not resume (its
+    # poses are rebuilt only with the device): the page must not invent one
+    msg = page.inner_text("#banner-message")  # type: ignore[attr-defined]
+    assert msg.startswith("The device was not reachable when the station came back"), msg
+    assert not re.search(r"\b0 poses?\b", msg), msg
     assert page.is_visible("#banner-fit") and page.is_visible("#banner-discard")  # type: ignore[attr-defined]
     page.shots("interrupted-offer")  # type: ignore[attr-defined]
-    page.click("#banner-fit")  # type: ignore[attr-defined]
+    with page.expect_response(lambda r: r.url.endswith(f"/api/sessions/{sid}/fit")) as fit:  # type: ignore[attr-defined]
+        page.click("#banner-fit")  # type: ignore[attr-defined]
+    assert fit.value.request.method == "POST" and fit.value.status == 200, fit.value.status
+    record = fit.value.json()
+    assert record["outcome"] == "not_written"
     visible(page, "review")
     assert "not written" in page.inner_text("#verdict")  # type: ignore[attr-defined]
-    assert f"POST /api/sessions/{SID}/fit" in calls
-    # the record is shown, each value to the digit of its σ
-    row = page.inner_text('#params-table tr[data-param="accelerometer.scale.s_x"]')  # type: ignore[attr-defined]
-    assert "1.00123" in row and "± 0.00031" in row and "1.001234567" not in row, row
+    # the record is shown, each value to the digit of its σ (σ to 2 significant digits)
+    value, sd = record["accelerometer"]["scale"][0], record["accelerometer"]["std"]["scale"][0]
+    cells = page.query_selector_all('#params-table tr[data-param="accelerometer.scale.s_x"] td')  # type: ignore[attr-defined]
+    shown, shown_sd = cells[1].inner_text(), cells[2].inner_text()
+    assert abs(float(shown) - value) <= sd / 20 + 1e-12, (shown, value, sd)
+    assert shown_sd.startswith("± ") and abs(float(shown_sd[2:]) - sd) <= sd * 0.06, (shown_sd, sd)
+    assert shown != repr(value) and len(shown) < len(repr(value)), (shown, value)
     assert banner(page, "Fitted from what was collected")
     page.shots("interrupted-fitted")  # type: ignore[attr-defined]
+    # nothing was written: the session is still ended, still offered for discard
+    assert st.api("GET", f"/api/sessions/{sid}").json()["state"] == "failed"
 
 
-def test_interrupted_session_can_be_discarded(page: object, station: object) -> None:
-    snaps = {"now": _snapshot()}
-    calls: list[str] = []
-    _stub(page, snaps, calls)
+def test_interrupted_session_can_be_discarded(page: object, interrupted: Interrupted) -> None:
+    st, sid = interrupted.station, interrupted.long_sid
+    page.goto(f"{st.url}/#session={sid}")  # type: ignore[attr-defined]
+    banner(page, "station restarted")
+    with page.expect_response(lambda r: r.url.endswith(f"/api/sessions/{sid}/discard")) as disc:  # type: ignore[attr-defined]
+        page.click("#banner-discard")  # type: ignore[attr-defined]
+    assert disc.value.request.method == "POST" and disc.value.status == 200
+    banner(page, "cancelled")
+    assert "Discarded" in page.inner_text("#banner-message")  # type: ignore[attr-defined]
+    snap = st.api("GET", f"/api/sessions/{sid}").json()
+    assert snap["state"] == "cancelled" and snap["error"]["code"] == "discarded", snap["error"]
+
+
+def test_interrupted_banner_counts_the_poses_it_is_told(page: object, station: object) -> None:
+    # stub: a real interrupted session whose device is gone has no poses in its snapshot
+    # (the restarted station rebuilds them only after reconnecting to the device), so
+    # only a stub can show that the banner counts them when the snapshot has them
+    _stub(page, {"now": _snapshot()}, [])
     page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
     banner(page, "station restarted")
-    page.click("#banner-discard")  # type: ignore[attr-defined]
-    banner(page, "cancelled")
-    assert f"POST /api/sessions/{SID}/discard" in calls
-    assert "Discarded" in page.inner_text("#banner-message")  # type: ignore[attr-defined]
+    assert "14 poses were collected" in page.inner_text("#banner-message")  # type: ignore[attr-defined]
 
 
 def test_resumed_session_says_so(page: object, station: object) -> None:
@@ -551,20 +668,23 @@ def test_write_progress_over_all_imus_and_unverified_done(page: object, station:
     assert "Reboot: came back in 4.2 s" in box, box
 
 
-def test_interrupted_session_too_short_to_fit_says_why(page: object, station: object) -> None:
-    snaps = {
-        "now": _snapshot(),
-        "fit_error": {
-            "code": "too_few_poses",
-            "message": "3 poses were collected; the fit needs 12",
-        },
-    }
-    _stub(page, snaps, [])
-    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
+def test_interrupted_session_too_short_to_fit_says_why(
+    page: object, interrupted: Interrupted
+) -> None:
+    st, sid = interrupted.station, interrupted.short_sid
+    page.goto(f"{st.url}/#session={sid}")  # type: ignore[attr-defined]
     banner(page, "station restarted")
-    page.click("#banner-fit")  # type: ignore[attr-defined]
+    with page.expect_response(lambda r: r.url.endswith(f"/api/sessions/{sid}/fit")) as fit:  # type: ignore[attr-defined]
+        page.click("#banner-fit")  # type: ignore[attr-defined]
+    assert fit.value.status >= 400, fit.value.status
+    error = fit.value.json()["error"]
+    assert error["code"] == "too_few_poses", error
+    # the reason is on screen, in the station's words (how many poses the fit needs)
+    assert re.search(r"needs at least \d+", error["message"]), error
     page.wait_for_function(  # type: ignore[attr-defined]
-        "document.querySelector('#banner-hint').textContent.includes('the fit needs 12')"
+        "(m) => document.querySelector('#banner-hint').textContent.includes(m)",
+        arg=error["message"],
     )
-    # the offer stays: discarding is still possible
+    # the offer stays: discarding is still possible, nothing was lost
     assert page.is_visible("#banner-discard")  # type: ignore[attr-defined]
+    assert st.api("GET", f"/api/sessions/{sid}").json()["state"] == "failed"

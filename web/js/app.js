@@ -415,7 +415,8 @@ function renderBanner() {
     warn = true;
   } else if (snap.state === "cancelled") {
     title = "Calibration cancelled.";
-    msg = snap.error && snap.error.code === "interrupted" ? "Discarded: nothing was written to the device; the station keeps the recording." : "Nothing was written to the device.";
+    // the station marks a discarded session error.code "discarded" (SessionManager.discard)
+    msg = snap.error && ["discarded", "interrupted"].includes(snap.error.code) ? "Discarded: nothing was written to the device; the station keeps the recording." : "Nothing was written to the device.";
     warn = true;
     actions.push(h("button", { type: "button", class: "primary", id: "banner-restart" }, "Start again"));
   } else if (interrupted && !state.offlineFit) {
