@@ -64,7 +64,10 @@ def main() -> None:
                 ours = np.array(block[group])
                 # a held parameter's σ is null: 0 here, printed "(held)" below
                 std = np.array(
-                    [0.0 if x is None else x for x in block["std"]["bias" if group == "offset" else group]],
+                    [
+                        0.0 if x is None else x
+                        for x in block["std"]["bias" if group == "offset" else group]
+                    ],
                     float,
                 )
                 z = np.where(std > 0, (ours - ref) / np.where(std > 0, std, 1), np.nan)
