@@ -418,148 +418,131 @@ def test_resumed_session_says_so(page: object, station: object) -> None:
 
 
 def test_tiles_and_wrong_orientation(page: object, station: object) -> None:
-    tiles = [
-        {
-            "id": "z_up",
-            "name": "top up",
-            "gravity": [0, 0, 1],
-            "tolerance_deg": 10,
-            "kind": "face",
-            "state": "done",
-        },
-        {
-            "id": "z_down",
-            "name": "top down",
-            "gravity": [0, 0, -1],
-            "tolerance_deg": 10,
-            "kind": "face",
-            "state": "current",
-        },
-        {
-            "id": "x_up",
-            "name": "front up",
-            "gravity": [1, 0, 0],
-            "tolerance_deg": 10,
-            "kind": "face",
-            "state": "todo",
-        },
-    ]
-    notice = {
-        "reason": "wrong_orientation",
-        "text": "The device is still but 80° away from the asked pose: turn it",
-    }
-    snaps = {
-        "now": _snapshot(
-            state="collecting",
-            error=None,
-            tiles=tiles,
-            prompt={"text": "Put it top down", "target": [0, 0, -1], "notice": notice},
-            live={"gravity": [1, 0, 0], "still": True, "accel_norm": 9.81},
-            progress={"poses_done": 1, "poses_needed": 3, "hold": 0},
-        )
-    }
-    _stub(page, snaps, [])
-    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
-    visible(page, "collect")
+    # a real face-plan session (cube6: six named tiles, ±30°): the simulated operator
+    # stays 600 device-s at the warm-up pose (+Z up), so that tile is done, the next one
+    # is current, and the still device in the wrong place raises the wrong-orientation
+    # notice after STUCK_S (30 device-s: well under a second at speed 100)
+    r = station.api(
+        "POST",
+        "/api/sessions",
+        json={"device": "sim:?speed=100&seed=8&hold=600", "plan": "cube6", "warmup_s": 5,
+              "serial": "DUT-TILES-1"},
+    )  # fmt: skip
+    assert r.status_code == 201, r.text
+    sid = r.json()["id"]
+    page.goto(f"{station.url}/#session={sid}")  # type: ignore[attr-defined]
+    visible(page, "collect", timeout=60_000)
     page.wait_for_selector("#tiles:not([hidden])")  # type: ignore[attr-defined]
+    page.wait_for_selector("#pose-notice:not([hidden])", timeout=40_000)  # type: ignore[attr-defined]
+    page.wait_for_selector("#tiles li.tile.current.wrong")  # type: ignore[attr-defined]
+    snap = station.api("GET", f"/api/sessions/{sid}").json()
+    assert (
+        snap["state"] == "collecting" and snap["prompt"]["notice"]["reason"] == "wrong_orientation"
+    )
+    tiles = snap["tiles"]
     states = page.eval_on_selector_all(  # type: ignore[attr-defined]
         "#tiles li[data-tile]", "els => els.map(e => [e.dataset.tile, e.className])"
     )
-    assert states == [
-        ["z_up", "tile done"],
-        ["z_down", "tile current wrong"],
-        ["x_up", "tile todo"],
+    # the page's tiles are the station's, in its order, each in its state; the current
+    # one marked wrong
+    assert [s[0] for s in states] == [t["id"] for t in tiles], (states, tiles)
+    want = [f"tile {t['state']}{' wrong' if t['state'] == 'current' else ''}" for t in tiles]
+    assert [s[1] for s in states] == want, (states, tiles)
+    assert [t["state"] for t in tiles].count("current") == 1 and "done" in [
+        t["state"] for t in tiles
     ]
-    assert "±10°" in page.inner_text("#tiles")  # type: ignore[attr-defined]
+    tol = next(t for t in tiles if t["state"] == "current")["tolerance_deg"]
+    assert f"±{tol:g}°" in page.inner_text("#tiles")  # type: ignore[attr-defined]
     assert "turn until the tile lights" in page.inner_text("#tiles")  # type: ignore[attr-defined]
     assert "Wrong orientation" in page.inner_text("#pose-notice")  # type: ignore[attr-defined]
     page.shots("tiles")  # type: ignore[attr-defined]
+    station.api("POST", f"/api/sessions/{sid}/cancel")
 
 
-def test_several_imus_side_by_side(page: object, station: object) -> None:
-    imu = lambda i, b: {  # noqa: E731
-        "instance": i,
-        "label": f"IMU {i}",
-        "sensor": {"accel_id": 1000 + i, "gyro_id": 2000 + i, "kind": "sim", "source": "RAW_IMU"},
-        "poses": 24,
-        "still": True,
-        "accelerometer": {
-            "scale": [1.001, 0.999, 1.0],
-            "bias": [b, 0.01, -0.02],
-            "misalignment": [0, 0, 0],
-        },
-        "gyroscope": {"scale": [1, 1, 1], "bias": [0.001, 0, 0], "misalignment": [0] * 6},
-        "review": {"pass": True},
-        "verify": None,
-        "calibration_id": f"cal-{i}",
-    }
-    review = {
-        "pass": False,
-        "checks": [
-            {
-                "name": "IMU 0: accel_offset_max",
-                "value": 0.05,
-                "limit": 1.0,
-                "pass": True,
-                "imu": 0,
-            },
-            {
-                "name": "IMU 1: accel_offset_max",
-                "value": 0.07,
-                "limit": 1.0,
-                "pass": True,
-                "imu": 1,
-            },
-        ],
-        "imus": [
-            {"instance": 0, "label": "IMU 0", "pass": True},
-            {"instance": 1, "label": "IMU 1", "pass": True},
-        ],
-        "agreement": [
-            {
-                "name": "imu_agreement:IMU 0-IMU 1",
-                "label": "IMU 1 agrees with IMU 0 (after calibration)",
-                "value": 0.9,
-                "limit": 0.75,
-                "unit": "m/s^2",
-                "pass": False,
-            },
-        ],
-        "params": [{"name": "INS_ACCOFFS_X", "old": 0, "new": 0.05, "imu": 0}],
-        "reboot_required": True,
-        "full_model": {},
-        "stored_model": {},
-    }
-    snaps = {
-        "now": _snapshot(
-            state="review", error=None, imus=[imu(0, 0.05), imu(1, 0.07)], review=review
-        )
-    }
-    _stub(page, snaps, [])
-    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
+# ------------------------------------------------ several IMUs, for real
+# A simulated two-IMU ArduPilot board over TCP (fresh: its sensor IDs need the reboot),
+# one session for both IMUs: review side by side, then a write without the reboot.
+
+
+@dataclass
+class Board:
+    vehicle: Any
+    sid: str
+
+
+@pytest.fixture(scope="module")
+def board(station: Any) -> Iterator[Board]:
+    from drivers.simulated.device import OperatorConfig
+    from drivers.simulated.mavlink_vehicle import MavlinkVehicle
+
+    # still for 300 device-s (12 wall s at speed 25) while the station connects and warms up
+    v = MavlinkVehicle(
+        flavour="ardupilot", rate_hz=100.0, speed=25.0, seed=11, imus=2, fresh=True,
+        reboot_s=1.0,
+        operator=OperatorConfig(warmup_s=300.0, hold_s=(4.0, 4.5), move_s=(1.5, 2.0), poses=40),
+    ).start()  # fmt: skip
+    try:
+        r = station.api(
+            "POST",
+            "/api/sessions",
+            json={"device": v.device_string(profile="ardupilot"), "poses": 14, "warmup_s": 20,
+                  "serial": "DUT-IMUS-1"},
+        )  # fmt: skip
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+        deadline = time.monotonic() + 120
+        snap: dict = {}
+        while time.monotonic() < deadline:
+            snap = station.api("GET", f"/api/sessions/{sid}").json()
+            if snap["state"] == "review":
+                break
+            assert snap["state"] not in ("failed", "cancelled"), snap["error"]
+            time.sleep(0.3)
+        assert snap["state"] == "review", snap["state"]
+        yield Board(v, sid)
+    finally:
+        station.api("POST", f"/api/sessions/{sid}/cancel")
+        v.stop()
+
+
+def test_several_imus_side_by_side(page: object, station: object, board: Board) -> None:
+    snap = station.api("GET", f"/api/sessions/{board.sid}").json()
+    review = snap["review"]
+    page.goto(f"{station.url}/#session={board.sid}")  # type: ignore[attr-defined]
     visible(page, "review")
     page.wait_for_selector("#imus-card:not([hidden])")  # type: ignore[attr-defined]
     rows = page.eval_on_selector_all(  # type: ignore[attr-defined]
         "#imus-table tr[data-imu]", "els => els.map(e => e.innerText)"
     )
-    assert len(rows) == 2 and rows[0].startswith("IMU 0") and rows[1].startswith("IMU 1"), rows
-    assert "0.07" in rows[1] and "1000" in rows[0], rows
+    labels = [imu["label"] for imu in snap["imus"]]  # the board's own numbering
+    assert len(rows) == 2 and [r.split("\t")[0] for r in rows] == labels, (rows, labels)
+    for row, imu in zip(rows, snap["imus"], strict=True):
+        # each IMU's own sensor id and its own accel bias (3 significant digits)
+        assert str(imu["sensor"]["accel_id"]) in row, (row, imu["sensor"])
+        b_x = float(row.split("\t")[4].split(" · ")[0])
+        assert b_x == pytest.approx(imu["accelerometer"]["bias"][0], rel=6e-3, abs=1e-6), row
+    (agreement,) = review["agreement"]
     agree = page.inner_text("#agreement-table")  # type: ignore[attr-defined]
-    assert (
-        "IMU 1 agrees with IMU 0" in agree
-        and "0.9 m/s²" in agree
-        and "≤ 0.75 m/s²" in agree
-        and "FAIL" in agree
-    ), agree
+    limit = agreement["limit"]
+    assert agreement["label"] == f"{labels[1]} agrees with {labels[0]} (after calibration)"
+    assert agreement["label"] in agree and f"≤ {limit:g} m/s²" in agree, agree
+    assert ("PASS" if agreement["value"] <= limit else "FAIL") in agree, agree
+    assert re.search(r"\d m/s²", agree), agree
     checks = page.inner_text("#checks-table")  # type: ignore[attr-defined]
-    assert "2 of 3 checks pass" in checks, checks
-    assert "IMU 1: Accelerometer offset, largest axis" in checks and "≤ 1 m/s²" in checks, checks
+    every = review["checks"] + [c for c in review["agreement"] if c not in review["checks"]]
+    passed = sum(bool(c["pass"]) for c in every)
+    assert f"{passed} of {len(every)} checks pass" in checks, checks
+    offset_max = review["profile"]["limits"]["accel_offset_max"]
+    assert f"{labels[1]}: Accelerometer offset, largest axis" in checks, checks
+    assert f"≤ {offset_max:g} m/s²" in checks, checks
     # the confirm dialog offers to write without the reboot (then unverified)
+    assert review["reboot_required"] is True
     page.click("#write-button")  # type: ignore[attr-defined]
     page.wait_for_selector("#confirm-dialog[open]")  # type: ignore[attr-defined]
     assert page.is_visible("#confirm-noreboot-field")  # type: ignore[attr-defined]
     page.shots("imus")  # type: ignore[attr-defined]
     page.click("#confirm-no")  # type: ignore[attr-defined]
+    assert station.api("GET", f"/api/sessions/{board.sid}").json()["state"] == "review"
 
 
 # ------------------------------------------------------------ above the fold
@@ -620,7 +603,54 @@ def test_warmup_that_keeps_restarting_says_why(page: object, station: object) ->
     assert text.startswith("The warm-up keeps restarting") and "restarted 5 times" in text, text
 
 
-def test_write_progress_over_all_imus_and_unverified_done(page: object, station: object) -> None:
+def test_write_progress_over_all_imus_and_unverified_done(
+    page: object, station: object, board: Board
+) -> None:
+    # the same two-IMU session, written without the reboot its IDs need. Through the API
+    # with force: the board's ~1 % misalignment, which ArduPilot does not store, leaves
+    # the written values' residual above the profile's limit, and the page offers no
+    # forced write (it writes only a passing review); the page shows the write as it goes
+    snap = station.api("GET", f"/api/sessions/{board.sid}").json()
+    assert snap["state"] == "review", snap["state"]
+    page.goto(f"{station.url}/#session={board.sid}")  # type: ignore[attr-defined]
+    visible(page, "review")
+    r = station.api(
+        "POST",
+        f"/api/sessions/{board.sid}/write",
+        json={"confirm": True, "force": not snap["review"]["pass"], "reboot": False},
+    )
+    assert r.status_code == 202, r.text
+    page.wait_for_function(  # type: ignore[attr-defined]
+        "document.querySelector('#write-verdict').textContent === 'Written, not verified'",
+        timeout=90_000,
+    )
+    visible(page, "write")
+    snap = station.api("GET", f"/api/sessions/{board.sid}").json()
+    assert snap["state"] == "done", snap["state"]
+    write, verify = snap["write"], snap["verify"]
+    labels = [imu["label"] for imu in snap["imus"]]
+    # one count over every parameter of both IMUs
+    names = {w["name"] for w in write["writes"]}
+    assert any(n.startswith("INS_ACC2") for n in names) and any(
+        n.startswith("INS_ACCOFFS") for n in names
+    ), names
+    ok = sum(bool(w["ok"]) for w in write["writes"])
+    total = max(int(write.get("total") or 0), len(write["writes"]))
+    assert page.inner_text("#writes-count") == f"{ok} of {total} written and read back OK"  # type: ignore[attr-defined]
+    assert ok == total
+    assert verify["unverified"] and not verify.get("reboot")
+    box = page.inner_text("#verify-box")  # type: ignore[attr-defined]
+    assert "not verified" in box and verify["unverified"] in box, box
+    assert all(label in box for label in labels), box  # each IMU's check after writing
+    for c in verify.get("device_checks") or []:
+        assert c["name"] in box, (c, box)
+    page.shots("written-unverified")  # type: ignore[attr-defined]
+
+
+def test_write_with_the_reboot_line_beside_unverified(page: object, station: object) -> None:
+    # stub: a reboot line ("Reboot: came back in 4.2 s") beside an unverified verdict and
+    # the device's own checks is a snapshot a real session gives only with a second
+    # two-IMU session rebooting the board (the test above covers the real write)
     writes = [
         {"name": f"INS_ACC{s}OFFS_X", "old": 0, "new": 0.05, "read_back": 0.05, "ok": True}
         for s in ("", "2")
