@@ -391,30 +391,58 @@ def test_interrupted_banner_counts_the_poses_it_is_told(page: object, station: o
     assert "14 poses were collected" in page.inner_text("#banner-message")  # type: ignore[attr-defined]
 
 
-def test_resumed_session_says_so(page: object, station: object) -> None:
-    snaps = {
-        "now": _snapshot(
-            state="collecting",
-            error=None,
-            warmup={"resumed": True},
-            prompt={"text": "Pose 15 of 24: +X axis up", "target": [1, 0, 0]},
-            progress={
-                "poses_done": 14,
-                "poses_needed": 24,
-                "remaining_s": 61.0,
-                "per_pose_s": 6.1,
-                "hold": 0,
-            },
+def test_resumed_session_says_so(
+    page: object, tmp_path_factory: pytest.TempPathFactory, station_tools: Any
+) -> None:
+    # a real restart: the station is SIGKILLed mid-session and started again on the same
+    # data folder; the in-process simulated device is reachable again, so the session
+    # resumes with the poses its recording holds (DESIGN section 6)
+    tmp = tmp_path_factory.mktemp("resume")
+    first = station_tools.start(tmp, token=station_tools.token)
+    try:
+        r = first.api(
+            "POST",
+            "/api/sessions",
+            json={"device": "sim:?speed=5&seed=6&warmup=6", "warmup_s": 5, "serial": "DUT-RES-1"},
         )
-    }
-    _stub(page, snaps, [])
-    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
-    visible(page, "collect")
-    page.wait_for_selector("#resume-note:not([hidden])")  # type: ignore[attr-defined]
-    assert page.inner_text("#resume-note") == "Resumed after a station restart: 14 poses kept"  # type: ignore[attr-defined]
-    assert page.inner_text("#eta").startswith("about 60 s left")  # type: ignore[attr-defined]
-    # one pose count: the prompt's "Pose 15 of 24" follows 14 done of 24
-    assert page.inner_text("#poses-done") == "14" and page.inner_text("#poses-needed") == "24"  # type: ignore[attr-defined]
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+        before = _wait_poses(first, sid, 4)
+        time.sleep(1.5)  # the recording reaches the disk every 0.5 s wall
+    finally:
+        first.proc.kill()
+        first.proc.wait(timeout=10)
+    second = station_tools.start(tmp, token=station_tools.token)
+    try:
+        page.goto(f"{second.url}/#session={sid}")  # type: ignore[attr-defined]
+        visible(page, "collect", timeout=60_000)
+        page.wait_for_selector("#resume-note:not([hidden])")  # type: ignore[attr-defined]
+        note = page.inner_text("#resume-note")  # type: ignore[attr-defined]
+        m = re.fullmatch(r"Resumed after a station restart: (\d+) poses? kept", note)
+        assert m, note
+        snap = second.api("GET", f"/api/sessions/{sid}").json()
+        assert snap["warmup"]["resumed"] is True
+        # every pose held before the kill is kept, and the note says how many (the
+        # station's count after the replay; more may have come since)
+        kept = snap["progress"]["resumed_poses"]
+        assert int(m.group(1)) == kept >= before, (note, kept, before)
+        # the time left from the pace, and one pose count: "Pose k+1 of n" follows k done of n
+        page.wait_for_function(  # type: ignore[attr-defined]
+            "/^about \\d+ (s|min) left/.test(document.querySelector('#eta').textContent)"
+        )
+        shown = page.evaluate(  # type: ignore[attr-defined]
+            """() => ({done: document.querySelector('#poses-done').textContent,
+                      needed: document.querySelector('#poses-needed').textContent,
+                      prompt: document.querySelector('#prompt-text').textContent})"""
+        )
+        assert int(shown["needed"]) == snap["progress"]["poses_needed"], (shown, snap["progress"])
+        k = re.match(r"Pose (\d+) of (\d+)", shown["prompt"])
+        if k:  # between poses the prompt may say something else (a pose accepted)
+            assert (int(k.group(1)), k.group(2)) == (int(shown["done"]) + 1, shown["needed"]), shown
+        page.shots("resumed")  # type: ignore[attr-defined]
+        second.api("POST", f"/api/sessions/{sid}/cancel")
+    finally:
+        station_tools.stop(second)
 
 
 def test_tiles_and_wrong_orientation(page: object, station: object) -> None:

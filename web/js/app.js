@@ -198,9 +198,11 @@ function setSnapshot(snap) {
   }
   if (state.rejection && (snap.poses || []).length > had) state.rejection = null; // a pose came since
   state.snap = snap;
-  if (snap.warmup && snap.warmup.resumed && state.resumedKept === null) {
-    // the poses the session came back with (later snapshots have more)
-    state.resumedKept = (snap.poses || []).length;
+  if (snap.warmup && snap.warmup.resumed && state.resumedKept === null && !["connecting", "warmup"].includes(snap.state)) {
+    // the poses the session came back with (later snapshots have more); counted once the
+    // replay of the recording is over (it accepts the kept poses again one by one in "warmup")
+    const told = snap.progress && snap.progress.resumed_poses; // the station's own count
+    state.resumedKept = Number.isInteger(told) ? told : (snap.poses || []).length;
     message(`Resumed after a station restart: ${state.resumedKept} pose${state.resumedKept === 1 ? "" : "s"} kept.`, "ok");
   }
   if (state.request && state.request.network) state.request = null; // back in touch
