@@ -609,26 +609,32 @@ def test_prompt_ring_and_progress_above_the_fold(page: object, station: object) 
 
 
 def test_warmup_that_keeps_restarting_says_why(page: object, station: object) -> None:
-    notice = {
-        "reason": "warmup_restarts",
-        "text": "The warm-up restarted 5 times: the device is moved or the bench shakes",
-        "restarts": 5,
-    }
-    snaps = {
-        "now": _snapshot(
-            state="warmup",
-            error=None,
-            poses=[],
-            prompt={"text": "Keep the device still", "target": None, "notice": notice},
-            progress={"warmup": 0.2},
-        )
-    }
-    _stub(page, snaps, [])
-    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
+    # a real session whose simulated operator starts posing 3 device-s in: the 30 s
+    # warm-up restarts at every move, and after a few restarts the station says why
+    r = station.api(
+        "POST",
+        "/api/sessions",
+        json={"device": "sim:?speed=50&seed=6&warmup=3", "warmup_s": 30, "serial": "DUT-WU-1"},
+    )
+    assert r.status_code == 201, r.text
+    sid = r.json()["id"]
+    page.goto(f"{station.url}/#session={sid}")  # type: ignore[attr-defined]
     visible(page, "warmup")
-    page.wait_for_selector("#warmup-notice:not([hidden])")  # type: ignore[attr-defined]
+    page.wait_for_selector("#warmup-notice:not([hidden])", timeout=60_000)  # type: ignore[attr-defined]
     text = page.inner_text("#warmup-notice")  # type: ignore[attr-defined]
-    assert text.startswith("The warm-up keeps restarting") and "restarted 5 times" in text, text
+    snap = station.api("GET", f"/api/sessions/{sid}").json()
+    station.api("POST", f"/api/sessions/{sid}/cancel")
+    assert snap["state"] == "warmup", snap["state"]
+    notice = snap["prompt"]["notice"]
+    from station.sessions.phases.warmup import WARMUP_STUCK_RESTARTS
+
+    assert notice["reason"] == "warmup_restarts", notice
+    assert notice["restarts"] >= WARMUP_STUCK_RESTARTS, notice
+    assert text.startswith("The warm-up keeps restarting"), text
+    # the count the page shows is one the station reached (it may have restarted again)
+    n = int(re.search(r"restarted (\d+) times", text).group(1))
+    assert WARMUP_STUCK_RESTARTS <= n <= notice["restarts"], (text, notice)
+    assert "Likely cause" in text, text
 
 
 def test_write_progress_over_all_imus_and_unverified_done(
