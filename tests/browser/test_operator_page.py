@@ -217,49 +217,27 @@ def test_whole_calibration_start_to_done(page: object, station: object) -> None:
 
 
 def test_disconnect_mid_session_is_shown_with_next_step(page: object, station: object) -> None:
-    # a device that does not come back within the reconnect wait ends the session
-    # failed (the station now waits for a lost device, see test_never_stranded.py):
-    # the snapshot of such a session comes from a route stub
-    import json
-
-    sid = "stub-disc-1"
-    snap = {
-        "id": sid,
-        "state": "failed",
-        "updated_at": "2026-12-17T10:05:00Z",
-        "device": {
-            "string": "sim:?speed=25&seed=2&unplug_after=60",
-            "kind": "sim",
-            "unique_id": "SIM-2",
-        },
-        "serial": "DUT-WEB-2",
-        "progress": {"poses_done": 5, "poses_needed": 24},
-        "poses": [{"index": i, "gravity": [0, 0, 1], "t": [i, i + 1]} for i in range(5)],
-        "live": {},
-        "error": {
-            "code": "device_disconnected",
-            "message": "the device did not come back within 60 s",
-            "hint": "the poses collected so far are kept with the session: reconnect the device "
-            "and start a new session, or fit what was collected",
-        },
-    }
-
-    def handle(route: object) -> None:
-        if route.request.url.endswith("/events"):  # type: ignore[attr-defined]
-            route.abort()  # type: ignore[attr-defined]
-        elif route.request.url.endswith("/result"):  # type: ignore[attr-defined]
-            route.fulfill(status=404, content_type="application/json", body="{}")  # type: ignore[attr-defined]
-        else:
-            route.fulfill(status=200, content_type="application/json", body=json.dumps(snap))  # type: ignore[attr-defined]
-
-    page.route(f"**/api/sessions/{sid}**", handle)
+    # a real session whose simulated cable goes 60 device-s in and stays away far longer
+    # than the session's reconnect wait (2 s): it ends failed, device_disconnected
+    device = "sim:?speed=25&seed=2&unplug_after=60&replug_s=600"
+    r = station.api(
+        "POST",
+        "/api/sessions",
+        json={"device": device, "warmup_s": 10, "reconnect_s": 2, "serial": "DUT-WEB-2"},
+    )
+    assert r.status_code == 201, r.text
+    sid = r.json()["id"]
     page.goto(f"{station.url}/#session={sid}")
-    assert banner(page, "Device disconnected") == "Device disconnected"
+    assert banner(page, "Device disconnected", timeout=60_000) == "Device disconnected"
+    snap = station.api("GET", f"/api/sessions/{sid}").json()
+    assert snap["state"] == "failed" and snap["error"]["code"] == "device_disconnected", snap
     assert page.inner_text("#banner-message").strip()
     assert page.inner_text("#banner-hint").strip()
     page.wait_for_selector("#steps li.failed")
-    # nothing lost: the collection so far is still on screen
+    # nothing lost: the collection so far is still on screen, with its poses
     visible(page, "collect")
+    assert len(snap["poses"]) >= 1, snap["progress"]
+    assert poses_done(page) == snap["progress"]["poses_done"], snap["progress"]
     page.shots("disconnected")
     # next step: start again with the same serial and device filled in
     page.click("#banner-restart")
