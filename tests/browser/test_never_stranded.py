@@ -447,13 +447,13 @@ def test_resumed_session_says_so(
 
 def test_tiles_and_wrong_orientation(page: object, station: object) -> None:
     # a real face-plan session (cube6: six named tiles, ±30°): the simulated operator
-    # stays 600 device-s at the warm-up pose (+Z up), so that tile is done, the next one
-    # is current, and the still device in the wrong place raises the wrong-orientation
-    # notice after STUCK_S (30 device-s: well under a second at speed 100)
+    # holds each pose 600 device-s (15 wall s at speed 40), so a tile is done, another is
+    # current, and the still device in the wrong place raises the wrong-orientation
+    # notice after STUCK_S (30 device-s: under a second)
     r = station.api(
         "POST",
         "/api/sessions",
-        json={"device": "sim:?speed=100&seed=8&hold=600", "plan": "cube6", "warmup_s": 5,
+        json={"device": "sim:?speed=40&seed=8&hold=600", "plan": "cube6", "warmup_s": 5,
               "serial": "DUT-TILES-1"},
     )  # fmt: skip
     assert r.status_code == 201, r.text
@@ -463,14 +463,20 @@ def test_tiles_and_wrong_orientation(page: object, station: object) -> None:
     page.wait_for_selector("#tiles:not([hidden])")  # type: ignore[attr-defined]
     page.wait_for_selector("#pose-notice:not([hidden])", timeout=40_000)  # type: ignore[attr-defined]
     page.wait_for_selector("#tiles li.tile.current.wrong")  # type: ignore[attr-defined]
-    snap = station.api("GET", f"/api/sessions/{sid}").json()
-    assert (
-        snap["state"] == "collecting" and snap["prompt"]["notice"]["reason"] == "wrong_orientation"
-    )
-    tiles = snap["tiles"]
-    states = page.eval_on_selector_all(  # type: ignore[attr-defined]
-        "#tiles li[data-tile]", "els => els.map(e => [e.dataset.tile, e.className])"
-    )
+    # the page follows the station a poll behind: compare once both tell the same tiles
+    deadline = time.monotonic() + 20
+    while True:
+        snap = station.api("GET", f"/api/sessions/{sid}").json()
+        tiles = snap["tiles"]
+        states = page.eval_on_selector_all(  # type: ignore[attr-defined]
+            "#tiles li[data-tile]", "els => els.map(e => [e.dataset.tile, e.className])"
+        )
+        if [s[0] + s[1].split()[1] for s in states] == [t["id"] + t["state"] for t in tiles]:
+            break
+        assert time.monotonic() < deadline, (states, tiles)
+        time.sleep(0.2)
+    notice = snap["prompt"]["notice"]
+    assert snap["state"] == "collecting" and notice["reason"] == "wrong_orientation", notice
     # the page's tiles are the station's, in its order, each in its state; the current
     # one marked wrong
     assert [s[0] for s in states] == [t["id"] for t in tiles], (states, tiles)
@@ -503,22 +509,24 @@ def board(station: Any) -> Iterator[Board]:
     from drivers.simulated.device import OperatorConfig
     from drivers.simulated.mavlink_vehicle import MavlinkVehicle
 
-    # still for 300 device-s (12 wall s at speed 25) while the station connects and warms up
+    # still for 200 device-s (13 wall s at speed 15) while the station connects and warms
+    # up; two IMUs' MAVLink streams are this process's work, so a loaded machine answers
+    # parameter reads late: 5 s per read (the driver's param_timeout) instead of 1 s
     v = MavlinkVehicle(
-        flavour="ardupilot", rate_hz=100.0, speed=25.0, seed=11, imus=2, fresh=True,
+        flavour="ardupilot", rate_hz=100.0, speed=15.0, seed=11, imus=2, fresh=True,
         reboot_s=1.0,
-        operator=OperatorConfig(warmup_s=300.0, hold_s=(4.0, 4.5), move_s=(1.5, 2.0), poses=40),
+        operator=OperatorConfig(warmup_s=200.0, hold_s=(4.0, 4.5), move_s=(1.5, 2.0), poses=40),
     ).start()  # fmt: skip
     try:
         r = station.api(
             "POST",
             "/api/sessions",
-            json={"device": v.device_string(profile="ardupilot"), "poses": 14, "warmup_s": 20,
-                  "serial": "DUT-IMUS-1"},
+            json={"device": v.device_string(profile="ardupilot", param_timeout=5), "poses": 14,
+                  "warmup_s": 20, "serial": "DUT-IMUS-1"},
         )  # fmt: skip
         assert r.status_code == 201, r.text
         sid = r.json()["id"]
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 180
         snap: dict = {}
         while time.monotonic() < deadline:
             snap = station.api("GET", f"/api/sessions/{sid}").json()
@@ -526,7 +534,7 @@ def board(station: Any) -> Iterator[Board]:
                 break
             assert snap["state"] not in ("failed", "cancelled"), snap["error"]
             time.sleep(0.3)
-        assert snap["state"] == "review", snap["state"]
+        assert snap["state"] == "review", (snap["state"], snap["progress"], snap["prompt"])
         yield Board(v, sid)
     finally:
         station.api("POST", f"/api/sessions/{sid}/cancel")
