@@ -4,8 +4,10 @@ and is refused below the fit's minimum without losing anything, a session with n
 pose for a while says why, several IMUs show side by side, and the current prompt,
 hold ring and progress stay above the fold from 1024×768 to 1920×1080.
 
-Real ``station serve`` + simulated device where the station can produce the case;
-a route stub (``page.route``) where it needs a station restart.
+Real ``station serve`` + simulated devices (``sim:`` in the station, a simulated
+ArduPilot over TCP in this process) for every case, a restart included (SIGKILL, then
+the same data folder); one route stub (``page.route``) for a snapshot no real session
+gives (the pose count of an interrupted session whose device is gone).
 """
 
 from __future__ import annotations
@@ -142,13 +144,15 @@ def test_no_pose_for_a_while_raises_a_notice_with_the_way_out(
     station.api("POST", f"/api/sessions/{sid}/cancel")
 
 
-# ------------------------------------------------------------- route stubs
+# ------------------------------------------------------------- route stub
+# The one case a real session cannot give (test_interrupted_banner_counts_the_poses_it_is_told)
 
 SID = "stub-0001"
 
 
-def _snapshot(**over: object) -> dict:
-    base = {
+def _snapshot() -> dict:
+    """An interrupted session's snapshot that lists its 14 poses."""
+    return {
         "id": SID,
         "state": "failed",
         "created_at": "2026-12-17T10:00:00Z",
@@ -160,8 +164,6 @@ def _snapshot(**over: object) -> dict:
         "progress": {"poses_done": 14, "poses_needed": 24, "warmup": 1.0},
         "live": {},
         "poses": [{"index": i, "gravity": [0, 0, 1], "t": [i, i + 1]} for i in range(14)],
-        "coverage": {"score": 0.7},
-        "stats": {"samples": 1000},
         "review": None,
         "write": None,
         "verify": None,
@@ -174,74 +176,19 @@ def _snapshot(**over: object) -> dict:
         "reconnect": None,
         "warnings": [],
     }
-    base.update(over)
-    return base
 
 
-RECORD = {
-    "id": "cal-9",
-    "outcome": "not_written",
-    "samples": 12000,
-    "rate_hz": 200.0,
-    "gravity": 9.80665,
-    "units": {"accelerometer": "m/s^2", "gyroscope": "rad/s"},
-    "accelerometer": {
-        "misalignment": [0.001234567, -0.0005, 0.0002],
-        "scale": [1.001234567, 0.998765432, 1.0004],
-        "bias": [0.0512345678, -0.021, 0.0333],
-        "std": {
-            "misalignment": [1e-4, 1e-4, 1e-4],
-            "scale": [3.1e-4, 3e-4, 3e-4],
-            "bias": [0.0021, 0.002, 0.002],
-        },
-        "residual_rms": 0.004,
-    },
-    "gyroscope": {
-        "misalignment": [0.001, 0.0, 0.0, 0.0, 0.0, 0.0],
-        "scale": [1.0, 1.0, 1.0],
-        "bias": [0.0012, -0.0004, 0.0001],
-        "std": {},
-        "residual_rms": 0.0012,
-    },
-    "poses": [],
-    "motions": [],
-    "noise": {},
-}
-
-
-def _stub(page: object, snapshots: dict[str, dict], calls: list[str]) -> None:
-    """Answer the page's API calls for SID from `snapshots` (key: the current one)."""
+def _stub(page: object, snapshot: dict) -> None:
+    """Answer the page's reads of session SID with ``snapshot`` (no event stream, no result)."""
 
     def handle(route: object) -> None:
-        req = route.request  # type: ignore[attr-defined]
-        path = req.url.split("://", 1)[1].split("/", 1)[1].split("?")[0]
-        calls.append(f"{req.method} /{path}")
-        body: object
-        if path.endswith("/events"):
+        url = route.request.url  # type: ignore[attr-defined]
+        if url.endswith("/events"):
             route.abort()  # type: ignore[attr-defined]
-            return
-        if req.method == "POST" and path.endswith("/fit") and snapshots.get("fit_error"):
-            route.fulfill(
-                status=409,
-                content_type="application/json",  # type: ignore[attr-defined]
-                body=json.dumps({"error": snapshots["fit_error"]}),
-            )
-            return
-        if req.method == "POST" and path.endswith("/fit"):
-            body = RECORD
-        elif req.method == "POST" and path.endswith("/discard"):
-            snapshots["now"] = {**snapshots["now"], "state": "cancelled"}
-            body = snapshots["now"]
-        elif path.endswith("/result"):
-            route.fulfill(
-                status=404,
-                content_type="application/json",  # type: ignore[attr-defined]
-                body=json.dumps({"error": {"code": "not_found", "message": "no result"}}),
-            )
-            return
+        elif url.endswith("/result"):
+            route.fulfill(status=404, content_type="application/json", body="{}")  # type: ignore[attr-defined]
         else:
-            body = snapshots["now"]
-        route.fulfill(status=200, content_type="application/json", body=json.dumps(body))  # type: ignore[attr-defined]
+            route.fulfill(status=200, content_type="application/json", body=json.dumps(snapshot))  # type: ignore[attr-defined]
 
     page.route(f"**/api/sessions/{SID}**", handle)  # type: ignore[attr-defined]
 
@@ -385,7 +332,7 @@ def test_interrupted_banner_counts_the_poses_it_is_told(page: object, station: o
     # stub: a real interrupted session whose device is gone has no poses in its snapshot
     # (the restarted station rebuilds them only after reconnecting to the device), so
     # only a stub can show that the banner counts them when the snapshot has them
-    _stub(page, {"now": _snapshot()}, [])
+    _stub(page, _snapshot())
     page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
     banner(page, "station restarted")
     assert "14 poses were collected" in page.inner_text("#banner-message")  # type: ignore[attr-defined]
@@ -689,55 +636,81 @@ def test_write_progress_over_all_imus_and_unverified_done(
     page.shots("written-unverified")  # type: ignore[attr-defined]
 
 
-def test_write_with_the_reboot_line_beside_unverified(page: object, station: object) -> None:
-    # stub: a reboot line ("Reboot: came back in 4.2 s") beside an unverified verdict and
-    # the device's own checks is a snapshot a real session gives only with a second
-    # two-IMU session rebooting the board (the test above covers the real write)
-    writes = [
-        {"name": f"INS_ACC{s}OFFS_X", "old": 0, "new": 0.05, "read_back": 0.05, "ok": True}
-        for s in ("", "2")
-    ]
-    verify = {
-        "ok": False,
-        "unverified": "written without the reboot the ID parameters need: not verified",
-        "imus": [
-            {
-                "instance": 0,
-                "label": "IMU 0",
-                "accel_norm_error": 0.003,
-                "gyro_norm": 0.0004,
-                "ok": True,
-            },
-            {
-                "instance": 1,
-                "label": "IMU 1",
-                "accel_norm_error": 0.004,
-                "gyro_norm": 0.0005,
-                "ok": True,
-            },
-        ],
-        "device_checks": [
-            {"name": "PreArm: accelerometers", "pass": True, "message": "consistent"}
-        ],
-        "reboot": {"ok": True, "message": "heartbeat back", "wall_s": 4.2},
-    }
-    snaps = {
-        "now": _snapshot(
-            state="done",
-            error=None,
-            write={"writes": writes, "total": 24, "rolled_back": False},
-            verify=verify,
+def _wait_state(st: Any, sid: str, state: str, timeout: float) -> dict:
+    deadline = time.monotonic() + timeout
+    snap: dict = {}
+    while time.monotonic() < deadline:
+        snap = st.api("GET", f"/api/sessions/{sid}").json()
+        if snap["state"] == state:
+            return snap
+        assert snap["state"] not in ("failed", "cancelled"), snap["error"]
+        time.sleep(0.3)
+    raise AssertionError(
+        f"session {sid} is {snap.get('state')}, not {state}: {snap.get('progress')}"
+    )
+
+
+@pytest.mark.slow
+def test_write_with_the_reboot_says_it_came_back_and_the_device_checks(
+    page: object, station: Any
+) -> None:
+    # a second two-IMU board, written with the reboot its sensor IDs need: the write view
+    # says how long the reboot took and lists the vehicle's own pre-arm checks per IMU
+    from drivers.simulated.device import OperatorConfig
+    from drivers.simulated.mavlink_vehicle import MavlinkVehicle
+
+    v = MavlinkVehicle(
+        flavour="ardupilot", rate_hz=100.0, speed=15.0, seed=12, imus=2, fresh=True,
+        reboot_s=1.0,
+        operator=OperatorConfig(warmup_s=200.0, hold_s=(4.0, 4.5), move_s=(1.5, 2.0), poses=40),
+    ).start()  # fmt: skip
+    sid = None
+    try:
+        r = station.api(
+            "POST",
+            "/api/sessions",
+            json={"device": v.device_string(profile="ardupilot", param_timeout=5), "poses": 14,
+                  "warmup_s": 20, "serial": "DUT-IMUS-2"},
+        )  # fmt: skip
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+        page.goto(f"{station.url}/#session={sid}")  # type: ignore[attr-defined]
+        visible(page, "review", timeout=180_000)
+        snap = _wait_state(station, sid, "review", 120)
+        # through the API with force when a check fails (see the test above)
+        r = station.api(
+            "POST",
+            f"/api/sessions/{sid}/write",
+            json={"confirm": True, "force": not snap["review"]["pass"], "reboot": True},
         )
-    }
-    _stub(page, snaps, [])
-    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
-    visible(page, "write")
-    page.wait_for_selector("#writes-count")  # type: ignore[attr-defined]
-    assert page.inner_text("#writes-count") == "2 of 24 written and read back OK"  # type: ignore[attr-defined]
-    assert page.inner_text("#write-verdict") == "Written, not verified"  # type: ignore[attr-defined]
-    box = page.inner_text("#verify-box")  # type: ignore[attr-defined]
-    assert "not verified" in box and "PreArm: accelerometers" in box and "IMU 1" in box, box
-    assert "Reboot: came back in 4.2 s" in box, box
+        assert r.status_code == 202, r.text
+        page.wait_for_selector("#verify-reboot", timeout=120_000)  # type: ignore[attr-defined]
+        page.wait_for_function(  # type: ignore[attr-defined]
+            "document.querySelector('#write-verdict').textContent.startsWith('Done')",
+            timeout=60_000,
+        )
+        snap = station.api("GET", f"/api/sessions/{sid}").json()
+        verify, write = snap["verify"], snap["write"]
+        assert snap["state"] == "done" and verify["reboot"]["ok"], verify
+        ok = sum(bool(w["ok"]) for w in write["writes"])
+        total = max(int(write.get("total") or 0), len(write["writes"]))
+        assert page.inner_text("#writes-count") == f"{ok} of {total} written and read back OK"  # type: ignore[attr-defined]
+        box = page.inner_text("#verify-box")  # type: ignore[attr-defined]
+        assert "Reboot: came back" in box, box
+        if verify["reboot"].get("wall_s") is not None:  # how long, as the station measured
+            assert re.search(r"Reboot: came back in [\d.]+ s", box), box
+        assert verify["device_checks"], verify
+        for c in verify["device_checks"]:
+            assert c["name"] in box, (c, box)
+        for imu in snap["imus"]:
+            assert imu["label"] in box, box
+        want = "Done: calibration written and verified" if verify["ok"] else "Written, but"
+        assert page.inner_text("#write-verdict").startswith(want), verify  # type: ignore[attr-defined]
+        page.shots("written-rebooted")  # type: ignore[attr-defined]
+    finally:
+        if sid:
+            station.api("POST", f"/api/sessions/{sid}/cancel")
+        v.stop()
 
 
 def test_interrupted_session_too_short_to_fit_says_why(
