@@ -4,14 +4,20 @@ and is refused below the fit's minimum without losing anything, a session with n
 pose for a while says why, several IMUs show side by side, and the current prompt,
 hold ring and progress stay above the fold from 1024×768 to 1920×1080.
 
-Real ``station serve`` + simulated device where the station can produce the case;
-a route stub (``page.route``) where it needs a station restart.
+Real ``station serve`` + simulated devices (``sim:`` in the station, a simulated
+ArduPilot over TCP in this process) for every case, a restart included (SIGKILL, then
+the same data folder); one route stub (``page.route``) for a snapshot no real session
+gives (the pose count of an interrupted session whose device is gone).
 """
 
 from __future__ import annotations
 
 import json
 import re
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
 
 import pytest
 from test_operator_page import banner, finish_now, start_from_page, visible
@@ -138,13 +144,15 @@ def test_no_pose_for_a_while_raises_a_notice_with_the_way_out(
     station.api("POST", f"/api/sessions/{sid}/cancel")
 
 
-# ------------------------------------------------------------- route stubs
+# ------------------------------------------------------------- route stub
+# The one case a real session cannot give (test_interrupted_banner_counts_the_poses_it_is_told)
 
 SID = "stub-0001"
 
 
-def _snapshot(**over: object) -> dict:
-    base = {
+def _snapshot() -> dict:
+    """An interrupted session's snapshot that lists its 14 poses."""
+    return {
         "id": SID,
         "state": "failed",
         "created_at": "2026-12-17T10:00:00Z",
@@ -156,8 +164,6 @@ def _snapshot(**over: object) -> dict:
         "progress": {"poses_done": 14, "poses_needed": 24, "warmup": 1.0},
         "live": {},
         "poses": [{"index": i, "gravity": [0, 0, 1], "t": [i, i + 1]} for i in range(14)],
-        "coverage": {"score": 0.7},
-        "stats": {"samples": 1000},
         "review": None,
         "write": None,
         "verify": None,
@@ -170,279 +176,356 @@ def _snapshot(**over: object) -> dict:
         "reconnect": None,
         "warnings": [],
     }
-    base.update(over)
-    return base
 
 
-RECORD = {
-    "id": "cal-9",
-    "outcome": "not_written",
-    "samples": 12000,
-    "rate_hz": 200.0,
-    "gravity": 9.80665,
-    "units": {"accelerometer": "m/s^2", "gyroscope": "rad/s"},
-    "accelerometer": {
-        "misalignment": [0.001234567, -0.0005, 0.0002],
-        "scale": [1.001234567, 0.998765432, 1.0004],
-        "bias": [0.0512345678, -0.021, 0.0333],
-        "std": {
-            "misalignment": [1e-4, 1e-4, 1e-4],
-            "scale": [3.1e-4, 3e-4, 3e-4],
-            "bias": [0.0021, 0.002, 0.002],
-        },
-        "residual_rms": 0.004,
-    },
-    "gyroscope": {
-        "misalignment": [0.001, 0.0, 0.0, 0.0, 0.0, 0.0],
-        "scale": [1.0, 1.0, 1.0],
-        "bias": [0.0012, -0.0004, 0.0001],
-        "std": {},
-        "residual_rms": 0.0012,
-    },
-    "poses": [],
-    "motions": [],
-    "noise": {},
-}
-
-
-def _stub(page: object, snapshots: dict[str, dict], calls: list[str]) -> None:
-    """Answer the page's API calls for SID from `snapshots` (key: the current one)."""
+def _stub(page: object, snapshot: dict) -> None:
+    """Answer the page's reads of session SID with ``snapshot`` (no event stream, no result)."""
 
     def handle(route: object) -> None:
-        req = route.request  # type: ignore[attr-defined]
-        path = req.url.split("://", 1)[1].split("/", 1)[1].split("?")[0]
-        calls.append(f"{req.method} /{path}")
-        body: object
-        if path.endswith("/events"):
+        url = route.request.url  # type: ignore[attr-defined]
+        if url.endswith("/events"):
             route.abort()  # type: ignore[attr-defined]
-            return
-        if req.method == "POST" and path.endswith("/fit") and snapshots.get("fit_error"):
-            route.fulfill(
-                status=409,
-                content_type="application/json",  # type: ignore[attr-defined]
-                body=json.dumps({"error": snapshots["fit_error"]}),
-            )
-            return
-        if req.method == "POST" and path.endswith("/fit"):
-            body = RECORD
-        elif req.method == "POST" and path.endswith("/discard"):
-            snapshots["now"] = {**snapshots["now"], "state": "cancelled"}
-            body = snapshots["now"]
-        elif path.endswith("/result"):
-            route.fulfill(
-                status=404,
-                content_type="application/json",  # type: ignore[attr-defined]
-                body=json.dumps({"error": {"code": "not_found", "message": "no result"}}),
-            )
-            return
+        elif url.endswith("/result"):
+            route.fulfill(status=404, content_type="application/json", body="{}")  # type: ignore[attr-defined]
         else:
-            body = snapshots["now"]
-        route.fulfill(status=200, content_type="application/json", body=json.dumps(body))  # type: ignore[attr-defined]
+            route.fulfill(status=200, content_type="application/json", body=json.dumps(snapshot))  # type: ignore[attr-defined]
 
     page.route(f"**/api/sessions/{SID}**", handle)  # type: ignore[attr-defined]
 
 
-def test_interrupted_session_offers_fit_and_discard(page: object, station: object) -> None:
-    snaps = {"now": _snapshot()}
-    calls: list[str] = []
-    _stub(page, snaps, calls)
-    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
+# ------------------------------------------- interrupted sessions, for real
+# A station killed (SIGKILL) mid-session and started again on the same data folder while
+# the device is gone: the simulated flight controller (drivers/simulated/mavlink_vehicle.py)
+# runs in this test process over TCP and is stopped with the station, so the restarted
+# station cannot resume the session and ends it failed/interrupted (DESIGN section 6).
+
+
+@dataclass
+class Interrupted:
+    station: Any  # conftest.Station
+    long_sid: str  # collected enough poses to fit
+    long_poses: int
+    short_sid: str  # stopped before the fit's minimum
+
+
+def _wait_poses(st: Any, sid: str, n: int, timeout: float = 90.0) -> int:
+    deadline = time.monotonic() + timeout
+    done = 0
+    while time.monotonic() < deadline:
+        snap = st.api("GET", f"/api/sessions/{sid}").json()
+        assert snap["state"] in ("connecting", "warmup", "collecting"), snap.get("error")
+        done = len(snap.get("poses") or [])
+        if done >= n:
+            return done
+        time.sleep(0.2)
+    raise AssertionError(f"session {sid}: {done} poses after {timeout} s, wanted {n}")
+
+
+def _wait_interrupted(st: Any, sid: str, timeout: float = 90.0) -> dict:
+    deadline = time.monotonic() + timeout
+    snap: dict = {}
+    while time.monotonic() < deadline:
+        r = st.api("GET", f"/api/sessions/{sid}")
+        snap = r.json() if r.status_code == 200 else {}
+        if snap.get("state") == "failed":
+            return snap
+        time.sleep(0.3)
+    raise AssertionError(f"session {sid} not failed after the restart: {snap}")
+
+
+@pytest.fixture(scope="module")
+def interrupted(
+    tmp_path_factory: pytest.TempPathFactory, station_tools: Any
+) -> Iterator[Interrupted]:
+    from drivers.simulated.device import OperatorConfig
+    from drivers.simulated.mavlink_vehicle import MavlinkVehicle
+
+    tmp = tmp_path_factory.mktemp("interrupted")
+    first = station_tools.start(tmp, token=station_tools.token)
+    # still for 300 device-s (12 wall s) while the station connects and warms up, then posing
+    posing = MavlinkVehicle(
+        flavour="ardupilot", rate_hz=100.0, speed=25.0, seed=7, imus=1,
+        operator=OperatorConfig(warmup_s=300.0, hold_s=(4.0, 4.5), move_s=(1.5, 2.0)),
+    ).start()  # fmt: skip
+    # an operator who never leaves the first pose: the session stays below the minimum
+    still = MavlinkVehicle(
+        flavour="ardupilot", rate_hz=100.0, speed=25.0, seed=8, imus=1,
+        operator=OperatorConfig(warmup_s=1e6),
+    ).start()  # fmt: skip
+    try:
+        sids = []
+        for v, serial in ((posing, "DUT-INT-1"), (still, "DUT-INT-2")):
+            r = first.api(
+                "POST",
+                "/api/sessions",
+                json={
+                    "device": v.device_string(profile="ardupilot"),
+                    "warmup_s": 20,
+                    "serial": serial,
+                },
+            )
+            assert r.status_code == 201, r.text
+            sids.append(r.json()["id"])
+        long_poses = _wait_poses(first, sids[0], 13)
+        _wait_poses(first, sids[1], 1)
+        time.sleep(1.5)  # the recording reaches the disk every 0.5 s wall
+        first.proc.kill()  # a hard kill: no shutdown code runs
+        first.proc.wait(timeout=10)
+    finally:
+        posing.stop()  # the devices are gone when the station comes back
+        still.stop()
+    second = station_tools.start(tmp, token=station_tools.token)
+    try:
+        for sid in sids:
+            snap = _wait_interrupted(second, sid)
+            assert snap["error"]["code"] == "interrupted", snap["error"]
+        yield Interrupted(second, sids[0], long_poses, sids[1])
+    finally:
+        station_tools.stop(second)
+
+
+def test_interrupted_session_offers_fit_and_discard(page: object, interrupted: Interrupted) -> None:
+    st, sid = interrupted.station, interrupted.long_sid
+    page.goto(f"{st.url}/#session={sid}")  # type: ignore[attr-defined]
     assert banner(page, "station restarted") == "The station restarted during this session"
-    assert "14 poses were collected" in page.inner_text("#banner-message")  # type: ignore[attr-defined]
+    # the restarted station knows no pose count of a session it could not resume (its
+    # poses are rebuilt only with the device): the page must not invent one
+    msg = page.inner_text("#banner-message")  # type: ignore[attr-defined]
+    assert msg.startswith("The device was not reachable when the station came back"), msg
+    assert not re.search(r"\b0 poses?\b", msg), msg
     assert page.is_visible("#banner-fit") and page.is_visible("#banner-discard")  # type: ignore[attr-defined]
     page.shots("interrupted-offer")  # type: ignore[attr-defined]
-    page.click("#banner-fit")  # type: ignore[attr-defined]
+    with page.expect_response(lambda r: r.url.endswith(f"/api/sessions/{sid}/fit")) as fit:  # type: ignore[attr-defined]
+        page.click("#banner-fit")  # type: ignore[attr-defined]
+    assert fit.value.request.method == "POST" and fit.value.status == 200, fit.value.status
+    record = fit.value.json()
+    assert record["outcome"] == "not_written"
     visible(page, "review")
     assert "not written" in page.inner_text("#verdict")  # type: ignore[attr-defined]
-    assert f"POST /api/sessions/{SID}/fit" in calls
-    # the record is shown, each value to the digit of its σ
-    row = page.inner_text('#params-table tr[data-param="accelerometer.scale.s_x"]')  # type: ignore[attr-defined]
-    assert "1.00123" in row and "± 0.00031" in row and "1.001234567" not in row, row
+    # the record is shown, each value to the digit of its σ (σ to 2 significant digits)
+    value, sd = record["accelerometer"]["scale"][0], record["accelerometer"]["std"]["scale"][0]
+    cells = page.query_selector_all('#params-table tr[data-param="accelerometer.scale.s_x"] td')  # type: ignore[attr-defined]
+    shown, shown_sd = cells[1].inner_text(), cells[2].inner_text()
+    assert abs(float(shown) - value) <= sd / 20 + 1e-12, (shown, value, sd)
+    assert shown_sd.startswith("± ") and abs(float(shown_sd[2:]) - sd) <= sd * 0.06, (shown_sd, sd)
+    assert shown != repr(value) and len(shown) < len(repr(value)), (shown, value)
     assert banner(page, "Fitted from what was collected")
     page.shots("interrupted-fitted")  # type: ignore[attr-defined]
+    # nothing was written: the session is still ended, still offered for discard
+    assert st.api("GET", f"/api/sessions/{sid}").json()["state"] == "failed"
 
 
-def test_interrupted_session_can_be_discarded(page: object, station: object) -> None:
-    snaps = {"now": _snapshot()}
-    calls: list[str] = []
-    _stub(page, snaps, calls)
+def test_interrupted_session_can_be_discarded(page: object, interrupted: Interrupted) -> None:
+    st, sid = interrupted.station, interrupted.long_sid
+    page.goto(f"{st.url}/#session={sid}")  # type: ignore[attr-defined]
+    banner(page, "station restarted")
+    with page.expect_response(lambda r: r.url.endswith(f"/api/sessions/{sid}/discard")) as disc:  # type: ignore[attr-defined]
+        page.click("#banner-discard")  # type: ignore[attr-defined]
+    assert disc.value.request.method == "POST" and disc.value.status == 200
+    banner(page, "cancelled")
+    assert "Discarded" in page.inner_text("#banner-message")  # type: ignore[attr-defined]
+    snap = st.api("GET", f"/api/sessions/{sid}").json()
+    assert snap["state"] == "cancelled" and snap["error"]["code"] == "discarded", snap["error"]
+
+
+def test_interrupted_banner_counts_the_poses_it_is_told(page: object, station: object) -> None:
+    # stub: a real interrupted session whose device is gone has no poses in its snapshot
+    # (the restarted station rebuilds them only after reconnecting to the device), so
+    # only a stub can show that the banner counts them when the snapshot has them
+    _stub(page, _snapshot())
     page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
     banner(page, "station restarted")
-    page.click("#banner-discard")  # type: ignore[attr-defined]
-    banner(page, "cancelled")
-    assert f"POST /api/sessions/{SID}/discard" in calls
-    assert "Discarded" in page.inner_text("#banner-message")  # type: ignore[attr-defined]
+    assert "14 poses were collected" in page.inner_text("#banner-message")  # type: ignore[attr-defined]
 
 
-def test_resumed_session_says_so(page: object, station: object) -> None:
-    snaps = {
-        "now": _snapshot(
-            state="collecting",
-            error=None,
-            warmup={"resumed": True},
-            prompt={"text": "Pose 15 of 24: +X axis up", "target": [1, 0, 0]},
-            progress={
-                "poses_done": 14,
-                "poses_needed": 24,
-                "remaining_s": 61.0,
-                "per_pose_s": 6.1,
-                "hold": 0,
-            },
+def test_resumed_session_says_so(
+    page: object, tmp_path_factory: pytest.TempPathFactory, station_tools: Any
+) -> None:
+    # a real restart: the station is SIGKILLed mid-session and started again on the same
+    # data folder; the in-process simulated device is reachable again, so the session
+    # resumes with the poses its recording holds (DESIGN section 6)
+    tmp = tmp_path_factory.mktemp("resume")
+    first = station_tools.start(tmp, token=station_tools.token)
+    try:
+        r = first.api(
+            "POST",
+            "/api/sessions",
+            json={"device": "sim:?speed=5&seed=6&warmup=6", "warmup_s": 5, "serial": "DUT-RES-1"},
         )
-    }
-    _stub(page, snaps, [])
-    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
-    visible(page, "collect")
-    page.wait_for_selector("#resume-note:not([hidden])")  # type: ignore[attr-defined]
-    assert page.inner_text("#resume-note") == "Resumed after a station restart: 14 poses kept"  # type: ignore[attr-defined]
-    assert page.inner_text("#eta").startswith("about 60 s left")  # type: ignore[attr-defined]
-    # one pose count: the prompt's "Pose 15 of 24" follows 14 done of 24
-    assert page.inner_text("#poses-done") == "14" and page.inner_text("#poses-needed") == "24"  # type: ignore[attr-defined]
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+        before = _wait_poses(first, sid, 4)
+        time.sleep(1.5)  # the recording reaches the disk every 0.5 s wall
+    finally:
+        first.proc.kill()
+        first.proc.wait(timeout=10)
+    second = station_tools.start(tmp, token=station_tools.token)
+    try:
+        page.goto(f"{second.url}/#session={sid}")  # type: ignore[attr-defined]
+        visible(page, "collect", timeout=60_000)
+        page.wait_for_selector("#resume-note:not([hidden])")  # type: ignore[attr-defined]
+        note = page.inner_text("#resume-note")  # type: ignore[attr-defined]
+        m = re.fullmatch(r"Resumed after a station restart: (\d+) poses? kept", note)
+        assert m, note
+        snap = second.api("GET", f"/api/sessions/{sid}").json()
+        assert snap["warmup"]["resumed"] is True
+        # every pose held before the kill is kept, and the note says how many (the
+        # station's count after the replay; more may have come since)
+        kept = snap["progress"]["resumed_poses"]
+        assert int(m.group(1)) == kept >= before, (note, kept, before)
+        # the time left from the pace, and one pose count: "Pose k+1 of n" follows k done of n
+        page.wait_for_function(  # type: ignore[attr-defined]
+            "/^about \\d+ (s|min) left/.test(document.querySelector('#eta').textContent)"
+        )
+        shown = page.evaluate(  # type: ignore[attr-defined]
+            """() => ({done: document.querySelector('#poses-done').textContent,
+                      needed: document.querySelector('#poses-needed').textContent,
+                      prompt: document.querySelector('#prompt-text').textContent})"""
+        )
+        assert int(shown["needed"]) == snap["progress"]["poses_needed"], (shown, snap["progress"])
+        k = re.match(r"Pose (\d+) of (\d+)", shown["prompt"])
+        if k:  # between poses the prompt may say something else (a pose accepted)
+            assert (int(k.group(1)), k.group(2)) == (int(shown["done"]) + 1, shown["needed"]), shown
+        page.shots("resumed")  # type: ignore[attr-defined]
+        second.api("POST", f"/api/sessions/{sid}/cancel")
+    finally:
+        station_tools.stop(second)
 
 
 def test_tiles_and_wrong_orientation(page: object, station: object) -> None:
-    tiles = [
-        {
-            "id": "z_up",
-            "name": "top up",
-            "gravity": [0, 0, 1],
-            "tolerance_deg": 10,
-            "kind": "face",
-            "state": "done",
-        },
-        {
-            "id": "z_down",
-            "name": "top down",
-            "gravity": [0, 0, -1],
-            "tolerance_deg": 10,
-            "kind": "face",
-            "state": "current",
-        },
-        {
-            "id": "x_up",
-            "name": "front up",
-            "gravity": [1, 0, 0],
-            "tolerance_deg": 10,
-            "kind": "face",
-            "state": "todo",
-        },
-    ]
-    notice = {
-        "reason": "wrong_orientation",
-        "text": "The device is still but 80° away from the asked pose: turn it",
-    }
-    snaps = {
-        "now": _snapshot(
-            state="collecting",
-            error=None,
-            tiles=tiles,
-            prompt={"text": "Put it top down", "target": [0, 0, -1], "notice": notice},
-            live={"gravity": [1, 0, 0], "still": True, "accel_norm": 9.81},
-            progress={"poses_done": 1, "poses_needed": 3, "hold": 0},
-        )
-    }
-    _stub(page, snaps, [])
-    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
-    visible(page, "collect")
+    # a real face-plan session (cube6: six named tiles, ±30°): the simulated operator
+    # holds each pose 600 device-s (15 wall s at speed 40), so a tile is done, another is
+    # current, and the still device in the wrong place raises the wrong-orientation
+    # notice after STUCK_S (30 device-s: under a second)
+    r = station.api(
+        "POST",
+        "/api/sessions",
+        json={"device": "sim:?speed=40&seed=8&hold=600", "plan": "cube6", "warmup_s": 5,
+              "serial": "DUT-TILES-1"},
+    )  # fmt: skip
+    assert r.status_code == 201, r.text
+    sid = r.json()["id"]
+    page.goto(f"{station.url}/#session={sid}")  # type: ignore[attr-defined]
+    visible(page, "collect", timeout=60_000)
     page.wait_for_selector("#tiles:not([hidden])")  # type: ignore[attr-defined]
-    states = page.eval_on_selector_all(  # type: ignore[attr-defined]
-        "#tiles li[data-tile]", "els => els.map(e => [e.dataset.tile, e.className])"
-    )
-    assert states == [
-        ["z_up", "tile done"],
-        ["z_down", "tile current wrong"],
-        ["x_up", "tile todo"],
+    page.wait_for_selector("#pose-notice:not([hidden])", timeout=40_000)  # type: ignore[attr-defined]
+    page.wait_for_selector("#tiles li.tile.current.wrong")  # type: ignore[attr-defined]
+    # the page follows the station a poll behind: compare once both tell the same tiles
+    deadline = time.monotonic() + 20
+    while True:
+        snap = station.api("GET", f"/api/sessions/{sid}").json()
+        tiles = snap["tiles"]
+        states = page.eval_on_selector_all(  # type: ignore[attr-defined]
+            "#tiles li[data-tile]", "els => els.map(e => [e.dataset.tile, e.className])"
+        )
+        if [s[0] + s[1].split()[1] for s in states] == [t["id"] + t["state"] for t in tiles]:
+            break
+        assert time.monotonic() < deadline, (states, tiles)
+        time.sleep(0.2)
+    notice = snap["prompt"]["notice"]
+    assert snap["state"] == "collecting" and notice["reason"] == "wrong_orientation", notice
+    # the page's tiles are the station's, in its order, each in its state; the current
+    # one marked wrong
+    assert [s[0] for s in states] == [t["id"] for t in tiles], (states, tiles)
+    want = [f"tile {t['state']}{' wrong' if t['state'] == 'current' else ''}" for t in tiles]
+    assert [s[1] for s in states] == want, (states, tiles)
+    assert [t["state"] for t in tiles].count("current") == 1 and "done" in [
+        t["state"] for t in tiles
     ]
-    assert "±10°" in page.inner_text("#tiles")  # type: ignore[attr-defined]
+    tol = next(t for t in tiles if t["state"] == "current")["tolerance_deg"]
+    assert f"±{tol:g}°" in page.inner_text("#tiles")  # type: ignore[attr-defined]
     assert "turn until the tile lights" in page.inner_text("#tiles")  # type: ignore[attr-defined]
     assert "Wrong orientation" in page.inner_text("#pose-notice")  # type: ignore[attr-defined]
     page.shots("tiles")  # type: ignore[attr-defined]
+    station.api("POST", f"/api/sessions/{sid}/cancel")
 
 
-def test_several_imus_side_by_side(page: object, station: object) -> None:
-    imu = lambda i, b: {  # noqa: E731
-        "instance": i,
-        "label": f"IMU {i}",
-        "sensor": {"accel_id": 1000 + i, "gyro_id": 2000 + i, "kind": "sim", "source": "RAW_IMU"},
-        "poses": 24,
-        "still": True,
-        "accelerometer": {
-            "scale": [1.001, 0.999, 1.0],
-            "bias": [b, 0.01, -0.02],
-            "misalignment": [0, 0, 0],
-        },
-        "gyroscope": {"scale": [1, 1, 1], "bias": [0.001, 0, 0], "misalignment": [0] * 6},
-        "review": {"pass": True},
-        "verify": None,
-        "calibration_id": f"cal-{i}",
-    }
-    review = {
-        "pass": False,
-        "checks": [
-            {
-                "name": "IMU 0: accel_offset_max",
-                "value": 0.05,
-                "limit": 1.0,
-                "pass": True,
-                "imu": 0,
-            },
-            {
-                "name": "IMU 1: accel_offset_max",
-                "value": 0.07,
-                "limit": 1.0,
-                "pass": True,
-                "imu": 1,
-            },
-        ],
-        "imus": [
-            {"instance": 0, "label": "IMU 0", "pass": True},
-            {"instance": 1, "label": "IMU 1", "pass": True},
-        ],
-        "agreement": [
-            {
-                "name": "imu_agreement:IMU 0-IMU 1",
-                "label": "IMU 1 agrees with IMU 0 (after calibration)",
-                "value": 0.9,
-                "limit": 0.75,
-                "unit": "m/s^2",
-                "pass": False,
-            },
-        ],
-        "params": [{"name": "INS_ACCOFFS_X", "old": 0, "new": 0.05, "imu": 0}],
-        "reboot_required": True,
-        "full_model": {},
-        "stored_model": {},
-    }
-    snaps = {
-        "now": _snapshot(
-            state="review", error=None, imus=[imu(0, 0.05), imu(1, 0.07)], review=review
-        )
-    }
-    _stub(page, snaps, [])
-    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
+# ------------------------------------------------ several IMUs, for real
+# A simulated two-IMU ArduPilot board over TCP (fresh: its sensor IDs need the reboot),
+# one session for both IMUs: review side by side, then a write without the reboot.
+
+
+@dataclass
+class Board:
+    vehicle: Any
+    sid: str
+
+
+@pytest.fixture(scope="module")
+def board(station: Any) -> Iterator[Board]:
+    from drivers.simulated.device import OperatorConfig
+    from drivers.simulated.mavlink_vehicle import MavlinkVehicle
+
+    # still for 200 device-s (13 wall s at speed 15) while the station connects and warms
+    # up; two IMUs' MAVLink streams are this process's work, so a loaded machine answers
+    # parameter reads late: 5 s per read (the driver's param_timeout) instead of 1 s
+    v = MavlinkVehicle(
+        flavour="ardupilot", rate_hz=100.0, speed=15.0, seed=11, imus=2, fresh=True,
+        reboot_s=1.0,
+        operator=OperatorConfig(warmup_s=200.0, hold_s=(4.0, 4.5), move_s=(1.5, 2.0), poses=40),
+    ).start()  # fmt: skip
+    try:
+        r = station.api(
+            "POST",
+            "/api/sessions",
+            json={"device": v.device_string(profile="ardupilot", param_timeout=5), "poses": 14,
+                  "warmup_s": 20, "serial": "DUT-IMUS-1"},
+        )  # fmt: skip
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+        deadline = time.monotonic() + 180
+        snap: dict = {}
+        while time.monotonic() < deadline:
+            snap = station.api("GET", f"/api/sessions/{sid}").json()
+            if snap["state"] == "review":
+                break
+            assert snap["state"] not in ("failed", "cancelled"), snap["error"]
+            time.sleep(0.3)
+        assert snap["state"] == "review", (snap["state"], snap["progress"], snap["prompt"])
+        yield Board(v, sid)
+    finally:
+        station.api("POST", f"/api/sessions/{sid}/cancel")
+        v.stop()
+
+
+def test_several_imus_side_by_side(page: object, station: object, board: Board) -> None:
+    snap = station.api("GET", f"/api/sessions/{board.sid}").json()
+    review = snap["review"]
+    page.goto(f"{station.url}/#session={board.sid}")  # type: ignore[attr-defined]
     visible(page, "review")
     page.wait_for_selector("#imus-card:not([hidden])")  # type: ignore[attr-defined]
     rows = page.eval_on_selector_all(  # type: ignore[attr-defined]
         "#imus-table tr[data-imu]", "els => els.map(e => e.innerText)"
     )
-    assert len(rows) == 2 and rows[0].startswith("IMU 0") and rows[1].startswith("IMU 1"), rows
-    assert "0.07" in rows[1] and "1000" in rows[0], rows
+    labels = [imu["label"] for imu in snap["imus"]]  # the board's own numbering
+    assert len(rows) == 2 and [r.split("\t")[0] for r in rows] == labels, (rows, labels)
+    for row, imu in zip(rows, snap["imus"], strict=True):
+        # each IMU's own sensor id and its own accel bias (3 significant digits)
+        assert str(imu["sensor"]["accel_id"]) in row, (row, imu["sensor"])
+        b_x = float(row.split("\t")[4].split(" · ")[0])
+        assert b_x == pytest.approx(imu["accelerometer"]["bias"][0], rel=6e-3, abs=1e-6), row
+    (agreement,) = review["agreement"]
     agree = page.inner_text("#agreement-table")  # type: ignore[attr-defined]
-    assert (
-        "IMU 1 agrees with IMU 0" in agree
-        and "0.9 m/s²" in agree
-        and "≤ 0.75 m/s²" in agree
-        and "FAIL" in agree
-    ), agree
+    limit = agreement["limit"]
+    assert agreement["label"] == f"{labels[1]} agrees with {labels[0]} (after calibration)"
+    assert agreement["label"] in agree and f"≤ {limit:g} m/s²" in agree, agree
+    assert ("PASS" if agreement["value"] <= limit else "FAIL") in agree, agree
+    assert re.search(r"\d m/s²", agree), agree
     checks = page.inner_text("#checks-table")  # type: ignore[attr-defined]
-    assert "2 of 3 checks pass" in checks, checks
-    assert "IMU 1: Accelerometer offset, largest axis" in checks and "≤ 1 m/s²" in checks, checks
+    every = review["checks"] + [c for c in review["agreement"] if c not in review["checks"]]
+    passed = sum(bool(c["pass"]) for c in every)
+    assert f"{passed} of {len(every)} checks pass" in checks, checks
+    offset_max = review["profile"]["limits"]["accel_offset_max"]
+    assert f"{labels[1]}: Accelerometer offset, largest axis" in checks, checks
+    assert f"≤ {offset_max:g} m/s²" in checks, checks
     # the confirm dialog offers to write without the reboot (then unverified)
+    assert review["reboot_required"] is True
     page.click("#write-button")  # type: ignore[attr-defined]
     page.wait_for_selector("#confirm-dialog[open]")  # type: ignore[attr-defined]
     assert page.is_visible("#confirm-noreboot-field")  # type: ignore[attr-defined]
     page.shots("imus")  # type: ignore[attr-defined]
     page.click("#confirm-no")  # type: ignore[attr-defined]
+    assert station.api("GET", f"/api/sessions/{board.sid}").json()["state"] == "review"
 
 
 # ------------------------------------------------------------ above the fold
@@ -481,90 +564,172 @@ def test_prompt_ring_and_progress_above_the_fold(page: object, station: object) 
 
 
 def test_warmup_that_keeps_restarting_says_why(page: object, station: object) -> None:
-    notice = {
-        "reason": "warmup_restarts",
-        "text": "The warm-up restarted 5 times: the device is moved or the bench shakes",
-        "restarts": 5,
-    }
-    snaps = {
-        "now": _snapshot(
-            state="warmup",
-            error=None,
-            poses=[],
-            prompt={"text": "Keep the device still", "target": None, "notice": notice},
-            progress={"warmup": 0.2},
-        )
-    }
-    _stub(page, snaps, [])
-    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
-    visible(page, "warmup")
-    page.wait_for_selector("#warmup-notice:not([hidden])")  # type: ignore[attr-defined]
-    text = page.inner_text("#warmup-notice")  # type: ignore[attr-defined]
-    assert text.startswith("The warm-up keeps restarting") and "restarted 5 times" in text, text
-
-
-def test_write_progress_over_all_imus_and_unverified_done(page: object, station: object) -> None:
-    writes = [
-        {"name": f"INS_ACC{s}OFFS_X", "old": 0, "new": 0.05, "read_back": 0.05, "ok": True}
-        for s in ("", "2")
-    ]
-    verify = {
-        "ok": False,
-        "unverified": "written without the reboot the ID parameters need: not verified",
-        "imus": [
-            {
-                "instance": 0,
-                "label": "IMU 0",
-                "accel_norm_error": 0.003,
-                "gyro_norm": 0.0004,
-                "ok": True,
-            },
-            {
-                "instance": 1,
-                "label": "IMU 1",
-                "accel_norm_error": 0.004,
-                "gyro_norm": 0.0005,
-                "ok": True,
-            },
-        ],
-        "device_checks": [
-            {"name": "PreArm: accelerometers", "pass": True, "message": "consistent"}
-        ],
-        "reboot": {"ok": True, "message": "heartbeat back", "wall_s": 4.2},
-    }
-    snaps = {
-        "now": _snapshot(
-            state="done",
-            error=None,
-            write={"writes": writes, "total": 24, "rolled_back": False},
-            verify=verify,
-        )
-    }
-    _stub(page, snaps, [])
-    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
-    visible(page, "write")
-    page.wait_for_selector("#writes-count")  # type: ignore[attr-defined]
-    assert page.inner_text("#writes-count") == "2 of 24 written and read back OK"  # type: ignore[attr-defined]
-    assert page.inner_text("#write-verdict") == "Written, not verified"  # type: ignore[attr-defined]
-    box = page.inner_text("#verify-box")  # type: ignore[attr-defined]
-    assert "not verified" in box and "PreArm: accelerometers" in box and "IMU 1" in box, box
-    assert "Reboot: came back in 4.2 s" in box, box
-
-
-def test_interrupted_session_too_short_to_fit_says_why(page: object, station: object) -> None:
-    snaps = {
-        "now": _snapshot(),
-        "fit_error": {
-            "code": "too_few_poses",
-            "message": "3 poses were collected; the fit needs 12",
-        },
-    }
-    _stub(page, snaps, [])
-    page.goto(f"{station.url}/#session={SID}")  # type: ignore[attr-defined]
-    banner(page, "station restarted")
-    page.click("#banner-fit")  # type: ignore[attr-defined]
-    page.wait_for_function(  # type: ignore[attr-defined]
-        "document.querySelector('#banner-hint').textContent.includes('the fit needs 12')"
+    # a real session whose simulated operator starts posing 3 device-s in: the 30 s
+    # warm-up restarts at every move, and after a few restarts the station says why
+    r = station.api(
+        "POST",
+        "/api/sessions",
+        json={"device": "sim:?speed=50&seed=6&warmup=3", "warmup_s": 30, "serial": "DUT-WU-1"},
     )
-    # the offer stays: discarding is still possible
+    assert r.status_code == 201, r.text
+    sid = r.json()["id"]
+    page.goto(f"{station.url}/#session={sid}")  # type: ignore[attr-defined]
+    visible(page, "warmup")
+    page.wait_for_selector("#warmup-notice:not([hidden])", timeout=60_000)  # type: ignore[attr-defined]
+    text = page.inner_text("#warmup-notice")  # type: ignore[attr-defined]
+    snap = station.api("GET", f"/api/sessions/{sid}").json()
+    station.api("POST", f"/api/sessions/{sid}/cancel")
+    assert snap["state"] == "warmup", snap["state"]
+    notice = snap["prompt"]["notice"]
+    from station.sessions.phases.warmup import WARMUP_STUCK_RESTARTS
+
+    assert notice["reason"] == "warmup_restarts", notice
+    assert notice["restarts"] >= WARMUP_STUCK_RESTARTS, notice
+    assert text.startswith("The warm-up keeps restarting"), text
+    # the count the page shows is one the station reached (it may have restarted again)
+    n = int(re.search(r"restarted (\d+) times", text).group(1))
+    assert WARMUP_STUCK_RESTARTS <= n <= notice["restarts"], (text, notice)
+    assert "Likely cause" in text, text
+
+
+def test_write_progress_over_all_imus_and_unverified_done(
+    page: object, station: object, board: Board
+) -> None:
+    # the same two-IMU session, written without the reboot its IDs need. Through the API
+    # with force: the board's ~1 % misalignment, which ArduPilot does not store, leaves
+    # the written values' residual above the profile's limit, and the page offers no
+    # forced write (it writes only a passing review); the page shows the write as it goes
+    snap = station.api("GET", f"/api/sessions/{board.sid}").json()
+    assert snap["state"] == "review", snap["state"]
+    page.goto(f"{station.url}/#session={board.sid}")  # type: ignore[attr-defined]
+    visible(page, "review")
+    r = station.api(
+        "POST",
+        f"/api/sessions/{board.sid}/write",
+        json={"confirm": True, "force": not snap["review"]["pass"], "reboot": False},
+    )
+    assert r.status_code == 202, r.text
+    page.wait_for_function(  # type: ignore[attr-defined]
+        "document.querySelector('#write-verdict').textContent === 'Written, not verified'",
+        timeout=90_000,
+    )
+    visible(page, "write")
+    snap = station.api("GET", f"/api/sessions/{board.sid}").json()
+    assert snap["state"] == "done", snap["state"]
+    write, verify = snap["write"], snap["verify"]
+    labels = [imu["label"] for imu in snap["imus"]]
+    # one count over every parameter of both IMUs
+    names = {w["name"] for w in write["writes"]}
+    assert any(n.startswith("INS_ACC2") for n in names) and any(
+        n.startswith("INS_ACCOFFS") for n in names
+    ), names
+    ok = sum(bool(w["ok"]) for w in write["writes"])
+    total = max(int(write.get("total") or 0), len(write["writes"]))
+    assert page.inner_text("#writes-count") == f"{ok} of {total} written and read back OK"  # type: ignore[attr-defined]
+    assert ok == total
+    assert verify["unverified"] and not verify.get("reboot")
+    box = page.inner_text("#verify-box")  # type: ignore[attr-defined]
+    assert "not verified" in box and verify["unverified"] in box, box
+    assert all(label in box for label in labels), box  # each IMU's check after writing
+    for c in verify.get("device_checks") or []:
+        assert c["name"] in box, (c, box)
+    page.shots("written-unverified")  # type: ignore[attr-defined]
+
+
+def _wait_state(st: Any, sid: str, state: str, timeout: float) -> dict:
+    deadline = time.monotonic() + timeout
+    snap: dict = {}
+    while time.monotonic() < deadline:
+        snap = st.api("GET", f"/api/sessions/{sid}").json()
+        if snap["state"] == state:
+            return snap
+        assert snap["state"] not in ("failed", "cancelled"), snap["error"]
+        time.sleep(0.3)
+    raise AssertionError(
+        f"session {sid} is {snap.get('state')}, not {state}: {snap.get('progress')}"
+    )
+
+
+@pytest.mark.slow
+def test_write_with_the_reboot_says_it_came_back_and_the_device_checks(
+    page: object, station: Any
+) -> None:
+    # a second two-IMU board, written with the reboot its sensor IDs need: the write view
+    # says how long the reboot took and lists the vehicle's own pre-arm checks per IMU
+    from drivers.simulated.device import OperatorConfig
+    from drivers.simulated.mavlink_vehicle import MavlinkVehicle
+
+    v = MavlinkVehicle(
+        flavour="ardupilot", rate_hz=100.0, speed=15.0, seed=12, imus=2, fresh=True,
+        reboot_s=1.0,
+        operator=OperatorConfig(warmup_s=200.0, hold_s=(4.0, 4.5), move_s=(1.5, 2.0), poses=40),
+    ).start()  # fmt: skip
+    sid = None
+    try:
+        r = station.api(
+            "POST",
+            "/api/sessions",
+            json={"device": v.device_string(profile="ardupilot", param_timeout=5), "poses": 14,
+                  "warmup_s": 20, "serial": "DUT-IMUS-2"},
+        )  # fmt: skip
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+        page.goto(f"{station.url}/#session={sid}")  # type: ignore[attr-defined]
+        visible(page, "review", timeout=180_000)
+        snap = _wait_state(station, sid, "review", 120)
+        # through the API with force when a check fails (see the test above)
+        r = station.api(
+            "POST",
+            f"/api/sessions/{sid}/write",
+            json={"confirm": True, "force": not snap["review"]["pass"], "reboot": True},
+        )
+        assert r.status_code == 202, r.text
+        page.wait_for_selector("#verify-reboot", timeout=120_000)  # type: ignore[attr-defined]
+        page.wait_for_function(  # type: ignore[attr-defined]
+            "document.querySelector('#write-verdict').textContent.startsWith('Done')",
+            timeout=60_000,
+        )
+        snap = station.api("GET", f"/api/sessions/{sid}").json()
+        verify, write = snap["verify"], snap["write"]
+        assert snap["state"] == "done" and verify["reboot"]["ok"], verify
+        ok = sum(bool(w["ok"]) for w in write["writes"])
+        total = max(int(write.get("total") or 0), len(write["writes"]))
+        assert page.inner_text("#writes-count") == f"{ok} of {total} written and read back OK"  # type: ignore[attr-defined]
+        box = page.inner_text("#verify-box")  # type: ignore[attr-defined]
+        assert "Reboot: came back" in box, box
+        if verify["reboot"].get("wall_s") is not None:  # how long, as the station measured
+            assert re.search(r"Reboot: came back in [\d.]+ s", box), box
+        assert verify["device_checks"], verify
+        for c in verify["device_checks"]:
+            assert c["name"] in box, (c, box)
+        for imu in snap["imus"]:
+            assert imu["label"] in box, box
+        want = "Done: calibration written and verified" if verify["ok"] else "Written, but"
+        assert page.inner_text("#write-verdict").startswith(want), verify  # type: ignore[attr-defined]
+        page.shots("written-rebooted")  # type: ignore[attr-defined]
+    finally:
+        if sid:
+            station.api("POST", f"/api/sessions/{sid}/cancel")
+        v.stop()
+
+
+def test_interrupted_session_too_short_to_fit_says_why(
+    page: object, interrupted: Interrupted
+) -> None:
+    st, sid = interrupted.station, interrupted.short_sid
+    page.goto(f"{st.url}/#session={sid}")  # type: ignore[attr-defined]
+    banner(page, "station restarted")
+    with page.expect_response(lambda r: r.url.endswith(f"/api/sessions/{sid}/fit")) as fit:  # type: ignore[attr-defined]
+        page.click("#banner-fit")  # type: ignore[attr-defined]
+    assert fit.value.status >= 400, fit.value.status
+    error = fit.value.json()["error"]
+    assert error["code"] == "too_few_poses", error
+    # the reason is on screen, in the station's words (how many poses the fit needs)
+    assert re.search(r"needs at least \d+", error["message"]), error
+    page.wait_for_function(  # type: ignore[attr-defined]
+        "(m) => document.querySelector('#banner-hint').textContent.includes(m)",
+        arg=error["message"],
+    )
+    # the offer stays: discarding is still possible, nothing was lost
     assert page.is_visible("#banner-discard")  # type: ignore[attr-defined]
+    assert st.api("GET", f"/api/sessions/{sid}").json()["state"] == "failed"
