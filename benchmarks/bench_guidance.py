@@ -169,7 +169,12 @@ def session_figures(
         }  # fmt: skip
     q = result.get("quality") or {}
     birge = (q.get("accel_fit_sigma") or 1.0) / (q.get("accel_noise_sigma") or 1.0)
-    std = {k: float(np.max(v)) for k, v in (acc.get("std") or {}).items()}
+    # a held group's σ is null (not measured): left out of the figures
+    std = {
+        k: float(max(x for x in v if x is not None))
+        for k, v in (acc.get("std") or {}).items()
+        if v and any(x is not None for x in v)
+    }
     verified = end["state"] == "done" and bool((end.get("verify") or {}).get("ok"))
     return {
         "plan": plan,
