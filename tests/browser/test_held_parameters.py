@@ -51,4 +51,25 @@ def test_review_shows_held_parameters_as_held(page: object, station: object) -> 
     assert cells[1].inner_text() == "held" and cells[-1].inner_text() == "FAIL"
     assert "cannot be met" in (cells[1].get_attribute("title") or "")
     page.shots("held")  # type: ignore[attr-defined]
-    station.api("POST", f"/api/sessions/{sid}/cancel")
+    # the failed review is written from the page only once the operator ticks "Write
+    # anyway", which names the failed checks; then it is written and verified
+    snap = station.api("GET", f"/api/sessions/{sid}").json()
+    assert snap["review"]["pass"] is False
+    page.click("#write-button")  # type: ignore[attr-defined]
+    page.wait_for_selector("#confirm-dialog[open]")  # type: ignore[attr-defined]
+    assert page.is_visible("#confirm-force-field")  # type: ignore[attr-defined]
+    assert page.is_disabled("#confirm-yes")  # type: ignore[attr-defined]
+    named = page.inner_text("#confirm-force-checks")  # type: ignore[attr-defined]
+    failed = [c.get("label") or c["name"] for c in snap["review"]["checks"] if not c["pass"]]
+    assert failed and all(name in named for name in failed), (failed, named)
+    page.check("#confirm-force")  # type: ignore[attr-defined]
+    assert not page.is_disabled("#confirm-yes")  # type: ignore[attr-defined]
+    page.click("#confirm-yes")  # type: ignore[attr-defined]
+    page.wait_for_function(  # type: ignore[attr-defined]
+        "document.querySelector('#write-verdict').textContent"
+        " === 'Done: calibration written and verified'",
+        timeout=90_000,
+    )
+    end = station.api("GET", f"/api/sessions/{sid}").json()
+    assert end["state"] == "done", end["error"]
+    assert end["write"]["writes"] and all(w["ok"] for w in end["write"]["writes"])

@@ -595,20 +595,31 @@ def test_warmup_that_keeps_restarting_says_why(page: object, station: object) ->
 def test_write_progress_over_all_imus_and_unverified_done(
     page: object, station: object, board: Board
 ) -> None:
-    # the same two-IMU session, written without the reboot its IDs need. Through the API
-    # with force: the board's ~1 % misalignment, which ArduPilot does not store, leaves
-    # the written values' residual above the profile's limit, and the page offers no
-    # forced write (it writes only a passing review); the page shows the write as it goes
+    # the same two-IMU session, written from the page without the reboot its IDs need.
+    # The board's ~1 % misalignment, which ArduPilot does not store, leaves the written
+    # values' residual above the profile's limit: the page writes a failed review only
+    # once the operator ticks "Write anyway", which names the failed checks
     snap = station.api("GET", f"/api/sessions/{board.sid}").json()
     assert snap["state"] == "review", snap["state"]
     page.goto(f"{station.url}/#session={board.sid}")  # type: ignore[attr-defined]
     visible(page, "review")
-    r = station.api(
-        "POST",
-        f"/api/sessions/{board.sid}/write",
-        json={"confirm": True, "force": not snap["review"]["pass"], "reboot": False},
-    )
-    assert r.status_code == 202, r.text
+    page.wait_for_selector("#write-button:not([disabled])", timeout=30_000)  # type: ignore[attr-defined]
+    page.click("#write-button")  # type: ignore[attr-defined]
+    page.wait_for_selector("#confirm-dialog[open]")  # type: ignore[attr-defined]
+    failed = [c for c in snap["review"]["checks"] if not c["pass"]]
+    force_field = page.locator("#confirm-force-field")  # type: ignore[attr-defined]
+    if failed:
+        assert force_field.is_visible()
+        assert page.is_disabled("#confirm-yes")  # type: ignore[attr-defined]
+        named = page.inner_text("#confirm-force-checks")  # type: ignore[attr-defined]
+        assert all((c.get("label") or c["name"]) in named for c in failed), named
+        page.check("#confirm-force")  # type: ignore[attr-defined]
+        assert not page.is_disabled("#confirm-yes")  # type: ignore[attr-defined]
+    else:
+        assert not force_field.is_visible()
+    assert snap["review"].get("reboot_required"), snap["review"]
+    page.check("#confirm-noreboot")  # type: ignore[attr-defined]
+    page.click("#confirm-yes")  # type: ignore[attr-defined]
     page.wait_for_function(  # type: ignore[attr-defined]
         "document.querySelector('#write-verdict').textContent === 'Written, not verified'",
         timeout=90_000,

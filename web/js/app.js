@@ -601,10 +601,20 @@ async function writeToDevice() {
   rebootField.hidden = !review.reboot_required;
   $("confirm-noreboot").checked = false;
   if (review.reboot_required) $("confirm-text").textContent += " The device is then rebooted and checked again (its own pre-arm verdict).";
-  if (await dialog("confirm-dialog")) {
+  // a failed review is written only when the operator says so, naming what failed
+  const failed = review.pass === false;
+  const failedNames = (review.checks || []).filter((c) => c.pass === false).map((c) => c.label || c.name);
+  $("confirm-force-field").hidden = !failed;
+  $("confirm-force").checked = false;
+  $("confirm-force-checks").textContent = failedNames.join(", ");
+  $("confirm-yes").disabled = failed;
+  const ok = await dialog("confirm-dialog");
+  $("confirm-yes").disabled = false;
+  if (ok) {
     state.showResults = false;
     const reboot = !(review.reboot_required && $("confirm-noreboot").checked);
-    await act("write", { confirm: true, force: false, reboot }, "Could not write");
+    const force = failed && $("confirm-force").checked;
+    await act("write", { confirm: true, force, reboot }, "Could not write");
   }
 }
 
@@ -689,6 +699,9 @@ function init() {
   $("finish-button").addEventListener("click", finishNow);
   $("cancel-button").addEventListener("click", cancelSession);
   $("write-button").addEventListener("click", writeToDevice);
+  $("confirm-force").addEventListener("change", () => {
+    $("confirm-yes").disabled = !$("confirm-force").checked;
+  });
   $("discard-button").addEventListener("click", cancelSession);
   $("new-button").addEventListener("click", newCalibration);
   $("back-button").addEventListener("click", () => {
