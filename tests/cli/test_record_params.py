@@ -127,7 +127,7 @@ def test_profiles_resolve(tmp_path: Path) -> None:
     (tmp_path / "broken.toml").write_text("device = \n")
     with pytest.raises(ProfileError, match="not valid TOML"):
         load_profiles(tmp_path)
-    assert resolve_device("sim") == "sim:?seed=1&rate=200"  # the repository's profile
+    assert resolve_device("sim") == "sim:?seed=1&rate=400"  # the repository's profile
 
 
 def test_simulate_serial_command_prints_a_working_device(tmp_path: Path) -> None:
