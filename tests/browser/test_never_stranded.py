@@ -718,6 +718,14 @@ def test_write_with_the_reboot_says_it_came_back_and_the_device_checks(
         want = "Done: calibration written and verified" if verify["ok"] else "Written, but"
         assert page.inner_text("#write-verdict").startswith(want), verify  # type: ignore[attr-defined]
         page.shots("written-rebooted")  # type: ignore[attr-defined]
+        # every card of the done view inside the window (the verification card, with its
+        # long check lines and the history table, once ran past the right edge)
+        right = page.evaluate(  # type: ignore[attr-defined]
+            "Math.max(...[...document.querySelectorAll('#view-write .card')]"
+            ".map((e) => e.getBoundingClientRect().right))"
+        )
+        width = page.evaluate("document.documentElement.clientWidth")  # type: ignore[attr-defined]
+        assert right <= width + 0.5, (right, width)
     finally:
         if sid:
             station.api("POST", f"/api/sessions/{sid}/cancel")
