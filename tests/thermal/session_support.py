@@ -64,7 +64,8 @@ bin_s = 2.0
 #: the simulated chamber of SMALL_CHAMBER (20 → 32 °C at 2 °C/min after 20 s)
 SIM_RAMP = "thermal=ramp&thermal_from=20&thermal_to=32&thermal_rate=2&thermal_soak=20"
 SIM_FAST = "speed=50&rate=50&scripted=0"
-#: the faces plan's chamber, at 1 °C/min: each pose temperature's window (±2 °C) lasts
+#: the faces plan's chamber, at 1 °C/min: each pose temperature's window (±2 °C; the
+#: second ends below the 32 °C plateau, whose noise would close it early) lasts
 #: 4 device minutes, room for six faces even when a loaded station reads the 50x-fast
 #: sim in batches of half a device minute
 SIM_RAMP_SLOW = "thermal=ramp&thermal_from=20&thermal_to=32&thermal_rate=1&thermal_soak=20"
@@ -78,7 +79,7 @@ def write_plans(folder: Path) -> Path:
             name="small-chamber", poses=1, targets="", pose_temps="[]", max_min=30.0, ramp=2.0
         ),
         "small-chamber-faces": SMALL_CHAMBER.format(
-            name="small-chamber-faces", poses=6, targets=faces, pose_temps="[22.0, 30.0]",
+            name="small-chamber-faces", poses=6, targets=faces, pose_temps="[22.0, 28.0]",
             max_min=30.0, ramp=1.0,
         ),
         "small-chamber-short": SMALL_CHAMBER.format(

@@ -233,9 +233,9 @@ def test_faces_at_each_pose_temperature_give_scale_over_temperature(manager) -> 
     snap = s.snapshot()
     assert snap["state"] == "review", snap["error"]
     rounds = snap["progress"]["thermal"]["pose_rounds"]
-    assert [r["temp_c"] for r in rounds] == [22.0, 30.0]
+    assert [r["temp_c"] for r in rounds] == [22.0, 28.0]
     assert all(r["state"] == "done" and r["faces_done"] == 6 for r in rounds), rounds
-    assert {p["temperature_c"] for p in prompts} == {22.0, 30.0}
+    assert {p["temperature_c"] for p in prompts} == {22.0, 28.0}
     assert snap["progress"]["poses_done"] == 12
     th = s.result()["thermal"]
     assert all(th["accelerometer"]["scale_observable"])
