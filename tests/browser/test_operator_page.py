@@ -268,7 +268,10 @@ def test_refused_write_shows_rollback(page: object, station: object) -> None:
     assert page.inner_text("#banner-hint").strip()
     page.wait_for_selector("#rollback-note:not([hidden])")
     assert "old values back" in page.inner_text("#rollback-note")
-    assert "Writing failed" in page.inner_text("#write-verdict")
+    page.wait_for_function(  # the verdict is redrawn after the state: wait for it
+        "document.querySelector('#write-verdict').textContent.includes('Writing failed')",
+        timeout=30_000,
+    )
     page.shots("write-refused")
     # the results stay viewable
     page.click("#banner-results")

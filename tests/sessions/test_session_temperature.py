@@ -30,7 +30,7 @@ def test_temperature_summary() -> None:
 @pytest.mark.slow
 def test_record_has_the_temperature_of_each_imu(make_manager) -> None:
     m = make_manager()
-    s = run_to_review(m, CreateSession(device=DEVICE, poses=24, warmup_s=30), timeout=150)
+    s = run_to_review(m, CreateSession(device=DEVICE, poses=24, warmup_s=30), timeout=240)
     rec = s.result()
     first = rec["recording"]["temperature"]
     assert first is not None and 19.9 <= first["min_c"] < first["max_c"] <= 40.5  # ± noise

@@ -221,10 +221,12 @@ def test_a_refused_thermal_param_rolls_back_every_imu(manager, drivers) -> None:
 # ----------------------------------------------------------- poses at temperatures
 @pytest.mark.slow
 def test_faces_at_each_pose_temperature_give_scale_over_temperature(manager) -> None:
-    device = f"sim:?{SIM_RAMP_SLOW}&{SIM_FAST}&seed=8&move=1.5"
+    # speed 20, not 50: a station slowed late in a long run loses fewer device seconds of
+    # each pose temperature's window per wall second it lags
+    device = f"sim:?{SIM_RAMP_SLOW}&speed=20&rate=50&scripted=0&seed=8&move=1.5"
     s = manager.create(CreateSession(device=device, plan="small-chamber-faces"))
     prompts: list[dict] = []
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 240
     while time.monotonic() < deadline and s.state not in {"review"} | END:
         p = s.snapshot()["prompt"] or {}
         if p.get("temperature_c") is not None and (not prompts or prompts[-1] != p):
