@@ -55,22 +55,30 @@ def test_the_database_going_away_and_back_loses_no_record(make_manager, store):
     poll(lambda: store.get_session(s.id)["state"] == "done", timeout=30)
 
 
+class _NoDisk:
+    """A recording writer that keeps nothing; full after ``full_after`` samples (None:
+    never), however the station batches them."""
+
+    full_after: int | None = None
+
+    def __init__(self, path, meta):
+        self.n = 0
+
+    def append(self, t, *a, **k):
+        self.n += len(t)
+        if self.full_after is not None and self.n > self.full_after:
+            raise OSError(28, "No space left on device")
+
+    def flush(self):
+        pass
+
+    def close(self):
+        pass
+
+
 def test_a_recording_that_cannot_be_written_fails_cleanly(make_manager, tmp_path):
-    class FullDisk:
-        def __init__(self, path, meta):
-            self.n = 0
-
-        def append(self, t, *a, **k):
-            # full after 2 000 samples (~20 device s), however the station batches them
-            self.n += len(t)
-            if self.n > 2000:
-                raise OSError(28, "No space left on device")
-
-        def flush(self):
-            pass
-
-        def close(self):
-            pass
+    class FullDisk(_NoDisk):
+        full_after = 2000  # ~20 device s
 
     m = make_manager(recording_factory=FullDisk)
     s = m.create(CreateSession(device="sim:?speed=100&seed=13", poses=14, warmup_s=15))
@@ -83,19 +91,7 @@ def test_a_recording_that_cannot_be_written_fails_cleanly(make_manager, tmp_path
 def test_a_recording_gone_before_the_fit_fails_with_its_cause(make_manager, tmp_path):
     """The recording vanishes between collecting and the fit (a removed disk, a cleanup
     job): a typed failure naming the file, not an internal error."""
-
-    class Vanishing:
-        def __init__(self, path, meta):
-            pass
-
-        def append(self, *a, **k):
-            pass  # nothing reaches the disk
-
-        def flush(self):
-            pass
-
-        def close(self):
-            pass
+    Vanishing = _NoDisk  # nothing reaches the disk
 
     m = make_manager(recording_factory=Vanishing)
     s = m.create(CreateSession(device="sim:?speed=100&seed=13", poses=12, warmup_s=5))
