@@ -155,6 +155,10 @@ class SimulatedCanNode:
         self.sent_samples = 0
         self.last_timestamp_us = -1  # of the last sample sent
         self._ts_offset_us = 0  # device clock at the last reboot
+        #: the unit whose clock ``_ts_offset_us`` is, and the clocks of units pulled for
+        #: another (one node object plays several units: each keeps its own clock)
+        self._clock_unit = self.unique_id
+        self._unit_clocks: dict[bytes, int] = {}
         self._node: Any = None
         self.skip = 0  # publish nothing for this many samples (a gap: ids and clock still advance)
         self.error: BaseException | None = None
@@ -341,11 +345,12 @@ class SimulatedCanNode:
         powered by the connector, so it restarts (saved params back, its clock and uptime
         from 0); else its clock ran on meanwhile (the samples of the gap are never sent).
         ``unique_seed``: another unit with the same node id is plugged in (another unique
-        id and serial)."""
+        id and serial, and its own clock: a unit plugged back keeps the clock it had)."""
         if not self.unplugged:
             self.unplug()
         if unique_seed is not None:
             self._set_identity(unique_seed)
+        self._take_unit_clock()
         if power_cycle:
             self.reboot()
             self._continue_clock = False
@@ -365,6 +370,17 @@ class SimulatedCanNode:
             p = self.params["dev.serial"]
             p.value = p.default = float(self.serial)
             self.saved["dev.serial"] = float(self.serial)
+
+    def _take_unit_clock(self) -> None:
+        """The unit plugged in brings its own clock: another unit's power cycle (a refused
+        unit plugged in meanwhile) did not restart it. The clock of the unit pulled is put
+        away for its return; a unit never seen before takes the clock as it is."""
+        if self.unique_id == self._clock_unit:
+            return
+        with self._lock:
+            self._unit_clocks[self._clock_unit] = self._ts_offset_us
+            self._ts_offset_us = self._unit_clocks.pop(self.unique_id, self._ts_offset_us)
+            self._clock_unit = self.unique_id
 
     @property
     def running(self) -> bool:

@@ -187,9 +187,7 @@ def test_can_adapter_pulled_resumes_on_a_reopened_bus(api, can_channel):
     assert (t[1:] > t[:-1]).all() and lost_outside_gaps(t) == 0
 
 
-# only power-cycled: with the clock running on through the pull, the gap is not found as a
-# break (recording.breaks empty; open in issue 10's note)
-@pytest.mark.parametrize("power_cycle", [True], ids=["power-cycled"])
+@pytest.mark.parametrize("power_cycle", [True, False], ids=["power-cycled", "clock-runs-on"])
 def test_dbc_imu_pulled_resumes_with_the_same_serial_only(api, can_channel, power_cycle):
     """A DBC-described CAN IMU (no unique id on the bus: its identity is the serial
     parameter the mapping names) pulled while collecting: another unit with another serial

@@ -212,3 +212,31 @@ def test_imu_reboot_restarts_the_clock_and_restores_saved_params(make_node, open
     assert d.stats.reboots == 1 and d.stats.gaps == 0
     assert d._params["imu.gyr.m_zz"] == pytest.approx(1.0)  # the saved (default) value again
     assert b.t.min() < 0.5
+
+
+def _next_timestamp_s(node, timeout: float = 5.0) -> float:
+    """Device time (s) of a sample sent after now."""
+    sent, deadline = node.sent_samples, time.monotonic() + timeout
+    while node.sent_samples <= sent + 5:
+        assert time.monotonic() < deadline, "the simulated IMU sends nothing"
+        time.sleep(0.02)
+    return node.last_timestamp_us * 1e-6
+
+
+@pytest.mark.parametrize("protocol", ["dbc", "dronecan"])
+def test_a_unit_plugged_back_keeps_its_clock_whatever_another_unit_did(make_node, protocol):
+    """One simulated node plays two units: the other unit's power cycle restarts the
+    other unit's clock only; the first one, back without a power cycle, ran on."""
+    node = make_node(protocol, seed=1, speed=10.0)
+    time.sleep(0.3)  # seconds of device time: well past a restarted clock's first samples
+    t_own = _next_timestamp_s(node)
+    assert t_own > 1.0
+    node.unplug()
+    node.replug(unique_seed=99, power_cycle=True)
+    assert _next_timestamp_s(node) < t_own  # the other unit booted: its clock from 0
+    node.unplug()
+    node.replug(unique_seed=1, power_cycle=False)
+    assert _next_timestamp_s(node) > t_own  # its own clock ran on
+    node.unplug()
+    node.replug(power_cycle=True)
+    assert _next_timestamp_s(node) < t_own  # and a power cycle of its own restarts it
