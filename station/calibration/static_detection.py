@@ -351,6 +351,24 @@ def chi2_upper(nu: np.ndarray, p: float = 1e-3, z: float | None = None) -> np.nd
     return nu * (1.0 - c + z * np.sqrt(c)) ** 3
 
 
+def f_upper(nu1: np.ndarray, nu2: float, z: float) -> np.ndarray:
+    """Upper quantile of F(ν₁, ν₂) at the normal quantile ``z`` (Paulson's cube-root
+    approximation: within 1 % for ν ≥ 30, high (conservative) below; no scipy: the
+    engine imports without it).
+    Infinite where ν₂ is too small for the approximation (nothing can be rejected)."""
+    nu1 = np.maximum(np.asarray(nu1, float), 1.0)
+    c1, c2 = 2.0 / (9.0 * nu1), 2.0 / (9.0 * max(float(nu2), 1.0))
+    a1, a2 = 1.0 - c1, 1.0 - c2
+    # F^(1/3) = u solves (a2 u − a1)² = z² (c2 u² + c1): the upper root
+    qa = a2 * a2 - z * z * c2
+    qb = a1 * a2
+    qc = a1 * a1 - z * z * c1
+    if qa <= 0.0:
+        return np.full(nu1.shape, np.inf)
+    u = (qb + np.sqrt(np.maximum(qb * qb - qa * qc, 0.0))) / qa
+    return u**3
+
+
 def _normal_upper(p: float) -> float:
     """z with P(N(0,1) > z) = p, by bisection on erfc (no scipy)."""
     lo, hi = 0.0, 40.0
@@ -401,18 +419,29 @@ def still_period(
     )
 
 
-def _consistent(
-    st: accel_fit.IntervalStats, icov0: np.ndarray, tau: float, z_p: float
-) -> np.ndarray:
-    """Per interval (K,) bool: its scatter is that of still noise, q = tr(Σ₀⁻¹ S) / τ
-    below the χ²(3(n − 1)/τ) upper quantile (Σ₀ the still period's per-sample covariance)."""
-    q = np.einsum("ij,kji->k", icov0, st.scatter) / tau
-    return q <= chi2_upper(3.0 * (st.n - 1.0) / tau, z=z_p)
+@dataclass(frozen=True)
+class StillNoise:
+    """The initial still period's noise, which every interval is tested against."""
+
+    icov: np.ndarray  #: (3, 3) inverse of the per-sample covariance Σ₀ (raw units⁻²)
+    tau: float  #: integrated autocorrelation time of the still noise (samples)
+    nu: float  #: degrees of freedom of Σ₀, 3 (n₀ − 1) / τ: Σ₀ is an estimate too
+
+
+def _consistent(st: accel_fit.IntervalStats, noise: StillNoise, z_p: float) -> np.ndarray:
+    """Per interval (K,) bool: its scatter is that of still noise. With q = tr(Σ₀⁻¹ S) / τ
+    and ν = 3(n − 1)/τ, q/ν is (about) F(ν, ν₀)-distributed under still noise: the test
+    is against the F upper quantile, not χ²(ν), because Σ₀ comes from a few seconds of
+    samples. A χ² test took Σ₀ as exact: with 5 s of still start Σ₀ is a few % off by
+    chance, and every hold of 20 s or more then failed (the longer, the surer)."""
+    q = np.einsum("ij,kji->k", noise.icov, st.scatter) / noise.tau
+    nu = np.maximum(3.0 * (np.asarray(st.n, float) - 1.0) / noise.tau, 1.0)
+    return q <= nu * f_upper(nu, noise.nu, z_p)
 
 
 def _consistent_spans(
-    starts: np.ndarray, ends: np.ndarray, sums: accel_fit.CumulativeSums, icov0: np.ndarray,
-    tau: float, z_p: float,
+    starts: np.ndarray, ends: np.ndarray, sums: accel_fit.CumulativeSums, noise: StillNoise,
+    z_p: float,
 ) -> np.ndarray:  # fmt: skip
     """Per span [starts, ends) (K,) bool: the whole span and its first and last
     quarters are each consistent with still noise (:func:`_consistent`; motion
@@ -423,7 +452,7 @@ def _consistent_spans(
     z3 = _z_third(z_p)
     spans_s = np.concatenate([starts, starts, ends - q4])
     spans_e = np.concatenate([ends, starts + q4, ends])
-    ok = _consistent(sums.stats(spans_s, spans_e), icov0, tau, z3).reshape(3, -1)
+    ok = _consistent(sums.stats(spans_s, spans_e), noise, z3).reshape(3, -1)
     short = q4 < 8  # quarters this short say nothing a whole-span test does not
     return ok[0] & (ok[1] | short) & (ok[2] | short)
 
@@ -435,8 +464,8 @@ def _z_third(z_p: float) -> float:
 
 
 def _merge_fragments(
-    starts: np.ndarray, ends: np.ndarray, sums: accel_fit.CumulativeSums, icov0: np.ndarray,
-    tau: float, z_p: float, bad_prefix: np.ndarray | None,
+    starts: np.ndarray, ends: np.ndarray, sums: accel_fit.CumulativeSums, noise: StillNoise,
+    z_p: float, bad_prefix: np.ndarray | None,
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Join neighbouring intervals (one pose split by a noisy window) when the whole
     span between them, gap included, is consistent with still noise: chains of
@@ -444,7 +473,7 @@ def _merge_fragments(
     if len(starts) < 3:
         return starts, ends
     # pairs (i, i + 1), i ≥ 1: the initial still period stays on its own
-    pair_ok = _consistent(sums.stats(starts[1:-1], ends[2:]), icov0, tau, z_p)
+    pair_ok = _consistent(sums.stats(starts[1:-1], ends[2:]), noise, z_p)
     if bad_prefix is not None:
         pair_ok &= bad_prefix[ends[2:]] == bad_prefix[starts[1:-1]]
     if not pair_ok.any():
@@ -454,7 +483,7 @@ def _merge_fragments(
     first = np.flatnonzero(np.diff(label, prepend=-1) != 0)
     last = np.append(first[1:], len(starts)) - 1
     js, je = starts[first], ends[last]
-    whole = _consistent(sums.stats(js, je), icov0, tau, z_p) | (first == last)
+    whole = _consistent(sums.stats(js, je), noise, z_p) | (first == last)
     whole[0] = True
     # a chain whose joined span fails keeps its pieces
     keep_piece = np.repeat(~whole, last - first + 1)
@@ -543,7 +572,7 @@ def detect_static(
             var = np.diag(cov0)
             cov0 = np.diag(np.where(clipped, var[~clipped].mean(), var))
     cov0 = cov0 + np.eye(3) * max(1e-9 * np.trace(cov0), init_var * 1e-6, 1e-300)
-    icov0 = np.linalg.inv(cov0)
+    noise = StillNoise(np.linalg.inv(cov0), tau, max(3.0 * (n_init - 1) / tau, 1.0))
     bad_prefix = None
     if exclude is not None and np.any(exclude):
         bad_prefix = np.concatenate([[0], np.cumsum(np.asarray(exclude, bool))])
@@ -610,7 +639,7 @@ def detect_static(
             n_all = accel.shape[0]
             s2 = np.minimum(s2, n_all - 2)  # over-trimmed spans: kept valid, then too short
             e2 = np.minimum(np.maximum(e2, s2 + 2), n_all)
-            ok = _consistent_spans(s2.ravel(), e2.ravel(), sums, icov0, tau, z_p)
+            ok = _consistent_spans(s2.ravel(), e2.ravel(), sums, noise, z_p)
             ok = ok.reshape(s2.shape) & ((e2 - s2) >= wf)
             ok[0, 0] = True  # the initial still period defines the noise
             if fixed:  # the rule itself: every interval as found, consistency only reported
@@ -623,7 +652,7 @@ def detect_static(
                 level = np.argmax(ok, axis=0)  # the first (least) trim that passes
                 sel = (level * nk + np.arange(nk))[good]
                 ms, me = _merge_fragments(
-                    s2.ravel()[sel], e2.ravel()[sel], sums, icov0, tau, z_p, bad_prefix
+                    s2.ravel()[sel], e2.ravel()[sel], sums, noise, z_p, bad_prefix
                 )
                 n_bad = int(nk - good.sum())
             cands.append(

@@ -72,3 +72,28 @@ def test_chi2_quantile_matches_known_values() -> None:
     # χ²(100) upper 0.1 %: 149.45; χ²(10) upper 1 %: 23.21
     assert abs(float(chi2_upper(np.array([100.0]), 1e-3)[0]) - 149.45) < 0.5
     assert abs(float(chi2_upper(np.array([10.0]), 1e-2)[0]) - 23.21) < 0.3
+
+
+def test_long_holds_after_a_short_still_start_are_all_kept() -> None:
+    """A station lagging behind a fast device, or an operator who waits: 5 s of still
+    start, then holds of 20–40 s. The start's noise covariance is then itself a few %
+    off by chance; the consistency test must allow for that (an F test), or every long
+    hold fails it and the fit loses poses (a fixture slot once kept 9 of 14 that way)."""
+    for seed in range(4):
+        rec = sim(seed, rate_hz=200.0, poses=13, init_still_s=5.0, hold_s=(20.0, 40.0))
+        res = calibrate(rec.t, rec.accel, rec.gyro, gravity=rec.gravity, init_s=5.0)
+        assert _found(res, rec).all(), (seed, res.to_record()["detector"]["choice"])
+        choice = res.to_record()["detector"]["choice"]
+        assert choice["left_out_inconsistent"] == 0, (seed, choice)
+
+
+def test_f_quantile_matches_scipy() -> None:
+    from scipy import stats
+
+    from station.calibration.static_detection import _normal_upper, f_upper
+
+    nu1 = np.array([30.0, 300.0, 3e3, 3e4, 3e5])
+    for p in (1e-3, 1e-3 / 3):
+        for nu2 in (30.0, 300.0, 3e3, 1e6):
+            ratio = f_upper(nu1, nu2, _normal_upper(p)) / stats.f.isf(p, nu1, nu2)
+            assert np.all((ratio >= 1.0 - 1e-3) & (ratio <= 1.011)), (p, nu2, ratio)

@@ -28,6 +28,20 @@ def lost_outside_gaps(t: np.ndarray, gap_s: float = 0.5) -> int:
     return int(np.clip(np.rint(dt[small] / step).astype(int) - 1, 0, None).sum())
 
 
+def reviewed_with_one_recording(api, sid: str, poses_before: int) -> tuple[dict, np.ndarray]:
+    """Wait for review after a resume: no error, the poses kept, one recording across the
+    gap (one monotonic device clock, nothing lost outside the gap). (snapshot, its t)."""
+    snap = wait_for_state(api, sid, {"review"}, 150)
+    assert snap["error"] is None and snap["review"] is not None
+    assert snap["progress"]["poses_done"] >= max(poses_before, 14)
+    rows = read_imurec(snap["recording"]["path"]).rows
+    assert rows.shape[0] == snap["recording"]["samples"]  # one file across the gap
+    t = rows[:, 0]
+    assert (t[1:] > t[:-1]).all(), "one monotonic device clock across the gap"
+    assert lost_outside_gaps(t) == 0
+    return snap, t
+
+
 def snap_of(api, sid: str) -> dict:
     return api.get(f"/api/sessions/{sid}").json()
 
@@ -95,14 +109,7 @@ def test_serial_replug_at_the_same_path_resumes_and_refuses_another_device(api, 
     snap = wait_until(api, sid, lambda s: (s.get("reconnect") or {}).get("resumed"), 60, "resume")
     resume_s = time.monotonic() - t_back
     assert resume_s < 60
-    snap = wait_for_state(api, sid, {"review"}, 150)
-    assert snap["error"] is None and snap["review"] is not None
-    assert snap["progress"]["poses_done"] >= max(before, 14)
-    rows = read_imurec(snap["recording"]["path"]).rows
-    assert rows.shape[0] == snap["recording"]["samples"]  # one file across the gap
-    t = rows[:, 0]
-    assert (t[1:] > t[:-1]).all(), "one monotonic device clock across the gap"
-    assert lost_outside_gaps(t) == 0
+    reviewed_with_one_recording(api, sid, before)
     result = api.get(f"/api/sessions/{sid}/result").json()
     assert result["recording"]["breaks"], "the reconnect seam is a break between poses"
 
@@ -148,14 +155,7 @@ def test_can_node_pulled_resumes_with_the_same_unique_id_only(api, can_channel, 
     node.unique_id = bytes.fromhex(uid)  # the session's own node is plugged back in
     node.replug(power_cycle=power_cycle)
     snap = wait_until(api, sid, lambda s: (s.get("reconnect") or {}).get("resumed"), 60, "resume")
-    snap = wait_for_state(api, sid, {"review"}, 150)
-    assert snap["error"] is None and snap["review"] is not None
-    assert snap["progress"]["poses_done"] >= max(before, 14)
-    rows = read_imurec(snap["recording"]["path"]).rows
-    assert rows.shape[0] == snap["recording"]["samples"]
-    t = rows[:, 0]
-    assert (t[1:] > t[:-1]).all(), "one monotonic device clock across the gap"
-    assert lost_outside_gaps(t) == 0
+    reviewed_with_one_recording(api, sid, before)
     if not power_cycle:  # the gap the clock ran on through is closed for the fit
         closed = api.get(f"/api/sessions/{sid}/result").json()["recording"]["breaks"]
         assert closed and closed[0]["gap_s"] > 1.0
@@ -225,14 +225,7 @@ def test_dbc_imu_pulled_resumes_with_the_same_serial_only(api, can_channel, powe
     node.replug(unique_seed=5, power_cycle=power_cycle)  # the session's own IMU is back
     assert f"{node.mapping.kind}-{node.serial}" == serial
     snap = wait_until(api, sid, lambda s: (s.get("reconnect") or {}).get("resumed"), 60, "resume")
-    snap = wait_for_state(api, sid, {"review"}, 150)
-    assert snap["error"] is None and snap["review"] is not None
-    assert snap["progress"]["poses_done"] >= max(before, 14)
-    rows = read_imurec(snap["recording"]["path"]).rows
-    assert rows.shape[0] == snap["recording"]["samples"]
-    t = rows[:, 0]
-    assert (t[1:] > t[:-1]).all(), "one monotonic device clock across the gap"
-    assert lost_outside_gaps(t) == 0
+    snap, t = reviewed_with_one_recording(api, sid, before)
     breaks = api.get(f"/api/sessions/{sid}/result").json()["recording"]["breaks"]
     if power_cycle:  # the restarted clock continues one step after the recording: no gap
         assert np.all(np.diff(t) < 0.5)

@@ -211,7 +211,8 @@ def test_failing_slots_do_not_stop_the_others(client: TestClient, fixture_name: 
     r = client.post(f"/api/runs/{rid}/write", json={"confirm": True})
     assert r.status_code == 202
     actions = [s["action"] for s in r.json()["slots"]]
-    assert actions == ["writing", "writing", "skipped", "writing"], r.json()["slots"]
+    why = [(e["action"], e.get("code"), e.get("reason")) for e in r.json()["slots"]]
+    assert actions == ["writing", "writing", "skipped", "writing"], why
     snap = _until(client, rid, {"done"}, timeout=60)
     results = [s["result"] for s in snap["slots"]]
     assert results == ["verified", "failed", "failed", "verified"], snap["slots"]

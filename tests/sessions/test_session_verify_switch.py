@@ -1,9 +1,13 @@
 """Verification reads only the device's corrected output: samples still uncorrected
 when the switch is asked for (queued, in the reader's hands, or a device that switches
 late) are marked ``corrected=False`` by the driver and skipped. Under load, one such
-batch of a few device seconds once failed a fixture slot's verification."""
+batch of a few device seconds once failed a fixture slot's verification, and a backlog
+longer than the verification's timeout (a station lagging behind a 100x sim) once used up
+that timeout before the first corrected sample was read."""
 
 from __future__ import annotations
+
+import pytest
 
 from drivers.device_string import parse_device_string
 from drivers.sim import SimDriver
@@ -42,11 +46,13 @@ class LateSwitchSim(SimDriver):
             self._corrected = corrected
 
 
-def test_verification_skips_what_the_driver_marks_uncorrected(make_manager) -> None:
+@pytest.mark.parametrize("lag_s", [3.0, 70.0], ids=["short", "longer-than-the-timeout"])
+def test_verification_skips_what_the_driver_marks_uncorrected(make_manager, lag_s) -> None:
     opened: list[LateSwitchSim] = []
 
     def factory(text: str) -> LateSwitchSim:
         d = LateSwitchSim(parse_device_string(text))
+        d.LAG_S = lag_s
         opened.append(d)
         return d
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -160,6 +161,7 @@ def _hold_at(
     )
     holds = {st.instance: _Hold(live.LiveDetector(st.window)) for st in s.streams}
     deadline: float | None = None
+    wall_limit = time.monotonic() + s.cfg.verify_timeout_s
     while any(h.done is None for h in holds.values()):
         got = s.link.pump(record=False)  # type: ignore[union-attr]
         if got is None:
@@ -168,8 +170,19 @@ def _hold_at(
         for inst, batch in got.items():
             stream = s.link.streams[inst]  # type: ignore[union-attr]
             h = holds[inst]
-            if deadline is None:
+            if deadline is None and batch.corrected is not False:
+                # from the first corrected sample: queued uncorrected ones are not the
+                # operator's time (phases/verify.py says why)
                 deadline = float(batch.t[0]) + wait_s
+            if deadline is None:
+                if time.monotonic() > wall_limit:
+                    raise Failure(
+                        "verify_failed",
+                        "the device still sent uncorrected samples "
+                        f"{s.cfg.verify_timeout_s:g} s after the switch to its corrected output",
+                        "the parameters stay written; reboot the device and verify by hand",
+                    )
+                continue
             if float(batch.t[-1]) > deadline:
                 raise Failure(
                     "verify_failed",

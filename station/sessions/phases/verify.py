@@ -177,11 +177,16 @@ def _corrected_still(s: Session) -> dict[int, dict[str, Any]]:
     """A still stretch of ``verify_s`` of each stream's corrected output, checked."""
     s.link.pump(record=False)  # type: ignore[union-attr]  # drop what was queued before the switch
     state: dict[int, dict[str, Any]] = {}
+    # The device-clock deadline starts at the first corrected sample, not at the switch:
+    # a station lagging behind a fast device still has many device seconds of uncorrected
+    # samples queued, and they must not use up the time the operator has to hold still.
+    # A device that never sends corrected output is caught by a wall-clock bound instead.
+    wall_deadline = time.monotonic() + s.cfg.verify_timeout_s
     for st in s.streams:
-        t_switch = st.t_device if st.t_device is not None else -math.inf
         state[st.instance] = {
-            "skip": t_switch + 0.25,
-            "deadline": t_switch + s.cfg.verify_timeout_s,
+            "skip": math.inf,
+            "deadline": math.inf,
+            "wall_deadline": wall_deadline,
             "det": live.LiveDetector(st.window),
             "a": [],
             "g": [],
@@ -239,7 +244,22 @@ def _limits(s: Session, stream: SensorStream) -> dict[str, Any]:
 def _advance(
     s: Session, stream: SensorStream, st: dict[str, Any], batch: Any
 ) -> dict[str, Any] | None:
-    if math.isfinite(st["deadline"]) and float(batch.t[-1]) > st["deadline"]:
+    if batch.corrected is False:
+        # uncorrected samples still queued (or in the reader's hands) from before the
+        # switch: a loaded station can hold many device seconds of them
+        if time.monotonic() > st["wall_deadline"]:
+            return {
+                "ok": False,
+                "accel_norm_error": None,
+                "gyro_norm": None,
+                "message": "the device still sent uncorrected samples "
+                f"{s.cfg.verify_timeout_s:g} s after the switch to its corrected output",
+            }
+        return None
+    if not math.isfinite(st["deadline"]):
+        st["deadline"] = float(batch.t[0]) + s.cfg.verify_timeout_s
+        st["skip"] = float(batch.t[0]) + 0.25
+    if float(batch.t[-1]) > st["deadline"]:
         return {
             "ok": False,
             "accel_norm_error": None,
@@ -247,13 +267,6 @@ def _advance(
             "message": f"the device did not hold still for {s.cfg.verify_s:g} s "
             f"within {s.cfg.verify_timeout_s:g} s",
         }
-    if batch.corrected is False:
-        # uncorrected samples still queued (or in the reader's hands) from before the
-        # switch: a loaded station can hold several device seconds of them
-        return None
-    if not math.isfinite(st["deadline"]):
-        st["deadline"] = float(batch.t[0]) + s.cfg.verify_timeout_s
-        st["skip"] = float(batch.t[0]) + 0.25
     keep = batch.t > st["skip"]
     if not keep.any():
         return None
