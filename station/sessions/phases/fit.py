@@ -49,7 +49,15 @@ def run(s: Session) -> None:
                 {"param": None, "value": None, "effect": f"not known: {exc}", "keep": None}
             ]
     review["firmware_overrides"] = overrides
-    record = _session_record(s, review)
+    product = review["product"]["product"] if review.get("product") else None
+    publish_fit(s, _session_record(s, review), review, product)
+
+
+def publish_fit(
+    s: Session, record: dict[str, Any], review: dict[str, Any], product: str | None
+) -> None:
+    """The fit's end, for every kind of fit: the session's record and review, one stored
+    calibration per IMU (now, or when the database is back), then the ``fitted`` notice."""
     with s.lock:
         s.record = record
         s.review = review
@@ -57,8 +65,8 @@ def run(s: Session) -> None:
     for stream in s.streams:
         rec = dict(stream.record or {})
         rec["review"] = stream.review
-        if review.get("product"):
-            rec["product"] = review["product"]["product"]
+        if product is not None:
+            rec["product"] = product
 
         def saved(cid: Any, stream: Any = stream) -> None:  # now, or when the database is back
             stream.calibration_id = cid
@@ -69,7 +77,7 @@ def run(s: Session) -> None:
             s.cfg.serial,
             rec,
             passed=bool(review["pass"]),
-            product=rec.get("product"),
+            product=product,
             on_result=saved,
         )
     with s.lock:

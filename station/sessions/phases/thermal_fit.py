@@ -31,7 +31,7 @@ from drivers.thermal_convention import (
 )
 from station.calibration.thermal import ThermalOptions, fit_thermal, segments_from_intervals
 from station.sessions.failures import Failure
-from station.sessions.phases.fit import load_stream_recording
+from station.sessions.phases.fit import load_stream_recording, publish_fit
 from station.sessions.review_checks import session_review
 from station.targets import ParamChange, WritePlan
 
@@ -56,31 +56,7 @@ def run(s: Session) -> None:
     review["profile"] = {"name": s.cfg.profile, "limits": dict(s.cfg.limits)}
     review["firmware_overrides"] = []
     review["thermal"] = _session_thermal(s)
-    record = _session_record(s, review)
-    with s.lock:
-        s.record = record
-        s.review = review
-        s.progress["fit"] = 1.0
-    for stream in s.streams:
-        rec = dict(stream.record or {})
-        rec["review"] = stream.review
-
-        def saved(cid: Any, stream: Any = stream) -> None:  # now, or when the database is back
-            stream.calibration_id = cid
-
-        s.store_call(
-            "save_calibration",
-            s.id,
-            s.cfg.serial,
-            rec,
-            passed=bool(review["pass"]),
-            product=None,
-            on_result=saved,
-        )
-    with s.lock:
-        s.calibration_ids = [st.calibration_id for st in s.streams if st.calibration_id]
-        s.calibration_id = s.streams[0].calibration_id
-    s.notify("fitted", {"pass": review["pass"], "calibration_ids": s.calibration_ids})
+    publish_fit(s, _session_record(s, review), review, None)
 
 
 def _fit_stream(s: Session, stream: SensorStream) -> None:

@@ -25,9 +25,8 @@ from drivers.errors import DriverError
 from station.calibration.thermal import StillSegment, verify_two_temperatures
 from station.sessions import detector as live
 from station.sessions.failures import Failure
-from station.sessions.phases.verify import _reboot_and_read_back
+from station.sessions.phases.verify import conclude, reboot_where_needed
 from station.sessions.recent_temperature import RecentTemperature
-from station.sessions.session import copy_json
 
 if TYPE_CHECKING:
     from station.sessions.session import Session
@@ -73,16 +72,7 @@ def run(s: Session) -> None:
     tp = s.plan.thermal
     s.set_state("verifying", "written")
     result: dict[str, Any] = {"ok": False, "kind": "thermal", "imus": [], "message": ""}
-    needs_reboot = any(
-        st.write_plan is not None and st.write_plan.reboot_required for st in s.streams
-    )
-    if needs_reboot and s.cfg.reboot:
-        result["reboot"] = _reboot_and_read_back(s)
-    elif needs_reboot:
-        result["unverified"] = (
-            "the device needs a reboot for INS_TCALn_ENABLE to take effect and the operator "
-            "chose not to reboot: reboot it, then check it"
-        )
+    reboot_where_needed(s, result, "INS_TCALn_ENABLE")
     temps = targets(s)
     result["temps_target"] = temps
     hold_s = max(s.cfg.verify_s, 2.0 * tp.bin_s)
@@ -125,21 +115,14 @@ def run(s: Session) -> None:
     )
     if "unverified" in result:
         result["message"] = result["unverified"] + "; " + result["message"]
-    with s.lock:
-        s.verify = result
-    s.events.publish("verify", copy_json(result), s.t_device)
-    if not ok:
-        raise Failure(
-            "verify_failed",
-            f"the thermal calibration did not verify: {result['message']}",
-            "the parameters stay written; check that the device was still at the same pose "
-            "at both temperatures, then calibrate again",
-        )
-    s.set_prompt(
-        "Done: the thermal calibration is written and verified"
-        if "unverified" not in result
-        else "Done: written, not verified (reboot the device to apply and check it)",
-        None,
+    conclude(
+        s,
+        result,
+        ok,
+        failed=f"the thermal calibration did not verify: {result['message']}",
+        hint="the parameters stay written; check that the device was still at the same pose "
+        "at both temperatures, then calibrate again",
+        done="Done: the thermal calibration is written and verified",
     )
 
 

@@ -31,16 +31,7 @@ def run(s: Session) -> None:
     assert driver is not None
     s.set_state("verifying", "written")
     result: dict[str, Any] = {"ok": False, "imus": [], "message": ""}
-    needs_reboot = any(
-        st.write_plan is not None and st.write_plan.reboot_required for st in s.streams
-    )
-    if needs_reboot and s.cfg.reboot:
-        result["reboot"] = _reboot_and_read_back(s)
-    elif needs_reboot:
-        result["unverified"] = (
-            "the device needs a reboot for the new values to take effect and the operator "
-            "chose not to reboot: reboot it, then check it"
-        )
+    reboot_where_needed(s, result, "the new values")
     current = s.live_view.get("gravity")
     tgt = None if current is None else np.asarray(current, float)
     s.set_prompt(f"Verifying: keep the device still for {s.cfg.verify_s:g} s", tgt)
@@ -85,17 +76,44 @@ def run(s: Session) -> None:
         result["message"] = result["unverified"] + (
             "; " + result["message"] if result["message"] else ""
         )
+    conclude(
+        s,
+        result,
+        ok,
+        failed=f"the new calibration did not verify: {result['message']}",
+        hint="the parameters stay written; check the fixture and the pose, then calibrate again",
+        done="Done: the device is calibrated",
+    )
+
+
+def reboot_where_needed(s: Session, result: dict[str, Any], what: str) -> None:
+    """Reboot and read every value back when a written parameter needs it
+    (``result["reboot"]``), or say why ``what`` stays unverified (``result["unverified"]``)
+    when the operator chose not to reboot."""
+    needs_reboot = any(
+        st.write_plan is not None and st.write_plan.reboot_required for st in s.streams
+    )
+    if needs_reboot and s.cfg.reboot:
+        result["reboot"] = _reboot_and_read_back(s)
+    elif needs_reboot:
+        result["unverified"] = (
+            f"the device needs a reboot for {what} to take effect and the operator "
+            "chose not to reboot: reboot it, then check it"
+        )
+
+
+def conclude(
+    s: Session, result: dict[str, Any], ok: bool, *, failed: str, hint: str, done: str
+) -> None:
+    """Store and publish the verification; fail the session (``failed``, ``hint``) or
+    prompt ``done`` (or "written, not verified" when a reboot was declined)."""
     with s.lock:
         s.verify = result
     s.events.publish("verify", copy_json(result), s.t_device)
     if not ok:
-        raise Failure(
-            "verify_failed",
-            f"the new calibration did not verify: {result['message']}",
-            "the parameters stay written; check the fixture and the pose, then calibrate again",
-        )
+        raise Failure("verify_failed", failed, hint)
     s.set_prompt(
-        "Done: the device is calibrated"
+        done
         if "unverified" not in result
         else "Done: written, not verified (reboot the device to apply and check it)",
         None,
