@@ -45,14 +45,8 @@ from drivers.simulated.thermal import (
     simulate_thermal_session,
     truth_offset_relative,
 )
-from station.calibration.thermal import (
-    SENSORS,
-    StillSegment,
-    ThermalOptions,
-    ardupilot_learn,
-    fit_thermal,
-    px4_onboard_fit,
-)
+from station.calibration.thermal import SENSORS, StillSegment, ThermalOptions, fit_thermal
+from station.calibration.thermal_onboard import ardupilot_learn, px4_onboard_fit
 
 
 def _concat(segments):

@@ -166,7 +166,7 @@ class Plan:
     hold_min_s: float = 2.0
     warmup_min_s: float = 5.0
     #: a temperature calibration (the plan's ``[thermal]`` table, DESIGN section 13): a
-    #: station.calibration.thermal.ThermalPlan; None: a multi-position plan
+    #: station.calibration.thermal_plan.ThermalPlan; None: a multi-position plan
     thermal: Any = field(default=None, compare=False)
 
     @property
@@ -226,7 +226,7 @@ def _parse_thermal(data: dict[str, Any], path: Path) -> Any:
     if table is None:
         return None
     from station.calibration.errors import InvalidInputError
-    from station.calibration.thermal import ThermalPlan
+    from station.calibration.thermal_plan import ThermalPlan
 
     if not isinstance(table, dict):
         raise BadPlan(f"{path.name}: [thermal] must be a table")

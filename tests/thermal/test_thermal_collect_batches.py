@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from drivers.base import SampleBatch
-from station.calibration.thermal import ThermalPlan, thermal_progress
+from station.calibration.thermal_plan import ThermalPlan, thermal_progress
 from station.sessions.detector import LiveDetector
 from station.sessions.phases.thermal_collect import Track, _advance
 

@@ -8,13 +8,9 @@ import numpy as np
 import pytest
 
 from drivers.simulated.thermal import TemperatureProfile, truth_offset_relative
-from station.calibration.thermal import (
-    ThermalPlan,
-    ThermalSpanError,
-    ardupilot_learn,
-    px4_onboard_fit,
-    thermal_progress,
-)
+from station.calibration.thermal import ThermalSpanError
+from station.calibration.thermal_onboard import ardupilot_learn, px4_onboard_fit
+from station.calibration.thermal_plan import ThermalPlan, thermal_progress
 from tests.thermal.conftest import session
 
 

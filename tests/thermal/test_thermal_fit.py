@@ -195,3 +195,29 @@ def test_a_record_too_short_for_the_drift_assumes_none_instead_of_failing() -> N
     sw, q = _noise_model([x, x, x], ys, tb, target=1)
     assert q == 0.0
     assert np.all(np.isfinite(sw)) and np.all(sw > 0)
+
+
+def test_the_contract_import_line_still_works() -> None:
+    """docs/contracts.md 9.1 imports every thermal name from station.calibration.thermal,
+    also those that moved to thermal_onboard and thermal_plan."""
+    from station.calibration import thermal_onboard, thermal_plan
+    from station.calibration.thermal import (  # noqa: F401
+        FirmwarePolynomial,
+        StillSegment,
+        ThermalFit,
+        ThermalOptions,
+        ThermalPlan,
+        ThermalSpanError,
+        ardupilot_learn,
+        fit_thermal,
+        px4_onboard_fit,
+        segments_from_intervals,
+        shift_polynomial,
+        thermal_progress,
+        verify_two_temperatures,
+    )
+
+    assert ardupilot_learn is thermal_onboard.ardupilot_learn
+    assert ThermalPlan is thermal_plan.ThermalPlan
+    with pytest.raises(ImportError):
+        from station.calibration.thermal import no_such_name  # noqa: F401

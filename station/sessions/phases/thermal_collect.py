@@ -4,7 +4,7 @@ A session whose plan has a ``[thermal]`` table (DESIGN section 13, docs/contract
 9.5) runs this instead of the pose collection. Every stream's live detector decides
 still/moving per sample as in :mod:`station.sessions.phases.collect`; the still runs
 (device clock) are kept per stream for the fit, and the temperatures of the still
-samples give the progress (:func:`station.calibration.thermal.thermal_progress`):
+samples give the progress (:func:`station.calibration.thermal_plan.thermal_progress`):
 span covered against ``min_span_c``, ``bin_c`` bins with ``bin_min_s`` still seconds,
 the still fraction. When the plan has pose targets and ``pose_temps_c``, each time the
 temperature comes within ``pose_tolerance_c`` of a pose temperature the operator is
@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from drivers.base import SampleBatch
-from station.calibration.thermal import ThermalPlan, thermal_progress
+from station.calibration.thermal_plan import ThermalPlan, thermal_progress
 from station.sessions.failures import Failure
 from station.sessions.recent_temperature import RecentTemperature
 
