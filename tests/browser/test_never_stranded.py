@@ -451,28 +451,38 @@ class Board:
     sid: str
 
 
-@pytest.fixture(scope="module")
-def board(station: Any) -> Iterator[Board]:
+def _two_imu_board(seed: int) -> Any:
+    """A simulated two-IMU ArduPilot board, started: still for 200 device-s (13 wall s
+    at speed 15) while the station connects and warms up, then 40 poses."""
     from drivers.simulated.device import OperatorConfig
     from drivers.simulated.mavlink_vehicle import MavlinkVehicle
 
-    # still for 200 device-s (13 wall s at speed 15) while the station connects and warms
-    # up; two IMUs' MAVLink streams are this process's work, so a loaded machine answers
-    # parameter reads late: 5 s per read (the driver's param_timeout) instead of 1 s
-    v = MavlinkVehicle(
-        flavour="ardupilot", rate_hz=100.0, speed=15.0, seed=11, imus=2, fresh=True,
+    return MavlinkVehicle(
+        flavour="ardupilot", rate_hz=100.0, speed=15.0, seed=seed, imus=2, fresh=True,
         reboot_s=1.0,
         operator=OperatorConfig(warmup_s=200.0, hold_s=(4.0, 4.5), move_s=(1.5, 2.0), poses=40),
     ).start()  # fmt: skip
+
+
+def _start_board_session(station: Any, v: Any, serial: str) -> str:
+    """A 14-pose session on board ``v``; its id. Two IMUs' MAVLink streams are this
+    process's work, so a loaded machine answers parameter reads late: 5 s per read
+    (the driver's param_timeout) instead of 1 s."""
+    r = station.api(
+        "POST",
+        "/api/sessions",
+        json={"device": v.device_string(profile="ardupilot", param_timeout=5), "poses": 14,
+              "warmup_s": 20, "serial": serial},
+    )  # fmt: skip
+    assert r.status_code == 201, r.text
+    return r.json()["id"]
+
+
+@pytest.fixture(scope="module")
+def board(station: Any) -> Iterator[Board]:
+    v = _two_imu_board(seed=11)
     try:
-        r = station.api(
-            "POST",
-            "/api/sessions",
-            json={"device": v.device_string(profile="ardupilot", param_timeout=5), "poses": 14,
-                  "warmup_s": 20, "serial": "DUT-IMUS-1"},
-        )  # fmt: skip
-        assert r.status_code == 201, r.text
-        sid = r.json()["id"]
+        sid = _start_board_session(station, v, "DUT-IMUS-1")
         deadline = time.monotonic() + 180
         snap: dict = {}
         while time.monotonic() < deadline:
@@ -667,24 +677,10 @@ def test_write_with_the_reboot_says_it_came_back_and_the_device_checks(
 ) -> None:
     # a second two-IMU board, written with the reboot its sensor IDs need: the write view
     # says how long the reboot took and lists the vehicle's own pre-arm checks per IMU
-    from drivers.simulated.device import OperatorConfig
-    from drivers.simulated.mavlink_vehicle import MavlinkVehicle
-
-    v = MavlinkVehicle(
-        flavour="ardupilot", rate_hz=100.0, speed=15.0, seed=12, imus=2, fresh=True,
-        reboot_s=1.0,
-        operator=OperatorConfig(warmup_s=200.0, hold_s=(4.0, 4.5), move_s=(1.5, 2.0), poses=40),
-    ).start()  # fmt: skip
+    v = _two_imu_board(seed=12)
     sid = None
     try:
-        r = station.api(
-            "POST",
-            "/api/sessions",
-            json={"device": v.device_string(profile="ardupilot", param_timeout=5), "poses": 14,
-                  "warmup_s": 20, "serial": "DUT-IMUS-2"},
-        )  # fmt: skip
-        assert r.status_code == 201, r.text
-        sid = r.json()["id"]
+        sid = _start_board_session(station, v, "DUT-IMUS-2")
         page.goto(f"{station.url}/#session={sid}")  # type: ignore[attr-defined]
         visible(page, "review", timeout=180_000)
         snap = _wait_state(station, sid, "review", 120)
