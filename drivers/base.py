@@ -218,6 +218,18 @@ class Driver(ABC):
         malformed input and reboots in ``self.stats`` via :meth:`_count`.
         """
 
+    def _handed_over(self, handoff: queue.Queue[Any] | queue.SimpleQueue[Any]) -> Iterator[Any]:
+        """What a link thread puts on ``handoff``, until ``self._stop``: batches are
+        yielded, a :class:`DriverError` (the link thread's verdict) is raised."""
+        while not self._stop.is_set():
+            try:
+                item = handoff.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if isinstance(item, DriverError):
+                raise item
+            yield item
+
     def start(self, rate_hz: float | None = None) -> None:
         """Start streaming on a reader thread (asks the device for ``rate_hz`` if it can)."""
         if self._thread is not None and self._thread.is_alive():

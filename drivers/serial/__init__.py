@@ -556,14 +556,7 @@ class SerialDriver(Driver):
                 raise item
         self._streaming = True
         try:
-            while not self._stop.is_set():
-                try:
-                    item = self._handoff.get(timeout=0.1)
-                except queue.Empty:
-                    continue
-                if isinstance(item, DriverError):
-                    raise item
-                yield item
+            yield from self._handed_over(self._handoff)
         finally:
             self._streaming = False
 
