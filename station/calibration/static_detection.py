@@ -31,8 +31,8 @@ Definitions (the live detector reproduces them sample by sample):
 * **Noise consistency** of an interval: its scatter against the initial still
   period's per-sample covariance Σ₀, ``q = tr(Σ₀⁻¹ S) / τ`` (S the interval's
   scatter matrix, τ the integrated autocorrelation time of the still noise,
-  :mod:`effective_samples`), below the upper ``consistency_p`` quantile of
-  χ²(3(n − 1)/τ) — for the whole interval and for its first and last quarters
+  :mod:`effective_samples`), q/ν below the upper ``consistency_p`` quantile of
+  F(ν, ν₀), ν = 3(n − 1)/τ and ν₀ the still period's (Σ₀ is an estimate) — for the whole interval and for its first and last quarters
   (motion hides at the ends), at a third of the probability each. Each
   interval keeps the least margin of ``trim_values_s`` at which it passes (a
   sensor still settling after a motion); one that passes at none is
