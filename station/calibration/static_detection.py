@@ -678,7 +678,13 @@ def detect_static(
         # than refuse a session whose poses are all there
         for c in cands:
             if "_found" in c and len(c["_found"][0]) >= cfg.min_intervals:
-                c["_starts"], c["_ends"] = c["_found"]
+                # fragments of one pose (a long hold split at noisy windows) are still one
+                # pose: joined as before, so a session that never left its first pose is
+                # too short, not a pile of fragments that fails on coverage
+                found = _merge_fragments(*c["_found"], sums, noise, z_p, bad_prefix)
+                if len(found[0]) < cfg.min_intervals:
+                    continue
+                c["_starts"], c["_ends"] = found
                 c["_st"] = sums.stats(c["_starts"], c["_ends"])
                 c["samples"] = int(np.sum(c["_st"].n))
                 c["intervals"] = len(c["_starts"])

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 from cal_helpers import sim
 
 from station.calibration import calibrate
@@ -97,3 +98,24 @@ def test_f_quantile_matches_scipy() -> None:
         for nu2 in (30.0, 300.0, 3e3, 1e6):
             ratio = f_upper(nu1, nu2, _normal_upper(p)) / stats.f.isf(p, nu1, nu2)
             assert np.all((ratio >= 1.0 - 1e-3) & (ratio <= 1.011)), (p, nu2, ratio)
+
+
+def test_a_recording_that_never_leaves_its_first_pose_is_too_short() -> None:
+    """400 s still at one orientation: the tightest threshold splits the hold at noisy
+    windows into many fragments. They are one pose: the fit must say "too few poses",
+    not fit ten fragments of one orientation and fail on coverage (a session left on
+    the bench gave pose_coverage or too_few_poses depending on how long it ran)."""
+    from station.calibration.errors import TooFewPosesError
+
+    n = 40_000
+    t = np.arange(n) / 100.0
+    up = np.array([-0.085, -0.409, -0.931])
+    mg = 0.00980665  # SCALED_IMU's step: quantised noise makes more noisy windows
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        accel = 9.81 * up / np.linalg.norm(up) + rng.normal(0.0, 0.01, (n, 3))
+        accel = np.round(accel / mg) * mg
+        gyro = rng.normal(0.0, 0.002, (n, 3))
+        with pytest.raises(TooFewPosesError) as err:
+            calibrate(t, accel, gyro, init_s=20.0)
+        assert err.value.found <= 2, (seed, err.value)
