@@ -33,6 +33,10 @@ def _record(scale_x: float) -> dict:
 def test_line_dashboard_and_history_outcome(page: object, own_station: object) -> None:
     store = Store(f"sqlite:///{own_station.data_dir / 'station.db'}")
     now = datetime.now(UTC)
+    # ten days of calibrations, today's on today's date whatever the time (at 00:30 UTC,
+    # "now - 1 h" was yesterday and the chart rightly showed 11 days)
+    today = now.replace(hour=0, minute=0, second=0, microsecond=0)
+    earlier_today = today + (now - today) / 2
     rows = []
     for day in range(10):
         for k in range(6):
@@ -44,7 +48,7 @@ def test_line_dashboard_and_history_outcome(page: object, own_station: object) -
                     station_id="line-A" if k % 2 else "line-B",
                     outcome="verified" if k else "rolled_back",
                     passed=True,
-                    created_at=now - timedelta(days=day, hours=1),
+                    created_at=earlier_today - timedelta(days=day),
                 )
             )
     rows.append(
