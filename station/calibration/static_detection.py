@@ -342,15 +342,6 @@ def choose_candidate(cands: list[dict], significance: float) -> dict:
     return win
 
 
-def chi2_upper(nu: np.ndarray, p: float = 1e-3, z: float | None = None) -> np.ndarray:
-    """Upper ``p`` quantile of χ² with ``nu`` dof (Wilson–Hilferty; accurate to ~1 %
-    for ν ≥ 10, conservative below); ``z`` the normal quantile of p when known."""
-    z = _normal_upper(p) if z is None else z
-    nu = np.maximum(np.asarray(nu, float), 1.0)
-    c = 2.0 / (9.0 * nu)
-    return nu * (1.0 - c + z * np.sqrt(c)) ** 3
-
-
 def f_upper(nu1: np.ndarray, nu2: float, z: float) -> np.ndarray:
     """Upper quantile of F(ν₁, ν₂) at the normal quantile ``z`` (Paulson's cube-root
     approximation: within 1 % for ν ≥ 30, high (conservative) below; no scipy: the

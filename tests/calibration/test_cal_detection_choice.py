@@ -10,7 +10,6 @@ import pytest
 from cal_helpers import sim
 
 from station.calibration import calibrate
-from station.calibration.static_detection import chi2_upper
 
 
 def _camera_module(seed: int):
@@ -67,12 +66,6 @@ def test_looser_candidate_adding_consistent_poses_wins() -> None:
         c["samples"] <= chosen["samples"] or c["logdet"] <= chosen["logdet"] for c in others
     )
     assert res.static_intervals == len(rec.holds)
-
-
-def test_chi2_quantile_matches_known_values() -> None:
-    # χ²(100) upper 0.1 %: 149.45; χ²(10) upper 1 %: 23.21
-    assert abs(float(chi2_upper(np.array([100.0]), 1e-3)[0]) - 149.45) < 0.5
-    assert abs(float(chi2_upper(np.array([10.0]), 1e-2)[0]) - 23.21) < 0.3
 
 
 def test_long_holds_after_a_short_still_start_are_all_kept() -> None:
