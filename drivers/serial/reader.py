@@ -141,7 +141,15 @@ class StreamDecoder:
                 from drivers.serial.clock import ArrivalClock
 
                 self.clock = ArrivalClock(self.rate_hz)
-        if self.clock is None or not np.isnan(parsed.t).all():
+        timed = bool(len(parsed)) and not np.isnan(parsed.t).all()
+        if self.clock is not None and timed:
+            # the stream is device-timed after all: its first samples came untimed
+            # (a connection opened after a time frame, e.g. a WitMotion 0x50 torn at a
+            # replug). What the clock holds goes out first, so the order stays.
+            held = [self._stamp(p, k) for k, p in self.clock.flush()]
+            self.clock, self._source = None, "device"
+            return [*held, self._stamp(parsed, parsed.k)]
+        if self.clock is None or timed:
             return [self._stamp(parsed, parsed.k)]
         return [self._stamp(p, k) for k, p in self.clock.push(arrival, parsed.k, parsed)]
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 from itertools import pairwise
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from drivers.device_string import parse_device_string
@@ -96,6 +96,10 @@ def decoded(fmt: str, blocks: list[Block]) -> tuple[np.ndarray, np.ndarray]:
     cuts=st.lists(st.integers(0, 10**6), max_size=10),
     seed=st.integers(0, 99),
 )
+# found by Hypothesis: the time frame of the new connection's first sample torn off, that
+# sample alone in the first read, so the stream looked untimed and that sample came last
+@example(fmt="witmotion", before=20, torn_at=0.5, away=1, head_cut=0.25, power_cycle=False,
+         cuts=[25], seed=0)  # fmt: skip
 def test_torn_frame_at_the_unplug_then_a_new_connection(
     fmt, before, torn_at, away, head_cut, power_cycle, cuts, seed
 ) -> None:
