@@ -19,7 +19,9 @@ PX4 are also run on a one-pose ramp (``single_pose``), their intended use.
 Coefficient errors against truth (c1..c3, and c0 for the gyro) about 25 °C and the
 1-sigma honesty: RMS of error / sigma over seeds (want 0.8–1.25), with the drift on
 (``drift=1``), on with its intensity known from a spec (``drift=1+spec``:
-:class:`ThermalOptions` ``drift_walk``) and off (``drift=0``).
+:class:`ThermalOptions` ``drift_walk``) and off (``drift=0``); and for boards of
+``--board`` IMUs (3) through one ramp, the intensity pooled over them
+(:func:`fit_thermal_imus`; ``board3,drift=…``).
 
 Usage: ``.venv/bin/python benchmarks/bench_thermal.py [--seeds 32]``. Prints the
 figures and a final JSON line.
@@ -45,12 +47,70 @@ from drivers.simulated.thermal import (
     simulate_thermal_session,
     truth_offset_relative,
 )
-from station.calibration.thermal import SENSORS, StillSegment, ThermalOptions, fit_thermal
+from station.calibration.thermal import (
+    SENSORS,
+    StillSegment,
+    ThermalOptions,
+    fit_thermal,
+    fit_thermal_imus,
+)
 from station.calibration.thermal_onboard import ardupilot_learn, px4_onboard_fit
 
 
 def _concat(segments):
     return {k: np.concatenate([s[k] for s in segments]) for k in ("t", "accel", "gyro", "temp")}
+
+
+def _coef_err(sim, f, sensor: str) -> tuple[np.ndarray, np.ndarray]:
+    """(3, k) coefficient errors about REFERENCE_C and their 1σ (accel c1..c3, gyro c0..c3)."""
+    c, cov = f.coefficients(sensor, REFERENCE_C)
+    tc = (sim.truth.accel_coef if sensor == "accelerometer" else sim.truth.gyro_coef).copy()
+    k0 = 1
+    if sensor == "gyroscope":
+        tc[:, 0] = tc[:, 0] - sim.intrinsics.gyro_bias  # static raw offset
+        k0 = 0
+    sd = np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+    return (c - tc)[:, k0:], sd[:, k0:]
+
+
+def _coef_z(sim, f, sensor: str) -> np.ndarray:
+    err, sd = _coef_err(sim, f, sensor)
+    return err / sd
+
+
+def run_boards(seeds: int, imus: int) -> dict:
+    """Honesty with the drift intensity pooled over a board's ``imus`` IMUs (one ramp,
+    each IMU its own truth: seeds 1000 + imus * board + j), drift on and off."""
+    profile = TemperatureProfile(start=0.0, end=50.0, rate=1.0, soak_s=60.0)
+    out = {}
+    for drift in (1, 0):
+        z = {s: [] for s in SENSORS}
+        for board in range(seeds):
+            sims = [
+                simulate_thermal_session(
+                    ThermalSessionConfig(
+                        seed=1000 + imus * board + j,
+                        profile=profile,
+                        rate_hz=10.0,
+                        poses=6,
+                        drift=drift,
+                    )
+                )
+                for j in range(imus)
+            ]
+            segs = {str(j): [StillSegment(**d) for d in sim.segments] for j, sim in enumerate(sims)}
+            fits = fit_thermal_imus(segs)
+            for j, sim in enumerate(sims):
+                for sensor in SENSORS:
+                    z[sensor].append(_coef_z(sim, fits[str(j)], sensor))
+        out[f"board{imus},drift={drift}"] = {
+            sensor: {
+                "rms_z_by_order": np.sqrt(np.mean(np.array(v) ** 2, axis=(0, 1))).round(3).tolist(),
+                "rms_z": round(float(np.sqrt(np.mean(np.array(v) ** 2))), 3),
+            }
+            for sensor, v in z.items()
+        }
+    return out
 
 
 def run(seeds: int) -> dict:
@@ -107,20 +167,10 @@ def run(seeds: int) -> dict:
                     )
                 for key, f in fits if poses == 6 else ():
                     for sensor in SENSORS:
-                        c, cov = f.coefficients(sensor, REFERENCE_C)
-                        tc = (
-                            sim.truth.accel_coef
-                            if sensor == "accelerometer"
-                            else sim.truth.gyro_coef
-                        ).copy()
-                        k0 = 1
-                        if sensor == "gyroscope":
-                            tc[:, 0] = tc[:, 0] - sim.intrinsics.gyro_bias  # static raw offset
-                            k0 = 0
-                        sd = np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
-                        z[key][sensor].append(((c - tc) / sd)[:, k0:])
+                        err, sd = _coef_err(sim, f, sensor)
+                        z[key][sensor].append(err / sd)
                         if key == 1:
-                            coef_err[sensor].append(np.abs(c - tc)[:, k0:])
+                            coef_err[sensor].append(np.abs(err))
                     if key == 1:
                         a = fit.accelerometer
                         ok = a.scale_observable
@@ -158,8 +208,11 @@ def run(seeds: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=32)
+    ap.add_argument("--board", type=int, default=3, help="IMUs per board for the pooled rows")
     args = ap.parse_args()
     out = run(args.seeds)
+    if args.board > 1:
+        out["honesty"].update(run_boards(args.seeds, args.board))
     print(f"seeds {out['seeds']}, {out['elapsed_s']} s")
     print("residual offset over the range after correction (relative to mid-range), pooled:")
     for method, per in out["residual"].items():

@@ -42,9 +42,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import linalg
 
 from station.calibration.errors import CalibrationError, InvalidInputError
+from station.calibration.thermal_noise import (
+    DriftEvidence,
+    drift_evidence,
+    pool_groups,
+    pooled_drift_intensity,
+)
 
 SENSORS = ("accelerometer", "gyroscope")
 AXES = ("x", "y", "z")
@@ -73,7 +78,6 @@ PX4_SYS_CAL_TMIN = 5.0
 PX4_SYS_CAL_TMAX = 10.0
 #: span the station recommends (ArduPilot's original code wanted 15 °C; more is better)
 RECOMMENDED_SPAN_C = 15.0
-PRIOR_POWER = 0.5  # prior density of q ∝ q^-1/2: uniform in the drift intensity sqrt(q)
 
 
 class ThermalSpanError(CalibrationError):
@@ -188,6 +192,8 @@ class SensorThermal:
     scale_observable: np.ndarray  # (3,) bool
     pose_constants: dict[int, np.ndarray] = field(default_factory=dict)
     plot: dict[str, np.ndarray] = field(default_factory=dict)
+    #: records (IMUs of one board, units of one run) the drift intensity was pooled over
+    drift_pooled: int = 1
 
     @property
     def std(self) -> np.ndarray:
@@ -260,6 +266,7 @@ class ThermalFit:
                 "n_eff": s.n_eff.tolist(),
                 "outlier_blocks": s.outliers.astype(int).tolist(),
                 "drift_walk": s.drift_walk.tolist(),
+                "drift_pooled_records": int(s.drift_pooled),
                 "scale_tc_per_c": [None if not np.isfinite(v) else float(v) for v in s.scale_tc],
                 "scale_tc_std": [None if not np.isfinite(v) else float(v) for v in s.scale_tc_std],
                 "scale_observable": [bool(v) for v in s.scale_observable],
@@ -362,76 +369,6 @@ def _huber_irls(x: np.ndarray, y: np.ndarray, k: float, iterations: int):
     return beta, w, y - x @ beta
 
 
-def _noise_model(
-    xs: Sequence[np.ndarray], ys: Sequence[np.ndarray], tb: np.ndarray, target: int = 200
-) -> tuple[np.ndarray, float]:
-    """White variance per block of each axis and one random-walk intensity (per s).
-
-    White: from neighbouring blocks' differences (thousands of degrees of freedom).
-    Drift: restricted maximum likelihood of ``y = X b + white + random walk`` pooled
-    over the sensor's three axes (one intensity: a single record holds little
-    information on a slow drift), on consecutive groups of blocks (about ``target``):
-    REML accounts for what the fitted terms absorb of the drift, which a variogram of
-    residuals does not. No drift seen: q = 0."""
-    order = np.argsort(tb, kind="stable")
-    m = len(tb)
-    k = max(1, m // target)
-    g = m // k
-    tg = tb[order][: g * k].reshape(g, k).mean(axis=1) - tb.min()
-    # the drift's covariance min(t_i, t_j) is the same matrix for every q: diagonalise it
-    # once, then every likelihood evaluation is O(g p^2)
-    lam, vec = np.linalg.eigh(np.minimum(tg[:, None], tg[None, :]))
-    lam = np.maximum(lam, 0.0)
-    sw = np.zeros(len(ys))
-    parts = []
-    for a, (x, y) in enumerate(zip(xs, ys, strict=True)):
-        yo = y[order]
-        d = np.diff((y - x @ np.linalg.lstsq(x, y, rcond=None)[0])[order])  # no pose jumps
-        sw[a] = max(0.5 * float(np.mean(d * d)), 1e-300)
-        xg = x[order][: g * k].reshape(g, k, x.shape[1]).mean(axis=1)
-        yg = yo[: g * k].reshape(g, k).mean(axis=1)
-        parts.append((vec.T @ xg, vec.T @ yg, sw[a] / k))
-    span = max(float(tg.max()), 1e-9)
-    if any(g < xt.shape[1] + 2 or np.linalg.matrix_rank(xt) < xt.shape[1] for xt, _, _ in parts):
-        # fewer groups than the REML needs (a short record, or poses missed): the drift
-        # cannot be told from the fitted terms, so none is assumed (the white bands stand)
-        return sw, 0.0
-
-    def nll(q: float) -> float:
-        total = 0.0
-        for xt, yt, white in parts:
-            ev = white + q * lam
-            wi = 1.0 / ev
-            a = (xt * wi[:, None]).T @ xt
-            try:
-                ca = np.linalg.cholesky(a)
-            except np.linalg.LinAlgError:
-                return 1e300
-            # with the factor just computed (an LU solve can call a matrix singular that
-            # Cholesky accepted, at the last bits)
-            bhat = linalg.cho_solve((ca, True), (xt * wi[:, None]).T @ yt)
-            r = yt - xt @ bhat
-            total += float(
-                np.sum(np.log(ev)) + 2 * np.sum(np.log(np.diag(ca))) + np.sum(wi * r * r)
-            )
-        return total
-
-    # q is poorly determined by one record (a slow drift leaves few degrees of freedom):
-    # use its posterior mean under a prior uniform in the drift intensity sqrt(q) over
-    # 1e-6..1e4 x (white per block / record length) rather than the single best value,
-    # which is often 0 and then makes the bands far too narrow (a log-uniform prior
-    # still left RMS error/sigma at 1.4-1.6 over 32 seeds; this one about 1.0, and
-    # conservative, about 0.57, for a sensor without drift). The covariance is linear in q, so the posterior
-    # mean of q gives the posterior mean of the covariance.
-    scale = float(np.mean(sw)) / span
-    u = np.linspace(math.log(1e-6), math.log(1e4), 61)
-    ll = np.array([-0.5 * nll(scale * math.exp(v)) for v in u])
-    post = np.exp(ll - ll.max() + PRIOR_POWER * (u - u.max()))
-    post /= post.sum()
-    q = float(np.sum(post * scale * np.exp(u)))
-    return sw, q
-
-
 def _model_cov(
     x: np.ndarray, w: np.ndarray, tb: np.ndarray, s_w2: float, q: float
 ) -> tuple[np.ndarray, float]:
@@ -462,14 +399,26 @@ def _model_cov(
     return cov, n_eff
 
 
-def _fit_sensor(
+@dataclass
+class _SensorDesign:
+    """One sensor's robust fit before its noise model: what :func:`_sensor_result` needs."""
+
+    sensor: str
+    blocks: dict[str, np.ndarray]
+    ind: np.ndarray  # (m, npose) pose indicator columns (gyro: one column of ones)
+    per_pose: bool
+    fits: list  # per axis (x, y, beta, w, r, use_scale)
+    evidence: DriftEvidence
+
+
+def _sensor_design(
     blocks: dict[str, np.ndarray],
     sensor: str,
     t_center: float,
     half_span: float,
     opt: ThermalOptions,
     accel_offset: np.ndarray | None,
-) -> tuple[SensorThermal, list[dict[str, str]]]:
+) -> _SensorDesign:
     key = "accel" if sensor == "accelerometer" else "gyro"
     y_all = blocks[key]
     temp = blocks["temp"]
@@ -480,18 +429,7 @@ def _fit_sensor(
         ind = (blocks["pose"][:, None] == poses[None, :]).astype(float)
     else:
         ind = np.ones((len(temp), 1))
-    flags: list[dict[str, str]] = []
     m = len(temp)
-    coef = np.zeros((3, 4))
-    cov = np.zeros((3, 4, 4))
-    rms, neff, outl, bw = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
-    stc, stc_sd = np.full(3, np.nan), np.full(3, np.nan)
-    observable = np.zeros(3, bool)
-    pose_const: dict[int, np.ndarray] = {int(p): np.zeros(3) for p in poses}
-    corrected = np.zeros((m, 3))
-    raw_plot = np.zeros((m, 3))
-    weights = np.zeros((m, 3))
-    scale_to = np.diag([half_span, half_span**2, half_span**3])  # z-coefs → x-coefs
     fits = []
     for a in range(3):
         y = y_all[:, a]
@@ -520,11 +458,33 @@ def _fit_sensor(
         beta, w, r = _huber_irls(x, y, opt.huber_k, opt.irls_iterations)
         fits.append((x, y, beta, w, r, use_scale))
     # pseudo-observations with Huber-clipped residuals: outliers do not inflate the noise
-    s_w2, q = _noise_model(
+    evidence = drift_evidence(
         [f[0] for f in fits], [f[1] - f[4] + f[3] * f[4] for f in fits], blocks["t"]
     )
-    if opt.drift_walk and opt.drift_walk.get(sensor) is not None:
-        q = max(q, float(opt.drift_walk[sensor]) ** 2)
+    return _SensorDesign(sensor, blocks, ind, per_pose, fits, evidence)
+
+
+def _sensor_result(
+    d: _SensorDesign, half_span: float, t_center: float, q: float, opt: ThermalOptions
+) -> tuple[SensorThermal, list[dict[str, str]]]:
+    """Coefficients, covariance under white noise + drift of intensity ``q``, plot."""
+    sensor, blocks, ind, per_pose, fits = d.sensor, d.blocks, d.ind, d.per_pose, d.fits
+    key = "accel" if sensor == "accelerometer" else "gyro"
+    temp = blocks["temp"]
+    poses = np.unique(blocks["pose"])
+    s_w2 = d.evidence.white
+    flags: list[dict[str, str]] = []
+    m = len(temp)
+    coef = np.zeros((3, 4))
+    cov = np.zeros((3, 4, 4))
+    rms, neff, outl, bw = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
+    stc, stc_sd = np.full(3, np.nan), np.full(3, np.nan)
+    observable = np.zeros(3, bool)
+    pose_const: dict[int, np.ndarray] = {int(p): np.zeros(3) for p in poses}
+    corrected = np.zeros((m, 3))
+    raw_plot = np.zeros((m, 3))
+    weights = np.zeros((m, 3))
+    scale_to = np.diag([half_span, half_span**2, half_span**3])  # z-coefs → x-coefs
     for a, (x, y, beta, w, r, use_scale) in enumerate(fits):
         c_z, n_eff = _model_cov(x, w, blocks["t"], float(s_w2[a]), q)
         npose = ind.shape[1]
@@ -596,23 +556,27 @@ def _scale_observable(
     return bool(up.any() and down.any())
 
 
-def fit_thermal(
-    segments: Sequence[StillSegment],
-    *,
-    options: ThermalOptions | None = None,
-    accel_offset: np.ndarray | None = None,
-) -> ThermalFit:
-    """Fit offset(T) per axis for the accelerometer and gyroscope of one IMU.
+@dataclass
+class _ImuDesign:
+    t_min: float
+    t_max: float
+    samples: int
+    flags: list[dict[str, str]]
+    sensors: dict[str, _SensorDesign]
 
-    ``segments``: still intervals (see :class:`StillSegment`), raw uncorrected data.
-    ``accel_offset`` (3,): the multi-position fit's offset (raw units), only used to
-    take the gravity component of each pose for the scale term (default 0).
-    Raises InvalidInputError (shapes, NaN), ThermalSpanError (span or data too small).
-    """
-    opt = options or ThermalOptions()
+    @property
+    def t_center(self) -> float:
+        return 0.5 * (self.t_min + self.t_max)
+
+    @property
+    def half_span(self) -> float:
+        return 0.5 * (self.t_max - self.t_min)
+
+
+def _imu_design(
+    segments: Sequence[StillSegment], opt: ThermalOptions, accel_offset: np.ndarray | None
+) -> _ImuDesign:
     _check_segments(segments)
-    if not opt.bin_s > 0:
-        raise InvalidInputError(f"bin_s must be positive, not {opt.bin_s!r}")
     blocks = block_means(segments, opt.bin_s)
     temp = blocks["temp"]
     if len(temp) < 8:
@@ -628,8 +592,7 @@ def fit_thermal(
             f"a polynomial in temperature needs at least {opt.min_span_c:g} °C",
             hint=f"ramp the chamber (or let the board warm) over {RECOMMENDED_SPAN_C:g} °C or more",
         )
-    t_center = 0.5 * (t_min + t_max)
-    half = 0.5 * span
+    t_center, half = 0.5 * (t_min + t_max), 0.5 * span
     flags: list[dict[str, str]] = []
     if span < RECOMMENDED_SPAN_C:
         flags.append(
@@ -640,10 +603,85 @@ def fit_thermal(
                 "more is recommended (ArduPilot's learning wanted 15 °C, now 10 °C)",
             }
         )
-    acc, f1 = _fit_sensor(blocks, "accelerometer", t_center, half, opt, accel_offset)
-    gyr, f2 = _fit_sensor(blocks, "gyroscope", t_center, half, opt, None)
+    sensors = {
+        "accelerometer": _sensor_design(blocks, "accelerometer", t_center, half, opt, accel_offset),
+        "gyroscope": _sensor_design(blocks, "gyroscope", t_center, half, opt, None),
+    }
     n = int(sum(len(s.t) for s in segments))
-    return ThermalFit(t_center, t_min, t_max, acc, gyr, n, opt.bin_s, flags + f1 + f2)
+    return _ImuDesign(t_min, t_max, n, flags, sensors)
+
+
+def fit_thermal(
+    segments: Sequence[StillSegment],
+    *,
+    options: ThermalOptions | None = None,
+    accel_offset: np.ndarray | None = None,
+) -> ThermalFit:
+    """Fit offset(T) per axis for the accelerometer and gyroscope of one IMU.
+
+    ``segments``: still intervals (see :class:`StillSegment`), raw uncorrected data.
+    ``accel_offset`` (3,): the multi-position fit's offset (raw units), only used to
+    take the gravity component of each pose for the scale term (default 0).
+    Raises InvalidInputError (shapes, NaN), ThermalSpanError (span or data too small).
+    The drift intensity comes from this record alone; for the IMUs of one board (or
+    the units of one fixture run) :func:`fit_thermal_imus` pools it.
+    """
+    offsets = None if accel_offset is None else {"imu": accel_offset}
+    return fit_thermal_imus({"imu": segments}, options=options, accel_offsets=offsets)["imu"]
+
+
+def fit_thermal_imus(
+    segments: Mapping[str, Sequence[StillSegment]],
+    *,
+    options: ThermalOptions | None = None,
+    accel_offsets: Mapping[str, np.ndarray] | None = None,
+    pool_drift: bool = True,
+) -> dict[str, ThermalFit]:
+    """:func:`fit_thermal` for several IMUs that went through one ramp together (a
+    board's IMUs, a fixture's units), keyed as ``segments``.
+
+    With ``pool_drift`` the random-walk intensity of each sensor type is one value for
+    the IMUs of one kind (white noise within ``thermal_noise.POOL_WHITE_RATIO``): their
+    likelihoods multiply, which determines it far better than one record does (see
+    :mod:`station.calibration.thermal_noise`). Everything else is per IMU. Errors as
+    :func:`fit_thermal`, naming the IMU."""
+    opt = options or ThermalOptions()
+    if not opt.bin_s > 0:
+        raise InvalidInputError(f"bin_s must be positive, not {opt.bin_s!r}")
+    if not segments:
+        raise InvalidInputError("no IMU was given", hint="pass each IMU's still segments")
+    designs: dict[str, _ImuDesign] = {}
+    for name, segs in segments.items():
+        off = None if accel_offsets is None else accel_offsets.get(name)
+        try:
+            designs[name] = _imu_design(segs, opt, off)
+        except CalibrationError as e:
+            if len(segments) > 1:
+                e.message = f"{name}: {e.message}"
+                e.args = (e.message,)
+            raise
+    names = list(designs)
+    out_sensors: dict[str, dict[str, tuple[SensorThermal, list]]] = {n: {} for n in names}
+    for sensor in SENSORS:
+        evidence = [designs[n].sensors[sensor].evidence for n in names]
+        groups = pool_groups(evidence) if pool_drift else [[i] for i in range(len(names))]
+        for group in groups:
+            q = pooled_drift_intensity([evidence[i] for i in group])
+            if opt.drift_walk and opt.drift_walk.get(sensor) is not None:
+                q = max(q, float(opt.drift_walk[sensor]) ** 2)
+            for i in group:
+                d = designs[names[i]]
+                res, f = _sensor_result(d.sensors[sensor], d.half_span, d.t_center, q, opt)
+                res.drift_pooled = len(group)
+                out_sensors[names[i]][sensor] = (res, f)
+    fits: dict[str, ThermalFit] = {}
+    for n in names:
+        d = designs[n]
+        (acc, f1), (gyr, f2) = out_sensors[n]["accelerometer"], out_sensors[n]["gyroscope"]
+        fits[n] = ThermalFit(
+            d.t_center, d.t_min, d.t_max, acc, gyr, d.samples, opt.bin_s, d.flags + f1 + f2
+        )
+    return fits
 
 
 def segments_from_intervals(

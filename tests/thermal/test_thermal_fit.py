@@ -186,15 +186,15 @@ def test_segments_from_intervals_labels_poses_and_fits_like_the_truth(faces):
 def test_a_record_too_short_for_the_drift_assumes_none_instead_of_failing() -> None:
     """Fewer block groups than the REML needs (a faces session whose poses were missed):
     the drift intensity is 0, the white variance is still estimated, nothing raises."""
-    from station.calibration.thermal import _noise_model
+    from station.calibration.thermal_noise import drift_evidence, pooled_drift_intensity
 
     rng = np.random.default_rng(0)
     tb = np.arange(6, dtype=float) * 2.0
     x = np.column_stack([np.ones(6), tb, tb**2, tb**3, rng.standard_normal(6)])  # 5 columns
     ys = [x @ rng.standard_normal(5) + 0.01 * rng.standard_normal(6) for _ in range(3)]
-    sw, q = _noise_model([x, x, x], ys, tb, target=1)
-    assert q == 0.0
-    assert np.all(np.isfinite(sw)) and np.all(sw > 0)
+    ev = drift_evidence([x, x, x], ys, tb, target=1)
+    assert ev.parts is None and pooled_drift_intensity([ev]) == 0.0
+    assert np.all(np.isfinite(ev.white)) and np.all(ev.white > 0)
 
 
 def test_the_contract_import_line_still_works() -> None:

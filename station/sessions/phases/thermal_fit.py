@@ -4,8 +4,9 @@ ramp, the parameters the device's firmware takes, the review and the stored reco
 Each stream's recording is cut at the still runs the collect phase kept (trimmed
 by the detector's window at both ends), labelled by pose
 (:func:`~station.calibration.thermal.segments_from_intervals`) and fitted
-(:func:`~station.calibration.thermal.fit_thermal`, 1σ bands and the plot arrays in its
-record). The parameters come from :func:`drivers.thermal_convention.thermal_params` for
+(:func:`~station.calibration.thermal.fit_thermal_imus`: one call for all streams, the
+drift intensity pooled over the IMUs of one kind; 1σ bands and the plot arrays in
+each record). The parameters come from :func:`drivers.thermal_convention.thermal_params` for
 the firmware the driver names (``Driver.thermal_firmware``), each with its old value
 read from the device and its valid range, in write order (ENABLE last); the review
 checks the span, the bins, the still fraction and the parameters
@@ -29,7 +30,7 @@ from drivers.thermal_convention import (
     thermal_param_ranges,
     thermal_params,
 )
-from station.calibration.thermal import ThermalOptions, fit_thermal, segments_from_intervals
+from station.calibration.thermal import ThermalOptions, fit_thermal_imus, segments_from_intervals
 from station.sessions.failures import Failure
 from station.sessions.phases.fit import load_stream_recording, publish_fit
 from station.sessions.review_checks import session_review
@@ -47,8 +48,19 @@ def run(s: Session) -> None:
     s.set_state("fitting", "ramp done" if not s.finish_requested.is_set() else "finish requested")
     s.set_prompt("Fitting the thermal calibration…", None)
     n = len(s.streams)
-    for i, stream in enumerate(s.streams):
-        _fit_stream(s, stream)
+    keys = _stream_keys(s.streams)
+    loaded = {k: _load_stream(s, stream) for k, stream in zip(keys, s.streams, strict=True)}
+    t0 = time.monotonic()
+    # one ramp, several IMUs (a board's, a fixture's units): the drift intensity of each
+    # sensor type is pooled over the IMUs of one kind (station.calibration.thermal_noise)
+    fits = fit_thermal_imus(
+        {k: segs for k, (_, _, _, segs) in loaded.items()},
+        options=ThermalOptions(bin_s=s.plan.thermal.bin_s),
+    )
+    fit_s = (time.monotonic() - t0) / max(n, 1)
+    s.check_cancel()
+    for i, (k, stream) in enumerate(zip(keys, s.streams, strict=True)):
+        _publish_stream(s, stream, loaded[k], fits[k], fit_s)
         with s.lock:
             s.progress["fit"] = round((i + 1) / n, 3)
     review = session_review(s.streams, [])
@@ -59,8 +71,16 @@ def run(s: Session) -> None:
     publish_fit(s, _session_record(s, review), review, None)
 
 
-def _fit_stream(s: Session, stream: SensorStream) -> None:
-    tp = s.plan.thermal
+def _stream_keys(streams: list[SensorStream]) -> list[str]:
+    """One name per stream for the fit (its label, numbered where labels repeat)."""
+    labels = [st.label for st in streams]
+    return [
+        lb if labels.count(lb) == 1 else f"{lb} (stream {i + 1})" for i, lb in enumerate(labels)
+    ]
+
+
+def _load_stream(s: Session, stream: SensorStream) -> tuple[Any, list, tuple, list]:
+    """(recording, gaps closed, (starts, ends) of the still runs, still segments)."""
     path = stream.recording_path
     if path is None:
         raise Failure("no_recording", "the session has no recording to fit")
@@ -79,13 +99,18 @@ def _fit_stream(s: Session, stream: SensorStream) -> None:
             f"{stream.label} was never still long enough during the ramp",
             "rest the device on a firm, vibration-free base and start a new session",
         )
-    t0 = time.monotonic()
     segs = segments_from_intervals(
         rec.t, rec.accel, rec.gyro, rec.temp, starts, ends, pose_tolerance_deg=10.0
     )
-    fit = fit_thermal(segs, options=ThermalOptions(bin_s=tp.bin_s))
-    fit_s = time.monotonic() - t0
-    s.check_cancel()
+    return rec, closed, (starts, ends), segs
+
+
+def _publish_stream(
+    s: Session, stream: SensorStream, loaded: tuple[Any, list, tuple, list], fit: Any, fit_s: float
+) -> None:
+    """The stream's thermal record, write plan and review from its fit."""
+    rec, closed, (starts, _), segs = loaded
+    path = stream.recording_path
     thermal = fit.to_record()
     progress = (s.progress.get("thermal") or {}).get("imus") or [{}] * (stream.instance + 1)
     firmware = _firmware(s, stream)
