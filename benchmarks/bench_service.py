@@ -32,10 +32,13 @@ REPO = Path(__file__).resolve().parents[1]
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
-def start_server(data_dir: Path) -> tuple[subprocess.Popen, str, Path]:
+def start_server(
+    data_dir: Path, extra_env: dict[str, str] | None = None
+) -> tuple[subprocess.Popen, str, Path]:
     log = data_dir / "serve.log"
     env = {k: v for k, v in os.environ.items() if not k.startswith("STATION_")}
     env.update(STATION_DATA_DIR=str(data_dir), STATION_ID="bench", STATION_LOG_LEVEL="warning")
+    env.update(extra_env or {})
     proc = subprocess.Popen(
         [sys.executable, "-m", "station", "serve", "--port", "0", "--log-level", "info"],
         cwd=REPO,

@@ -159,10 +159,20 @@ def main() -> int:
     parser.add_argument("--replug-s", type=float, default=5.0, help="wall s unplugged")
     parser.add_argument("--session-timeout", type=float, default=900.0)
     parser.add_argument("--sample-s", type=float, default=10.0, help="resource sampling")
+    parser.add_argument(
+        "--keep-ended",
+        type=int,
+        default=None,
+        help="the station's keep_ended_sessions (default its own, 200): a small store "
+        "shows the memory plateau in a short soak",
+    )
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory(prefix="soak-") as tmp:
-        proc, base, _log = start_server(Path(tmp))
+        extra = (
+            {} if args.keep_ended is None else {"STATION_KEEP_ENDED_SESSIONS": str(args.keep_ended)}
+        )
+        proc, base, _log = start_server(Path(tmp), extra)
         try:
             start = time.monotonic()
             deadline = start + args.minutes * 60

@@ -18,6 +18,8 @@
     "accelerometer.residual_rms" = 0.03    # m/s²;  gyroscope: rad
     [limits.agreement]                     # between the IMUs of one board: max |difference|
     "accelerometer.scale" = 0.01
+    [thermal]                              # the part's random walk, raw units/√s: a
+    drift_walk = { accelerometer = 2e-5, gyroscope = 2e-6 }   # drift the thermal fit assumes at least
 
 Keys are ``station.storage.values`` keys (DESIGN section 2's names).
 
@@ -100,6 +102,9 @@ class Product:
     agreement: tuple[Limit, ...] = ()
     match_kinds: tuple[str, ...] = ()
     path: str = ""
+    #: the part's random-walk intensity per sensor, raw units/√s (its Allan deviation
+    #: spec): the thermal fit's floor on the drift it assumes (ThermalOptions.drift_walk)
+    thermal_drift_walk: dict[str, float] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -110,6 +115,7 @@ class Product:
             "limits": [_limit_dict(x) for x in self.limits],
             "agreement": [_limit_dict(x) for x in self.agreement],
             "match": {"kinds": list(self.match_kinds)},
+            "thermal": {"drift_walk": dict(self.thermal_drift_walk)},
             "path": self.path,
         }
 
@@ -226,7 +232,7 @@ def _limits(table: Any, kind: str, where: str) -> tuple[Limit, ...]:
 def parse_product(data: Mapping[str, Any], *, source: str = "", name: str | None = None) -> Product:
     """Validate a product table (as read from TOML). Raises ProductError."""
     where = source or "product"
-    known = {"name", "description", "plan", "target", "match", "limits"}
+    known = {"name", "description", "plan", "target", "match", "limits", "thermal"}
     unknown = set(data) - known
     if unknown:
         raise ProductError(
@@ -273,6 +279,7 @@ def parse_product(data: Mapping[str, Any], *, source: str = "", name: str | None
     kinds = match.get("kinds", []) if isinstance(match, Mapping) else None
     if not isinstance(kinds, list) or not all(isinstance(k, str) for k in kinds):
         raise ProductError(f"{where}: match.kinds must be a list of device kinds")
+    thermal = _thermal(data.get("thermal"), where)
     return Product(
         name=pname.strip(),
         description=str(data.get("description") or ""),
@@ -282,7 +289,32 @@ def parse_product(data: Mapping[str, Any], *, source: str = "", name: str | None
         agreement=agreement,
         match_kinds=tuple(kinds),
         path=source,
+        thermal_drift_walk=thermal,
     )
+
+
+def _thermal(table: Any, where: str) -> dict[str, float]:
+    """``[thermal] drift_walk = {accelerometer = x, gyroscope = y}`` (raw units/√s)."""
+    if table is None:
+        return {}
+    if not isinstance(table, Mapping) or set(table) - {"drift_walk"}:
+        raise ProductError(
+            f"{where}: [thermal] holds drift_walk only",
+            hint="drift_walk = { accelerometer = 2e-5, gyroscope = 2e-6 }  # units/√s",
+        )
+    walk = table.get("drift_walk") or {}
+    if not isinstance(walk, Mapping) or set(walk) - {"accelerometer", "gyroscope"}:
+        raise ProductError(
+            f"{where}: thermal.drift_walk is a table of accelerometer and/or gyroscope",
+            hint="raw units/√s: m/s²/√s and rad/s/√s",
+        )
+    out = {}
+    for sensor, value in walk.items():
+        x = _number(value, f"{where}: thermal.drift_walk.{sensor}")
+        if x < 0:
+            raise ProductError(f"{where}: thermal.drift_walk.{sensor} must be >= 0")
+        out[sensor] = x
+    return out
 
 
 def load_product_file(path: str | os.PathLike[str]) -> Product:

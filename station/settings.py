@@ -8,7 +8,7 @@ top level or in a ``[station]`` table, spelled as the field names below
 Environment variables: ``STATION_DATA_DIR``, ``STATION_DATABASE_URL``,
 ``STATION_HOST``, ``STATION_PORT``, ``STATION_TOKEN``, ``STATION_GRAVITY``,
 ``STATION_ID``, ``STATION_CONFIGS_DIR``, ``STATION_WEB_DIR``,
-``STATION_MAX_BODY_BYTES``, ``STATION_LOG_LEVEL``.
+``STATION_MAX_BODY_BYTES``, ``STATION_LOG_LEVEL``, ``STATION_KEEP_ENDED_SESSIONS``.
 
 Precedence, lowest first: defaults < TOML file < environment < explicit
 overrides (the command line's ``--host`` etc.).
@@ -44,6 +44,7 @@ ENV_VARS: dict[str, str] = {
     "STATION_WEB_DIR": "web_dir",
     "STATION_MAX_BODY_BYTES": "max_body_bytes",
     "STATION_LOG_LEVEL": "log_level",
+    "STATION_KEEP_ENDED_SESSIONS": "keep_ended_sessions",
 }
 
 LOOPBACK_NAMES = frozenset({"localhost", "ip6-localhost", "ip6-loopback"})
@@ -85,6 +86,9 @@ class Settings(BaseModel):
     log_level: str = "info"
     #: seconds between SSE keep-alive comments
     sse_keepalive_s: float = Field(default=15.0, gt=0, le=300)
+    #: ended sessions kept in memory for the page and the API (about 0.4 MB each; their
+    #: records stay in the database): the bound of the station's memory over a long day
+    keep_ended_sessions: int = Field(default=200, ge=1, le=100_000)
 
     @field_validator("token")
     @classmethod

@@ -47,6 +47,8 @@ def build_manager(settings: Settings, store: Store, notifier: Any = None) -> Any
         kwargs["profiles"] = _profiles_for_manager(settings)
     if "notifier" in params and notifier is not None:
         kwargs["notifier"] = notifier
+    if "keep_ended" in params:
+        kwargs["keep_ended"] = settings.keep_ended_sessions
     return SessionManager(settings, store, **kwargs)
 
 

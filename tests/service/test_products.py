@@ -35,6 +35,23 @@ def test_shipped_products_load() -> None:
     ap = products["ardupilot-fc"]
     assert ap.limit_of("accelerometer.scale.s_x").high == 1.2  # ArduPilot's INS_ACCSCAL range
     assert ap.match_kinds == ("ardupilot",)
+    # the simulated part's thermal random walk (drivers/simulated/thermal.py ThermalTruth)
+    assert sim.thermal_drift_walk == {"accelerometer": 2e-5, "gyroscope": 2e-6}
+    assert ap.thermal_drift_walk == {}
+
+
+def test_the_products_thermal_drift_is_the_thermal_fits_floor() -> None:
+    """A thermal session of a product with a drift spec fits with it as the floor."""
+    from types import SimpleNamespace
+
+    from station.sessions.phases.thermal_fit import thermal_options
+
+    sim = load_products(PRODUCTS)["sim-imu"]
+    plan = SimpleNamespace(thermal=SimpleNamespace(bin_s=3.0))
+    opt = thermal_options(SimpleNamespace(cfg=SimpleNamespace(product=sim), plan=plan))
+    assert opt.bin_s == 3.0 and opt.drift_walk == {"accelerometer": 2e-5, "gyroscope": 2e-6}
+    none = thermal_options(SimpleNamespace(cfg=SimpleNamespace(product=None), plan=plan))
+    assert none.drift_walk is None
 
 
 def test_every_check_names_both_limits_and_passes_a_good_unit() -> None:
@@ -140,6 +157,9 @@ def test_same_verdict_whatever_way_the_device_was_named() -> None:
         ),
         ({"name": "p", "plan": "d", "limits": {"spin": {}}}, "unknown limit table"),
         ({"name": "p", "target": {"accelerometer.scale": 0}}, "must be > 0"),
+        ({"name": "p", "plan": "d", "thermal": {"walk": 1}}, "drift_walk only"),
+        ({"name": "p", "plan": "d", "thermal": {"drift_walk": {"baro": 1}}}, "accelerometer and"),
+        ({"name": "p", "plan": "d", "thermal": {"drift_walk": {"gyroscope": -1}}}, ">= 0"),
     ],
 )
 def test_bad_specs_are_typed_errors(data: dict, message: str) -> None:

@@ -91,3 +91,29 @@ def test_bind_refused_without_token() -> None:
         load_settings(env={"STATION_HOST": "0.0.0.0"}).check_bind()
     assert "STATION_TOKEN" in info.value.hint
     load_settings(env={"STATION_HOST": "0.0.0.0", "STATION_TOKEN": "long-enough"}).check_bind()
+
+
+def test_the_ended_sessions_kept_in_memory_are_a_setting(tmp_path: Path) -> None:
+    """STATION_KEEP_ENDED_SESSIONS bounds the manager's store of ended sessions (its
+    memory over a long day); the oldest ended go first, live ones always stay."""
+    from types import SimpleNamespace
+
+    from station.api.services import build_manager
+
+    s = load_settings(env={"STATION_KEEP_ENDED_SESSIONS": "2", "STATION_DATA_DIR": str(tmp_path)})
+    assert s.keep_ended_sessions == 2
+    manager = build_manager(s, store=None)
+    assert manager.keep_ended == 2
+    compacted: list[str] = []
+
+    def fake(sid: str, live: bool) -> SimpleNamespace:
+        return SimpleNamespace(id=sid, live=live, compact=lambda: compacted.append(sid))
+
+    manager._sessions = {
+        sid: fake(sid, live)
+        for sid, live in [("a", False), ("b", True), ("c", False), ("d", False), ("e", False)]
+    }
+    manager._prune()
+    assert list(manager._sessions) == ["b", "d", "e"]
+    with pytest.raises(SettingsError, match="keep_ended_sessions"):
+        load_settings(env={"STATION_KEEP_ENDED_SESSIONS": "0"})

@@ -55,7 +55,7 @@ def run(s: Session) -> None:
     # sensor type is pooled over the IMUs of one kind (station.calibration.thermal_noise)
     fits = fit_thermal_imus(
         {k: segs for k, (_, _, _, segs) in loaded.items()},
-        options=ThermalOptions(bin_s=s.plan.thermal.bin_s),
+        options=thermal_options(s),
     )
     fit_s = (time.monotonic() - t0) / max(n, 1)
     s.check_cancel()
@@ -69,6 +69,13 @@ def run(s: Session) -> None:
     review["firmware_overrides"] = []
     review["thermal"] = _session_thermal(s)
     publish_fit(s, _session_record(s, review), review, None)
+
+
+def thermal_options(s: Session) -> ThermalOptions:
+    """The fit's options: the plan's block length; the product's drift spec, if any, as
+    the floor of the drift intensity (one ramp tells a slow drift poorly)."""
+    walk = getattr(s.cfg.product, "thermal_drift_walk", None) or None
+    return ThermalOptions(bin_s=s.plan.thermal.bin_s, drift_walk=walk)
 
 
 def _stream_keys(streams: list[SensorStream]) -> list[str]:
