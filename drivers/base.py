@@ -135,6 +135,11 @@ class DeviceInfo:
     details: dict[str, Any] = field(default_factory=dict)
     #: the IMUs this connection streams (after any ``imu=`` selection); empty = one IMU, 0
     imus: list[ImuInfo] = field(default_factory=list)
+    #: where ``unique_id`` comes from: ``device`` (the device says who it is: a UID, a
+    #: serial number) or ``port`` (only where it is connected: a port path, a USB
+    #: adapter, a bus channel, a MAVLink system id), which another unit of the same type
+    #: on that port shares; a reconnect then also checks the reading signature
+    identity_source: str = "device"
 
     def imu_instances(self) -> list[int]:
         return [i.instance for i in self.imus] or [0]

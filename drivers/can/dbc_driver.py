@@ -100,6 +100,7 @@ class DbcDriver(CanDriver):
                 firmware=firmware,
                 name=self.mapping.name,
                 details={"bus": f"{self.interface}:{self.channel}", "mapping": self.mapping.source},
+                identity_source="device" if serial else "port",
             )
             if self.mapping.params is not None:
                 self._load_calibration()

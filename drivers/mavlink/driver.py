@@ -375,6 +375,7 @@ class MavlinkDriver(
             f"IMU {', '.join(str(i.instance) for i in self._imus)})",
             details=details,
             imus=list(self._imus),
+            identity_source="device" if uid else "port",
         )
         return self.info
 

@@ -230,18 +230,24 @@ class SerialDriver(Driver):
             self._await_first_data()
             details: dict = {"port": self.port, "format": self.fmt, "baud": self.baud}
             info = self._probe_firmware() if self._wants_params() else None
+            source = "device"
             if info is not None:
                 uid, firmware, name = info
                 details["simulated"] = name.startswith("simulated")
+                if not uid or uid == self._port_identity():
+                    source = "port"  # the firmware named no unit: the port's identity
             else:
                 uid, firmware, name = self._port_identity(), "", f"{self.fmt} IMU on {self.port}"
+                source = "port"
         except DriverError:
             self.close()
             raise
         details["params"] = self._has_params
         details["reader"] = self.reader_mode
         details["clock"] = self._clock  # live: updated by the data thread
-        self.info = DeviceInfo(f"serial-{self.fmt}", uid, firmware, name, details)
+        self.info = DeviceInfo(
+            f"serial-{self.fmt}", uid, firmware, name, details, identity_source=source
+        )
         return self.info
 
     def _open_port(self):

@@ -38,7 +38,7 @@ from drivers.serial import csv_format, vectornav, witmotion
 from drivers.serial import station_protocol as sp
 from drivers.sim import FIRMWARE, StationFirmware
 from drivers.simulated.device import OperatorConfig, SimulatedDevice
-from drivers.simulated.physics import NoiseModel
+from drivers.simulated.physics import ImuIntrinsics, NoiseModel
 from drivers.simulated.thermal import ThermalModel
 
 FORMATS = ("csv", "vectornav", "witmotion")
@@ -116,6 +116,8 @@ class SerialPeer:
         #: temperature profile and the offsets that follow it (None: constant board temp)
         self.thermal = ThermalModel.from_options(thermal or {}, seed)
         self.unique_id = f"SERSIM-{seed}"
+        self._unit = seed  # the unit plugged in (replug(unit_seed=)) and the others' errors
+        self._units: dict[int, ImuIntrinsics] = {}
         self.rng = np.random.default_rng(seed + 1)
         self.lines_sent = 0
         self.corrupted = 0
@@ -167,12 +169,21 @@ class SerialPeer:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(self.link)
 
-    def replug(self, *, unique_id: str | None = None, power_cycle: bool = True) -> str:
+    def replug(
+        self,
+        *,
+        unique_id: str | None = None,
+        power_cycle: bool = True,
+        unit_seed: int | None = None,
+    ) -> str:
         """Plug the device back in after :meth:`unplug` (or ``unplug_after``): a new pty,
         the same stable ``link``. ``power_cycle``: the device was powered by the cable, so
         it restarts (its clock from 0, unsaved parameters lost); else its clock ran on
         while the cable was out (the samples of the gap are never sent). ``unique_id``:
-        another device is plugged in at that path (it answers ``$PINFO`` with that id)."""
+        another device is plugged in at that path (it answers ``$PINFO`` with that id).
+        ``unit_seed``: another unit of the same type is plugged in, with its own sensor
+        errors (drawn from that seed; the unit of the peer's own seed is the first one),
+        and nothing else to tell it by when it sends no id (``params=none``)."""
         if not self.unplugged.is_set():
             self.unplug()
         if self._thread is not None:
@@ -180,6 +191,13 @@ class SerialPeer:
         self.unplug_after = None  # the fault happened once
         if unique_id is not None:
             self.unique_id = unique_id
+        if unit_seed is not None and unit_seed != self._unit:
+            self._units[self._unit] = self.device.imu.intrinsics
+            intr = self._units.get(unit_seed)
+            if intr is None:
+                intr = ImuIntrinsics.random(np.random.default_rng(unit_seed))
+            self._unit = unit_seed
+            self.device.intrinsics = self.device.imu.intrinsics = intr
         if power_cycle:
             # its clock starts again at 0 from the next sample on (the physics goes on)
             self.clock_offset_s = -self.device.imu.index / self.rate_hz

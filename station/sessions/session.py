@@ -229,6 +229,7 @@ class Session:
                     "profile": self.cfg.profile,
                     "kind": getattr(info, "kind", None),
                     "unique_id": getattr(info, "unique_id", None),
+                    "identity_source": getattr(info, "identity_source", None),
                     "firmware": getattr(info, "firmware", None),
                     "name": getattr(info, "name", None),
                 },
@@ -520,7 +521,11 @@ class Session:
         for stream in self.streams:
             st = times.get(self.pid(stream))
             if st is not None:
-                stream.poses.append({"index": pose["index"], "t": list(st)})
+                entry: dict[str, Any] = {"index": pose["index"], "t": list(st)}
+                run = runs.get(self.pid(stream))
+                if run is not None:  # its mean raw reading: the unit's reading signature
+                    entry["accel"] = run.mean_accel.tolist()
+                stream.poses.append(entry)
         prog = self.sequencer.progress()
         with self.lock:
             self.poses.append(mine)

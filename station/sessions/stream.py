@@ -54,6 +54,11 @@ class StillRun:
         return self.n + self.lead
 
     @property
+    def mean_accel(self) -> np.ndarray:
+        """(3,) mean raw reading of the run, as streamed (raw units)."""
+        return self.sum_a / max(self.n, 1)
+
+    @property
     def gravity(self) -> np.ndarray:
         """Unit vector (3,) of the run's mean specific force, stream (stored) frame."""
         g = self.sum_a / max(self.n, 1)

@@ -16,6 +16,7 @@ from e2e_helpers import wait_for_state
 
 from drivers.simulated.serial_peer import SerialPeer
 from station.recordings.imurec import read_imurec
+from station.sessions.signature import MIN_POSES
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
@@ -231,3 +232,53 @@ def test_dbc_imu_pulled_resumes_with_the_same_serial_only(api, can_channel, powe
         assert np.all(np.diff(t) < 0.5)
     else:  # the gap the clock ran on through is closed for the fit
         assert breaks and breaks[0]["gap_s"] > 1.0
+
+
+@pytest.fixture
+def anonymous_peer(tmp_path: Path):
+    """A plain CSV serial IMU that sends no id (``params=none``): only its port names it."""
+    link = tmp_path / "usb-Plain_CSV_IMU-if00-port0"
+    p = SerialPeer("csv", rate_hz=50.0, speed=20.0, seed=41, warmup_s=60.0, link=str(link))
+    p.start()
+    yield p
+    p.stop()
+
+
+def test_a_device_known_only_by_its_port_is_told_apart_by_its_reading(api, anonymous_peer):
+    """Another unit of the same type on the same port has the same identity: its reading
+    of gravity, against what the session's poses so far predict, refuses it; the unit of
+    the session is taken back, and the check's samples are not in the recording."""
+    peer = anonymous_peer
+    device = f"serial:{peer.path}?baud=921600&format=csv&rate=50&params=none"
+    sid = api.post(
+        "/api/sessions", json={"device": device, "poses": 24, "warmup_s": 20, "reconnect_s": 120}
+    ).json()["id"]
+    snap = wait_until(api, sid, lambda s: s["progress"]["poses_done"] >= 13, 150, "13 poses")
+    assert snap["device"]["identity_source"] == "port"
+    peer.unplug()
+    snap = wait_for_state(api, sid, {"reconnecting"}, 30)
+    before = snap["progress"]["poses_done"]
+
+    # another unit of the same type at the same path: same identity, another reading
+    peer.replug(unit_seed=4242, power_cycle=True)
+    snap = wait_until(
+        api, sid, lambda s: "different unit" in str(s["reconnect"].get("last_error")), 90, "refusal"
+    )
+    assert snap["state"] == "reconnecting"
+    check = snap["reconnect"]["reading_check"]
+    assert check["checked"] is True and check["ok"] is False
+    worst = max(abs(v["error"]) - v["limit"] for v in check["imus"].values())
+    assert worst > 0
+    assert "plug in the unit this session calibrates" in snap["prompt"]["text"]
+
+    # the session's own unit comes back
+    peer.unplug()
+    peer.replug(unit_seed=41, power_cycle=True)
+    snap = wait_until(api, sid, lambda s: (s.get("reconnect") or {}).get("resumed"), 90, "resume")
+    check = snap["reconnect"]["reading_check"]
+    assert check["checked"] is True and check["ok"] is True, check
+    for v in check["imus"].values():
+        assert abs(v["error"]) <= v["limit"] and v["poses"] >= MIN_POSES
+    reviewed_with_one_recording(api, sid, before)
+    result = api.get(f"/api/sessions/{sid}/result").json()
+    assert result["recording"]["breaks"], "the reconnect seam is a break between poses"

@@ -135,6 +135,7 @@ def test_identity_and_stream(make_node, open_can):
         node.params[f"imu.acc.m_{axis}{axis}"].value = 1.2
     d = open_can(FAST)
     assert d.info.kind == "canimu" and d.info.unique_id == f"canimu-{node.serial}"
+    assert d.info.identity_source == "device"  # its serial signal
     d.start(100)
     b = collect(d, 0.8)
     assert len(b) > 40

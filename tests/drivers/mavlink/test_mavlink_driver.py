@@ -41,6 +41,7 @@ def test_identify(make_vehicle, connect, flavour) -> None:
     assert info.firmware == {"ardupilot": "ArduPilot 4.5.7", "px4": "PX4 1.15.2"}[flavour]
     uid2 = vehicle._autopilot_version().uid2
     assert info.unique_id == bytes(uid2).rstrip(b"\0").hex() and len(info.unique_id) == 24
+    assert info.identity_source == "device"  # the vehicle's UID, not its system id
     assert info.details["param_encoding"] == {"ardupilot": "ccast", "px4": "bytewise"}[flavour]
     conv = driver.convention()
     assert isinstance(conv, ArdupilotConvention if flavour == "ardupilot" else Px4Convention)

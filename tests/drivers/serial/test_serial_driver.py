@@ -51,6 +51,7 @@ def test_streams_device_time_without_gaps(serial_pair, fmt: str) -> None:
             drv.get_param("ACC_M11")
     else:
         assert drv.info.unique_id == "SERSIM-0" and drv.info.details["params"]
+        assert drv.info.identity_source == "device"  # its $PINFO id
         assert isinstance(drv.convention(), StationConvention)
 
 
