@@ -319,3 +319,57 @@ def test_kill_and_restart_with_the_device_gone_offers_fit_or_discard(tmp_path: P
             assert r.status_code == 200 and r.json()["state"] == "cancelled", r.text
     finally:
         second.stop()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("same_unit", [True, False], ids=["same-unit", "another-unit"])
+def test_kill_and_restart_with_a_device_known_only_by_its_port(
+    tmp_path: Path, same_unit: bool
+) -> None:
+    """A plain CSV serial IMU (no id: ``params=none``) on the same port after a station
+    restart: its reading of gravity decides. The same unit goes on with its poses;
+    another unit of the type is refused as a different device, the recording kept."""
+    from drivers.simulated.serial_peer import SerialPeer
+
+    link = tmp_path / "usb-Plain_CSV_IMU-if00-port0"
+    peer = SerialPeer("csv", rate_hz=50.0, speed=20.0, seed=43, warmup_s=60.0, link=str(link))
+    peer.start()
+    data = tmp_path / "data"
+    first = serve(data)
+    device = f"serial:{peer.path}?baud=921600&format=csv&rate=50&params=none"
+    try:
+        with httpx.Client(base_url=first.base, timeout=10) as http:
+            peer.device.hold_still(40.0)  # still for the warm-up (the station took a while)
+            sid = http.post(
+                "/api/sessions", json={"device": device, "warmup_s": 20, "poses": 24}
+            ).json()["id"]
+            snap = _wait_state(http, sid, {"collecting"}, 60)
+            deadline = time.monotonic() + 120
+            while snap["progress"]["poses_done"] < 13 and time.monotonic() < deadline:
+                time.sleep(0.1)
+                snap = http.get(f"/api/sessions/{sid}").json()
+            assert snap["progress"]["poses_done"] >= 13, snap["progress"]
+            assert snap["device"]["identity_source"] == "port"
+            time.sleep(1.0)  # the recording reaches the disk
+        first.stop(signal.SIGKILL)
+        peer.unplug()
+        peer.replug(unit_seed=43 if same_unit else 4343, power_cycle=True)
+        second = serve(data)
+        try:
+            with httpx.Client(base_url=second.base, timeout=10) as http:
+                if same_unit:
+                    snap = _wait_state(http, sid, {"collecting", "review"}, 90)
+                    check = snap["progress"]["resume_reading_check"]
+                    assert check["checked"] is True and check["ok"] is True, check
+                else:
+                    snap = _wait_state(http, sid, {"failed"}, 90)
+                    assert snap["error"]["code"] == "different_device", snap["error"]
+                    assert "different unit" in snap["error"]["message"]
+                    check = snap["progress"]["resume_reading_check"]
+                    assert check["checked"] is True and check["ok"] is False
+                    assert Path(snap["recording"]["path"]).exists()
+        finally:
+            second.stop()
+    finally:
+        first.stop()
+        peer.stop()

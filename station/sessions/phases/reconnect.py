@@ -95,7 +95,7 @@ def run(s: Session, exc: DriverError) -> None:
             time.sleep(RETRY_S)
             continue
         _restart_streams(s)
-        verdict = _reading_check(s, candidate, deadline)
+        verdict = reading_check(s, candidate, deadline)
         with s.lock:
             s.reconnect_info["reading_check"] = verdict  # type: ignore[index]
         if verdict.get("retry"):
@@ -104,13 +104,7 @@ def run(s: Session, exc: DriverError) -> None:
             time.sleep(RETRY_S)
             continue
         if verdict.get("ok") is False:
-            worst = max(verdict["imus"].values(), key=lambda v: abs(v["error"]) - v["limit"])
-            msg = (
-                "a different unit seems to be connected: still, it reads gravity "
-                f"{worst['error']:+.3f} m/s² off what this unit's {worst['poses']} poses "
-                f"predict (the same unit stays within {worst['limit']:.3f}): plug in the "
-                "unit this session calibrates"
-            )
+            msg = refusal_text(verdict) + ": plug in the unit this session calibrates"
             with s.lock:
                 s.reconnect_info["last_error"] = msg  # type: ignore[index]
             s.events.publish("reconnect_refused", {"text": msg}, s.t_device)
@@ -159,7 +153,7 @@ def _restart_streams(s: Session) -> None:
             stream.resume_t = stream.t_device
 
 
-def _reading_check(s: Session, info: Any, deadline: float) -> dict[str, Any]:
+def reading_check(s: Session, info: Any, deadline: float) -> dict[str, Any]:
     """The reading signature of a device known only by its port (see the module text):
     ``{"checked": False, "why"}`` when it needs none or cannot be made, else
     ``{"checked": True, "ok", "imus": {instance: {"ok", "error", "limit", "poses"}}}``.
@@ -227,6 +221,16 @@ def _reading_check(s: Session, info: Any, deadline: float) -> dict[str, Any]:
     if not ok:
         _restore(s, saved, n_breaks)
     return {"checked": True, "ok": ok, "imus": {str(k): v for k, v in done.items()}}
+
+
+def refusal_text(verdict: dict[str, Any]) -> str:
+    """What a failed :func:`reading_check` says: the worst IMU's miss and its limit."""
+    worst = max(verdict["imus"].values(), key=lambda v: abs(v["error"]) - v["limit"])
+    return (
+        "a different unit seems to be connected: still, it reads gravity "
+        f"{worst['error']:+.3f} m/s² off what this unit's {worst['poses']} poses "
+        f"predict (the same unit stays within {worst['limit']:.3f})"
+    )
 
 
 def _restore(s: Session, saved: list, n_breaks: int) -> None:

@@ -20,6 +20,7 @@ the fit cover the whole ramp, not only what follows the restart.
 from __future__ import annotations
 
 import dataclasses
+import time
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -27,7 +28,7 @@ import numpy as np
 from drivers.base import SampleBatch
 from station.sessions import detector as live
 from station.sessions.failures import Failure
-from station.sessions.phases import collect, thermal_collect, warmup
+from station.sessions.phases import collect, reconnect, thermal_collect, warmup
 from station.sessions.stream import SensorStream, StillRun
 
 if TYPE_CHECKING:
@@ -109,8 +110,18 @@ def run(s: Session) -> None:
         stream.resume_t = float(t[-1])
     if s.link is not None:
         s.link.resumed = True
+    # a device known only by its port: is it the unit the poses were taken with?
+    verdict = reconnect.reading_check(s, s.info, time.monotonic() + reconnect.CHECK_S)
     with s.lock:
         s.progress["resumed_poses"] = len(s.poses)
+        s.progress["resume_reading_check"] = verdict
+    if verdict.get("ok") is False or verdict.get("retry"):
+        raise Failure(
+            "different_device",
+            reconnect.refusal_text(verdict) if verdict.get("imus") else verdict["why"],
+            "connect the unit this session calibrates and restart the station, or fit what "
+            "was collected, or discard the session",
+        )
 
 
 def _replay(s: Session, stream: SensorStream, rows: np.ndarray, n_init: int) -> None:
