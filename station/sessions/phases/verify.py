@@ -9,6 +9,7 @@ operator chose not to reboot a device that needs it, it ends ``done`` with
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import time
 from typing import TYPE_CHECKING, Any
@@ -277,6 +278,34 @@ def _advance(
     if not math.isfinite(st["deadline"]):
         st["deadline"] = float(batch.t[0]) + s.cfg.verify_timeout_s
         st["skip"] = float(batch.t[0]) + 0.25
+    # a lagging station reads tens of device seconds in one batch: every still run in it
+    # counts (not only the one at its end), and the samples up to the deadline count even
+    # when the batch goes past it
+    keep = (batch.t > st["skip"]) & (batch.t <= st["deadline"])
+    if keep.any():
+        dec = st["det"].push(batch.t[keep], batch.accel[keep], batch.gyro[keep])
+        mask = dec.variance < stream.threshold
+        cuts = np.flatnonzero(np.diff(mask.view(np.int8))) + 1
+        bounds = np.concatenate([[0], cuts, [mask.size]]).astype(int)
+        for lo, hi in itertools.pairwise(bounds):
+            if lo == hi:
+                continue
+            if not mask[lo]:  # moving: the still run so far is over
+                st["a"], st["g"], st["t0"] = [], [], None
+                continue
+            st["a"].append(dec.accel[lo:hi])
+            st["g"].append(dec.gyro[lo:hi])
+            st["t0"] = float(dec.t[lo]) if st["t0"] is None else st["t0"]
+            st["t1"] = float(dec.t[hi - 1])
+            if st["t1"] - st["t0"] >= s.cfg.verify_s:
+                res = verify_checks(
+                    np.concatenate(st["a"]),
+                    np.concatenate(st["g"]),
+                    s.cfg.gravity,
+                    _limits(s, stream),
+                )
+                res["t"] = [round(st["t0"], 4), round(st["t1"], 4)]
+                return res
     if float(batch.t[-1]) > st["deadline"]:
         return {
             "ok": False,
@@ -285,28 +314,4 @@ def _advance(
             "message": f"the device did not hold still for {s.cfg.verify_s:g} s "
             f"within {s.cfg.verify_timeout_s:g} s",
         }
-    keep = batch.t > st["skip"]
-    if not keep.any():
-        return None
-    dec = st["det"].push(batch.t[keep], batch.accel[keep], batch.gyro[keep])
-    if not len(dec):
-        return None
-    mask = dec.variance < stream.threshold
-    if not mask.all():
-        last_moving = int(np.flatnonzero(~mask)[-1])
-        st["a"], st["g"], st["t0"] = [], [], None
-        sl = slice(last_moving + 1, None)
-    else:
-        sl = slice(0, None)
-    if dec.t[sl].size:
-        st["a"].append(dec.accel[sl])
-        st["g"].append(dec.gyro[sl])
-        st["t0"] = float(dec.t[sl][0]) if st["t0"] is None else st["t0"]
-        st["t1"] = float(dec.t[sl][-1])
-    if st["t0"] is not None and st["t1"] - st["t0"] >= s.cfg.verify_s:
-        res = verify_checks(
-            np.concatenate(st["a"]), np.concatenate(st["g"]), s.cfg.gravity, _limits(s, stream)
-        )
-        res["t"] = [round(st["t0"], 4), round(st["t1"], 4)]
-        return res
     return None
