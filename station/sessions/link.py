@@ -11,10 +11,11 @@ allows it, else raised.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -55,6 +56,16 @@ class DeviceLink:
         #: device-clock gaps the link bridged by reconnecting: [(t_before, t_after), ...]
         self.breaks: list[tuple[float, float]] = []
         self.resumed = False
+
+    @contextlib.contextmanager
+    def losses_raise(self) -> Iterator[None]:
+        """Within: a lost device raises from :meth:`pump` instead of waiting for it
+        (a check that runs while the session already waits, as the reading check)."""
+        on_lost, self._on_lost = self._on_lost, None
+        try:
+            yield
+        finally:
+            self._on_lost = on_lost
 
     def pump(self, record: bool = True) -> dict[int, SampleBatch] | None:
         """Everything queued now (waiting up to 0.2 s wall), per IMU instance; None if nothing."""

@@ -55,3 +55,23 @@ def test_too_few_or_degenerate_poses_give_no_signature() -> None:
     bad[2, 1] = np.nan
     assert fit_signature(bad, G) is None
     assert fit_signature(np.zeros((0, 3)), G) is None
+
+
+def test_the_still_run_of_the_check_may_span_batches_or_sit_inside_one() -> None:
+    from station.sessions.phases.reconnect import _still_run
+
+    acc = np.arange(30, dtype=float)[:, None] * np.ones(3)
+    still = np.zeros(30, bool)
+    still[5:17] = True  # 12 still samples inside the batch, moving after them
+    run, carry = _still_run(np.empty((0, 3)), acc, still, 10)
+    assert run is not None and run[0, 0] == 5 and len(run) == 10 and len(carry) == 0
+    # a run open at the batch's end is carried into the next
+    still = np.zeros(30, bool)
+    still[24:] = True
+    run, carry = _still_run(np.empty((0, 3)), acc, still, 10)
+    assert run is None and len(carry) == 6 and carry[0, 0] == 24
+    run, carry = _still_run(carry, acc[:8] + 100, np.ones(8, bool), 10)
+    assert run is not None and run[0, 0] == 24 and run[-1, 0] == 103
+    # moving at the start of the next batch ends the carried run
+    run, carry = _still_run(acc[:6], acc[:8], np.array([False] + [True] * 7), 10)
+    assert run is None and len(carry) == 7

@@ -183,35 +183,30 @@ def reading_check(s: Session, info: Any, deadline: float) -> dict[str, Any]:
     )
     by_inst = {st.instance: st for st in s.streams}
     dets = {i: live.LiveDetector(by_inst[i].window) for i in sigs}
-    still: dict[int, list[np.ndarray]] = {i: [] for i in sigs}
+    carried = {i: np.empty((0, 3)) for i in sigs}  # the still run at the end of the last batch
     done: dict[int, dict[str, Any]] = {}
     end = min(deadline, time.monotonic() + CHECK_S)
-    on_lost, s.link._on_lost = s.link._on_lost, None  # lost again: this attempt failed
     try:
-        while time.monotonic() < end and len(done) < len(sigs):
-            s.check_cancel()
-            out = s.link.pump(record=False) or {}
-            for inst, batch in out.items():
-                if inst not in sigs or inst in done:
-                    continue
-                stream = by_inst[inst]
-                dec = dets[inst].push(batch.t, batch.accel, batch.gyro)
-                for a, ok in zip(dec.accel, dec.variance < stream.threshold, strict=True):
-                    if ok:
-                        still[inst].append(a)
-                    else:
-                        still[inst].clear()
-                need = max(10, int(CHECK_STILL_S * stream.rate))
-                if len(still[inst]) >= need:
-                    run = np.asarray(still[inst][-need:])
-                    noise = float(np.linalg.norm(run.std(axis=0))) / np.sqrt(len(run))
-                    done[inst] = sigs[inst].check(run.mean(axis=0), g, noise)
+        with s.link.losses_raise():  # lost again: this attempt failed, the wait goes on
+            while time.monotonic() < end and len(done) < len(sigs):
+                s.check_cancel()
+                out = s.link.pump(record=False) or {}
+                for inst, batch in out.items():
+                    if inst not in sigs or inst in done:
+                        continue
+                    stream = by_inst[inst]
+                    dec = dets[inst].push(batch.t, batch.accel, batch.gyro)
+                    need = max(10, int(CHECK_STILL_S * stream.rate))
+                    run, carried[inst] = _still_run(
+                        carried[inst], dec.accel, dec.variance < stream.threshold, need
+                    )
+                    if run is not None:
+                        noise = float(np.linalg.norm(run.std(axis=0))) / np.sqrt(len(run))
+                        done[inst] = sigs[inst].check(run.mean(axis=0), g, noise)
     except DriverError as exc:
         lost, why = True, f"the device went away again during the check ({exc.message})"
     else:
         lost, why = False, "the device was not held still for a second"
-    finally:
-        s.link._on_lost = on_lost
     if lost:
         _restore(s, saved, n_breaks)
         return {"checked": False, "why": why, "retry": True}
@@ -221,6 +216,26 @@ def reading_check(s: Session, info: Any, deadline: float) -> dict[str, Any]:
     if not ok:
         _restore(s, saved, n_breaks)
     return {"checked": True, "ok": ok, "imus": {str(k): v for k, v in done.items()}}
+
+
+def _still_run(
+    carried: np.ndarray, accel: np.ndarray, still: np.ndarray, need: int
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """The first ``need`` samples (need, 3) of a still run, continuing the run ``carried``
+    from earlier batches, or None and the run still open at the end of ``accel`` (n, 3)
+    (``still`` (n,) bool per sample)."""
+    a = np.concatenate([carried, accel])
+    m = np.concatenate([np.ones(len(carried), bool), still])
+    if not m.size:
+        return None, carried
+    edges = np.flatnonzero(np.diff(m.view(np.int8))) + 1
+    starts = np.concatenate([[0], edges])
+    ends = np.concatenate([edges, [m.size]])
+    keep = m[starts] & (ends - starts >= need)
+    if keep.any():
+        lo = int(starts[np.argmax(keep)])
+        return a[lo : lo + need], np.empty((0, 3))
+    return None, a[starts[-1] :] if m[-1] else np.empty((0, 3))
 
 
 def refusal_text(verdict: dict[str, Any]) -> str:
