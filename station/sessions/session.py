@@ -477,6 +477,14 @@ class Session:
         return f"{self.id}/{stream.instance}"
 
     # ============================================================ live view
+    def frame_rotation(self) -> np.ndarray:
+        """(3, 3) the primary stream's frame → the pose sequence's (board rotation, then
+        the fixture slot's), as the live view's gravity and the prompts use."""
+        rot = self.board_rotation if self.board_rotation is not None else np.eye(3)
+        if self.cfg.slot_rotation is not None:  # the sequence's frame, as in connect
+            rot = np.asarray(self.cfg.slot_rotation, float).reshape(3, 3) @ rot
+        return rot
+
     def update_live(self, batches: dict[int, Any]) -> None:
         prim = self.primary
         if prim is None or prim.instance not in batches:
@@ -486,9 +494,7 @@ class Session:
         mean = batch.accel[-min(len(batch), 16) :].mean(axis=0)
         norm = float(np.linalg.norm(mean))
         g = mean / (norm or 1.0)
-        rot = self.board_rotation if self.board_rotation is not None else np.eye(3)
-        if self.cfg.slot_rotation is not None:  # the sequence's frame, as in connect
-            rot = np.asarray(self.cfg.slot_rotation, float).reshape(3, 3) @ rot
+        rot = self.frame_rotation()
         with self.lock:
             self.live_view = {
                 "gravity": [round(float(x), 5) for x in rot @ g],

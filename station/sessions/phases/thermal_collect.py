@@ -55,6 +55,9 @@ class Track:
     last_t: float | None = None
     temp_now: float | None = None
     history: list[tuple[float, float]] = field(default_factory=list)  # (t, temp) ~1 per s
+    #: replayed after a restart: each kept run's (t0, t1, mean temp °C, gravity unit (3,)
+    #: in the stream frame), so the pose rounds done before it count (rebuild_rounds)
+    replayed: list[tuple[float, float, float, np.ndarray]] = field(default_factory=list)
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         if len(self.temps) > 1:  # compact: the next call concatenates one array
@@ -96,6 +99,17 @@ def run(s: Session) -> None:
             tracks[st.instance].run_t0 = float(att["t0"])
     targets = _targets(s)
     rounds = [Round(float(t), len(targets)) for t in tp.pose_temps_c] if targets else []
+    prim_track = s.streams[0].thermal_track
+    if rounds and prim_track is not None:  # resumed: the rounds held before the restart
+        rebuild_rounds(
+            rounds,
+            targets,
+            prim_track,
+            rotation=s.frame_rotation(),
+            tolerance_c=tp.pose_tolerance_c,
+            tolerance_deg=s.plan.target_tolerance_deg,
+            hold_s=s.plan.hold_s,
+        )
     direction = _direction(tp)
     prim = s.streams[0]
     t_start = prim.t_device or 0.0
@@ -246,7 +260,61 @@ def replay_track(stream: SensorStream, rows: np.ndarray) -> Track:
     tr.run_t0 = None
     stream.detector = live.LiveDetector(stream.window)
     stream.still = False  # until the live samples say otherwise
+    if tr.runs and rows.shape[1] > 7:
+        # each run's mean reading and temperature, by prefix sums (no loop over samples)
+        runs = np.asarray(tr.runs, float)
+        a = np.searchsorted(rows[:, 0], runs[:, 0], side="left")
+        b = np.searchsorted(rows[:, 0], runs[:, 1], side="right")
+        csum = np.vstack([np.zeros(4), np.cumsum(rows[:, [1, 2, 3, 7]], axis=0)])
+        n = np.maximum(b - a, 1)[:, None]
+        means = (csum[b] - csum[a]) / n
+        g = means[:, :3] / np.maximum(np.linalg.norm(means[:, :3], axis=1, keepdims=True), 1e-12)
+        tr.replayed = [
+            (float(r[0]), float(r[1]), float(m[3]), gk)
+            for r, m, gk in zip(runs, means, g, strict=True)
+        ]
     return tr
+
+
+def rebuild_rounds(
+    rounds: list[Round],
+    targets: list[np.ndarray],
+    tr: Track,
+    *,
+    rotation: np.ndarray,
+    tolerance_c: float,
+    tolerance_deg: float,
+    hold_s: float,
+) -> None:
+    """The pose rounds held before a station restart, from the replayed still runs: in
+    each round, in order, a target counts when a run after the previous target's was
+    held ``hold_s`` at it (``rotation`` (3, 3): stream frame → the plan's, as the live
+    view) within ``tolerance_c`` of the round's temperature. A complete round is done;
+    a part-done one goes on at its next target."""
+    if not tr.replayed:
+        return
+    cos_tol = math.cos(math.radians(tolerance_deg))
+    t_after = -math.inf
+    for r in rounds:
+        for target in targets[r.faces_done :]:
+            hit = next(
+                (
+                    (t0, t1)
+                    for t0, t1, temp, g in tr.replayed
+                    if t0 >= t_after
+                    and t1 - t0 >= hold_s
+                    and abs(temp - r.temp_c) <= tolerance_c
+                    and float(np.dot(rotation @ g, target)) >= cos_tol
+                ),
+                None,
+            )
+            if hit is None:
+                break
+            r.face_t.append([hit[0], hit[0] + hold_s])
+            r.faces_done += 1
+            t_after = hit[1]
+        if r.faces_done >= r.faces_total:
+            r.state = "done"
 
 
 def _keep_run(tr: Track, t0: float, t1: float) -> None:
@@ -306,9 +374,9 @@ def _poses(
                     s.t_device,
                 )
             elif abs(temp - r.temp_c) <= tol:
-                r.state = "active"
-                face["round"], face["index"] = k, 0
-                _prompt_face(s, r, targets, 0)
+                r.state = "active"  # (a round part-done before a restart goes on)
+                face["round"], face["index"] = k, r.faces_done
+                _prompt_face(s, r, targets, r.faces_done)
                 return
         return
     r = rounds[active]
