@@ -71,3 +71,24 @@ def test_no_still_run_before_the_deadline_still_fails() -> None:
     res = _advance(s, stream, st, _batch(t, moving))
     assert res is not None and res["ok"] is False
     assert "did not hold still for 2 s within 60 s" in res["message"]
+
+
+def test_a_thermal_hold_inside_one_long_batch_counts() -> None:
+    """Thermal verification: the temperature passes through the target window inside
+    one long batch (a ramping chamber, a lagging station); the still stretch in the
+    window counts although the batch ends past it."""
+    from station.sessions.phases.thermal_verify import _advance as thermal_advance
+    from station.sessions.phases.thermal_verify import _Hold
+
+    t = np.arange(0.0, 120.0, 1.0 / RATE)
+    batch = _batch(t, np.zeros(t.size, bool))
+    batch.temp = 20.0 + 0.1 * t  # 1 °C per 10 s: within 30 ± 0.5 °C from 95 s to 105 s
+    hold = _Hold(live.LiveDetector(20))
+    thermal_advance(_stream(), hold, batch, 30.0, 0.5, 5.0)
+    assert hold.done is not None
+    temps = hold.done.temp
+    assert temps.min() >= 29.5 and temps.max() <= 30.5 and np.ptp(hold.done.t) >= 5.0
+    # the window after the deadline does not count
+    late = _Hold(live.LiveDetector(20))
+    thermal_advance(_stream(), late, batch, 30.0, 0.5, 5.0, deadline=90.0)
+    assert late.done is None

@@ -14,6 +14,7 @@ the multi-position session: ``done`` (verified) or ``failed`` with ``verify_fail
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -166,15 +167,15 @@ def _hold_at(
                         "the parameters stay written; reboot the device and verify by hand",
                     )
                 continue
-            if float(batch.t[-1]) > deadline:
+            if h.done is None:  # the samples up to the deadline count (a long batch)
+                _advance(stream, h, batch, target, tol, hold_s, deadline)
+            if h.done is None and float(batch.t[-1]) > deadline:
                 raise Failure(
                     "verify_failed",
                     f"the device did not reach {target:g} °C ± {tol:.2g} while still within "
                     f"{wait_s / 60:.0f} min (device clock)",
                     "the parameters stay written; set the chamber and verify by hand",
                 )
-            if h.done is None:
-                _advance(stream, h, batch, target, tol, hold_s)
         with s.lock:
             s.progress["verify"] = {
                 "target_c": target,
@@ -185,8 +186,17 @@ def _hold_at(
 
 
 def _advance(
-    stream: SensorStream, h: _Hold, batch: Any, target: float, tol: float, hold_s: float
+    stream: SensorStream,
+    h: _Hold,
+    batch: Any,
+    target: float,
+    tol: float,
+    hold_s: float,
+    deadline: float = math.inf,
 ) -> None:
+    """Extend the stretch still at the temperature; done at ``hold_s``. A lagging station
+    reads many device seconds in one batch: every good run in it counts (the temperature
+    may pass through the window inside one batch), up to ``deadline``."""
     if batch.corrected is False:
         return  # uncorrected samples still queued from before the switch
     known = h.recent.extend(batch.t, batch.temp)
@@ -194,20 +204,23 @@ def _advance(
     if not len(dec) or not known[0].size:
         return
     tdec = h.recent.at(dec.t, known)
-    good = (dec.variance < stream.threshold) & (np.abs(tdec - target) <= tol)
-    if not good.all():  # moved, or not at the temperature: start the stretch again after it
-        h.reset()
-        last_bad = int(np.flatnonzero(~good)[-1])
-        sl = slice(last_bad + 1, None)
-    else:
-        sl = slice(0, None)
-    if dec.t[sl].size:
+    good = (dec.variance < stream.threshold) & (np.abs(tdec - target) <= tol) & (dec.t <= deadline)
+    edges = np.flatnonzero(np.diff(good.view(np.int8))) + 1
+    bounds = np.concatenate([[0], edges, [good.size]]).astype(int)
+    for lo, hi in itertools.pairwise(bounds):
+        if lo == hi:
+            continue
+        if not good[lo]:  # moved, or not at the temperature: start the stretch again
+            h.reset()
+            continue
+        sl = slice(lo, hi)
         h.parts.append((dec.t[sl], dec.accel[sl], dec.gyro[sl], tdec[sl]))
-        h.t0 = float(dec.t[sl][0]) if h.t0 is None else h.t0
-        h.t1 = float(dec.t[sl][-1])
-    if h.t0 is not None and h.t1 - h.t0 >= hold_s:
-        t, a, g, tt = (np.concatenate([p[i] for p in h.parts]) for i in range(4))
-        h.done = StillSegment(t, a, g, tt, pose=0)
+        h.t0 = float(dec.t[lo]) if h.t0 is None else h.t0
+        h.t1 = float(dec.t[hi - 1])
+        if h.t1 - h.t0 >= hold_s:
+            t, a, g, tt = (np.concatenate([p[i] for p in h.parts]) for i in range(4))
+            h.done = StillSegment(t, a, g, tt, pose=0)
+            return
 
 
 def _check(stream: SensorStream, low: StillSegment, high: StillSegment) -> dict[str, Any]:
