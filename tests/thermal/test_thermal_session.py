@@ -135,10 +135,9 @@ def test_thermal_session_over_the_api(client: TestClient, drivers: KeepDrivers) 
             z = np.abs(coef[:, 1:] - truth[:, 1:]) / std[:, 1:]
             z_max = max(z_max, float(z.max()))
             assert np.all(z < 5.0), (k, sensor, z)
-            # the board's two IMUs (one part) share one drift intensity; the product's
-            # spec (configs/products/sim-imu.toml [thermal]) is its floor
+            # the board's two IMUs (one part) share one drift intensity (no product is
+            # named here: a product's drift floor is tested in tests/service/test_products)
             assert part["drift_pooled_records"] == 2
-            assert min(part["drift_walk"]) >= (2e-5 if sensor == "accelerometer" else 2e-6)
             plot = part["plot"]
             assert len(plot["grid_temp"]) == len(plot["curve"]) == len(plot["band"])
             assert len(plot["temp"]) == len(plot["raw"]) == len(plot["corrected"]) > 50
