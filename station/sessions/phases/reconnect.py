@@ -88,11 +88,7 @@ def run(s: Session, exc: DriverError) -> None:
                 f"a different device ({other}) answered, not {before.get('unique_id')}: "
                 "plug in the device this session calibrates"
             )
-            with s.lock:
-                s.reconnect_info["last_error"] = msg  # type: ignore[index]
-            s.events.publish("reconnect_refused", {"text": msg}, s.t_device)
-            s.set_prompt(msg, None, kind="reconnect")
-            time.sleep(RETRY_S)
+            _refuse(s, msg)
             continue
         _restart_streams(s)
         verdict = reading_check(s, candidate, deadline)
@@ -105,11 +101,7 @@ def run(s: Session, exc: DriverError) -> None:
             continue
         if verdict.get("ok") is False:
             msg = refusal_text(verdict) + ": plug in the unit this session calibrates"
-            with s.lock:
-                s.reconnect_info["last_error"] = msg  # type: ignore[index]
-            s.events.publish("reconnect_refused", {"text": msg}, s.t_device)
-            s.set_prompt(msg, None, kind="reconnect")
-            time.sleep(RETRY_S)
+            _refuse(s, msg)
             continue
         info = candidate
         break
@@ -137,6 +129,15 @@ def run(s: Session, exc: DriverError) -> None:
     if left_state == "collecting":
         s.sequencer.offer(s.pid(s.streams[0]), None)
         s.set_prompt(s.sequencer.prompt_text, s.sequencer.prompt_target)
+
+
+def _refuse(s: Session, msg: str) -> None:
+    """Another device (or unit) answered: say so where the operator looks, wait, retry."""
+    with s.lock:
+        s.reconnect_info["last_error"] = msg  # type: ignore[index]
+    s.events.publish("reconnect_refused", {"text": msg}, s.t_device)
+    s.set_prompt(msg, None, kind="reconnect")
+    time.sleep(RETRY_S)
 
 
 def _restart_streams(s: Session) -> None:
