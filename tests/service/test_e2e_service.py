@@ -225,6 +225,16 @@ def test_token_server_and_graceful_shutdown(tmp_path: Path) -> None:
     store.close()
 
 
+def _wait_poses(http: httpx.Client, sid: str, n: int, timeout: float) -> dict:
+    """The snapshot once the session is collecting with ``n`` poses (or the last one)."""
+    snap = _wait_state(http, sid, {"collecting"}, 60)
+    deadline = time.monotonic() + timeout
+    while snap["progress"]["poses_done"] < n and time.monotonic() < deadline:
+        time.sleep(0.1)
+        snap = http.get(f"/api/sessions/{sid}").json()
+    return snap
+
+
 @pytest.mark.slow
 def test_kill_and_restart_resumes_the_session_with_its_poses(tmp_path: Path) -> None:
     from station.recordings.imurec import read_imurec
@@ -236,11 +246,7 @@ def test_kill_and_restart_resumes_the_session_with_its_poses(tmp_path: Path) -> 
         sid = http.post(
             "/api/sessions", json={"device": device, "warmup_s": 5, "poses": 14}
         ).json()["id"]
-        snap = _wait_state(http, sid, {"collecting"}, 60)
-        deadline = time.monotonic() + 60
-        while snap["progress"]["poses_done"] < 4 and time.monotonic() < deadline:
-            time.sleep(0.2)
-            snap = http.get(f"/api/sessions/{sid}").json()
+        snap = _wait_poses(http, sid, 4, 60)
         before = snap["progress"]["poses_done"]
         assert before >= 4, snap["progress"]
         path = Path(snap["recording"]["path"])
@@ -343,11 +349,7 @@ def test_kill_and_restart_with_a_device_known_only_by_its_port(
             sid = http.post(
                 "/api/sessions", json={"device": device, "warmup_s": 20, "poses": 24}
             ).json()["id"]
-            snap = _wait_state(http, sid, {"collecting"}, 60)
-            deadline = time.monotonic() + 120
-            while snap["progress"]["poses_done"] < 13 and time.monotonic() < deadline:
-                time.sleep(0.1)
-                snap = http.get(f"/api/sessions/{sid}").json()
+            snap = _wait_poses(http, sid, 13, 120)
             assert snap["progress"]["poses_done"] >= 13, snap["progress"]
             assert snap["device"]["identity_source"] == "port"
             time.sleep(1.0)  # the recording reaches the disk
